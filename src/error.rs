@@ -1,0 +1,28 @@
+use thiserror::Error;
+
+/// Everything that can go wrong, with a message fit for an end user.
+#[derive(Debug, Error)]
+pub enum Error {
+    #[error("cannot read {path}: {message}")]
+    Io { path: String, message: String },
+    #[error("not a supported image: {0}")]
+    Decode(String),
+    #[error("image is {width}x{height} pixels; at least {min}x{min} are needed")]
+    ImageTooSmall { width: u32, height: u32, min: u32 },
+    #[error("image is {width}x{height} pixels; at most {max} pixels per side are accepted")]
+    ImageTooLarge { width: u32, height: u32, max: u32 },
+    #[error("weights: {0}")]
+    Weights(String),
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    #[error("backend: {0}")]
+    Backend(String),
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
+
+impl Error {
+    pub fn io(path: impl AsRef<std::path::Path>, err: std::io::Error) -> Self {
+        Self::Io { path: path.as_ref().display().to_string(), message: err.to_string() }
+    }
+}

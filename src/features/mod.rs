@@ -1,0 +1,7 @@
+//! Local and global features from backbone stage outputs.
+
+pub mod detect;
+pub mod global;
+pub mod local;
+
+pub use detect::{Detection, DetectorConfig, GridKeypoint};

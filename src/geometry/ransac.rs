@@ -1,0 +1,145 @@
+use nalgebra::Matrix3;
+use serde::Serialize;
+
+use super::{Point, fit_fundamental, fit_homography, sampson_distance, transfer_error};
+
+/// Which two-view model to verify matches with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GeometryModel {
+    /// Planar scenes or pure rotation.
+    Homography,
+    /// General 3-D scenes.
+    Fundamental,
+}
+
+impl GeometryModel {
+    fn sample_size(self) -> usize {
+        match self {
+            Self::Homography => 4,
+            Self::Fundamental => 8,
+        }
+    }
+
+    fn fit(self, src: &[Point], dst: &[Point]) -> Option<Matrix3<f64>> {
+        match self {
+            Self::Homography => fit_homography(src, dst),
+            Self::Fundamental => fit_fundamental(src, dst),
+        }
+    }
+
+    fn error(self, m: &Matrix3<f64>, src: Point, dst: Point) -> f64 {
+        match self {
+            Self::Homography => transfer_error(m, src, dst),
+            Self::Fundamental => sampson_distance(m, src, dst),
+        }
+    }
+}
+
+/// RANSAC settings; `seed` makes runs reproducible.
+#[derive(Clone, Debug)]
+pub struct Ransac {
+    pub model: GeometryModel,
+    pub threshold_px: f64,
+    pub confidence: f64,
+    pub max_iterations: usize,
+    pub seed: u64,
+}
+
+impl Ransac {
+    pub fn new(model: GeometryModel, threshold_px: f64) -> Self {
+        Self { model, threshold_px, confidence: 0.9999, max_iterations: 5000, seed: 0x5eed }
+    }
+}
+
+/// The best model found and which correspondences agree with it.
+#[derive(Clone, Debug)]
+pub struct RansacResult {
+    pub model: Matrix3<f64>,
+    pub inliers: Vec<bool>,
+    pub num_inliers: usize,
+}
+
+impl Ransac {
+    /// Fits the model to `src[i] ↔ dst[i]`; `None` when there are too few correspondences
+    /// or no sample gives a model.
+    pub fn fit(&self, src: &[Point], dst: &[Point]) -> Option<RansacResult> {
+        let n = src.len().min(dst.len());
+        let k = self.model.sample_size();
+        if n < k {
+            return None;
+        }
+        let mut rng = SplitMix64(self.seed);
+        let mut best: Option<(Matrix3<f64>, usize)> = None;
+        let mut needed = self.max_iterations;
+        let mut sample = Vec::with_capacity(k);
+        let (mut s_src, mut s_dst) = (Vec::with_capacity(k), Vec::with_capacity(k));
+        let mut iteration = 0;
+        while iteration < needed.min(self.max_iterations) {
+            iteration += 1;
+            sample.clear();
+            while sample.len() < k {
+                let i = (rng.next() % n as u64) as usize;
+                if !sample.contains(&i) {
+                    sample.push(i);
+                }
+            }
+            s_src.clear();
+            s_dst.clear();
+            s_src.extend(sample.iter().map(|&i| src[i]));
+            s_dst.extend(sample.iter().map(|&i| dst[i]));
+            let Some(m) = self.model.fit(&s_src, &s_dst) else { continue };
+            let count = self.count_inliers(&m, src, dst);
+            if best.as_ref().is_none_or(|(_, c)| count > *c) {
+                best = Some((m, count));
+                needed = iterations_needed(count as f64 / n as f64, k, self.confidence);
+            }
+        }
+        let (mut model, _) = best?;
+        // Refit on all inliers a few times: the minimal-sample model is noisy.
+        for _ in 0..3 {
+            let inl = self.inlier_mask(&model, src, dst);
+            let (a, b): (Vec<Point>, Vec<Point>) =
+                (0..n).filter(|&i| inl[i]).map(|i| (src[i], dst[i])).unzip();
+            match self.model.fit(&a, &b) {
+                Some(refit) if self.count_inliers(&refit, src, dst) >= a.len() => model = refit,
+                _ => break,
+            }
+        }
+        let inliers = self.inlier_mask(&model, src, dst);
+        let num_inliers = inliers.iter().filter(|&&b| b).count();
+        Some(RansacResult { model, inliers, num_inliers })
+    }
+
+    fn inlier_mask(&self, m: &Matrix3<f64>, src: &[Point], dst: &[Point]) -> Vec<bool> {
+        src.iter().zip(dst).map(|(s, d)| self.model.error(m, *s, *d) <= self.threshold_px).collect()
+    }
+
+    fn count_inliers(&self, m: &Matrix3<f64>, src: &[Point], dst: &[Point]) -> usize {
+        src.iter().zip(dst).filter(|(s, d)| self.model.error(m, **s, **d) <= self.threshold_px).count()
+    }
+}
+
+fn iterations_needed(inlier_ratio: f64, k: usize, confidence: f64) -> usize {
+    let p_good = inlier_ratio.powi(k as i32);
+    if p_good <= 1e-12 {
+        return usize::MAX;
+    }
+    if p_good >= 1.0 {
+        return 1;
+    }
+    ((1.0 - confidence).ln() / (1.0 - p_good).ln()).ceil().max(1.0) as usize
+}
+
+/// Small deterministic generator: reproducible samples on every target, wasm included.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+}

@@ -1,0 +1,18 @@
+//! UR2KiD: keypoints, local descriptors and a global descriptor from one network, for image
+//! matching and retrieval, natively and in the browser.
+
+pub mod classify;
+pub mod error;
+pub mod features;
+pub mod geometry;
+pub mod image;
+pub mod matching;
+pub mod model;
+pub mod pipeline;
+mod readback;
+pub mod timing;
+pub mod viz;
+pub mod weights;
+
+pub use error::{Error, Result};
+pub use pipeline::{ExtractConfig, Features, MatchResult, Ur2kid, VerifyConfig};

@@ -1,0 +1,241 @@
+//! EfficientNet-Lite (Tan & Le; the "lite" variant: ReLU6, no squeeze-excitation, fixed stem
+//! and head), BatchNorm folded into the convolutions, TensorFlow "same" padding.
+//!
+//! The backbone can run its stride-16 stage at stride 8 (the dilation trick); the stride-32
+//! stage then runs on every other cell of that output, which gives exactly the stride-16 map
+//! the trained network computes, so the deeper stages stay as trained.
+
+use burn::module::{Module, Param};
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Tensor, TensorData, s};
+use serde::{Deserialize, Serialize};
+
+/// Which pretrained EfficientNet-Lite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Variant {
+    Lite0,
+    Lite1,
+    Lite2,
+}
+
+/// One MBConv block's shape, as in the TensorFlow reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BlockSpec {
+    pub in_channels: usize,
+    pub out_channels: usize,
+    pub expand_ratio: usize,
+    pub kernel: usize,
+    pub stride: usize,
+}
+
+impl Variant {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Lite0 => "lite0",
+            Self::Lite1 => "lite1",
+            Self::Lite2 => "lite2",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Self> {
+        [Self::Lite0, Self::Lite1, Self::Lite2].into_iter().find(|v| v.name() == name)
+    }
+
+    fn multipliers(self) -> (f64, f64) {
+        match self {
+            Self::Lite0 => (1.0, 1.0),
+            Self::Lite1 => (1.0, 1.1),
+            Self::Lite2 => (1.1, 1.2),
+        }
+    }
+
+    /// Blocks grouped by stage; stage 0's stem conv is separate.
+    pub fn stages(self) -> Vec<Vec<BlockSpec>> {
+        // (repeats, kernel, stride, expand, in, out) of EfficientNet-B0.
+        const BASE: [(usize, usize, usize, usize, usize, usize); 7] = [
+            (1, 3, 1, 1, 32, 16),
+            (2, 3, 2, 6, 16, 24),
+            (2, 5, 2, 6, 24, 40),
+            (3, 3, 2, 6, 40, 80),
+            (3, 5, 1, 6, 80, 112),
+            (4, 5, 2, 6, 112, 192),
+            (1, 3, 1, 6, 192, 320),
+        ];
+        let (width, depth) = self.multipliers();
+        let filters = |c: usize| -> usize {
+            let x = c as f64 * width;
+            let mut new = (((x + 4.0) as usize) / 8 * 8).max(8);
+            if (new as f64) < 0.9 * x {
+                new += 8;
+            }
+            new
+        };
+        let last = BASE.len() - 1;
+        BASE.iter()
+            .enumerate()
+            .map(|(i, &(repeats, kernel, stride, expand, cin, cout))| {
+                // Lite keeps the first and last stage at one block and the stem at 32 channels.
+                let repeats = if i == 0 || i == last { repeats } else { (repeats as f64 * depth).ceil() as usize };
+                let cin = if i == 0 { cin } else { filters(cin) };
+                let cout = filters(cout);
+                (0..repeats)
+                    .map(|r| BlockSpec {
+                        in_channels: if r == 0 { cin } else { cout },
+                        out_channels: cout,
+                        expand_ratio: expand,
+                        kernel,
+                        stride: if r == 0 { stride } else { 1 },
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    pub fn blocks(self) -> Vec<BlockSpec> {
+        self.stages().into_iter().flatten().collect()
+    }
+}
+
+/// Convolution with BatchNorm folded in (weight and bias).
+#[derive(Module, Debug)]
+pub struct ConvBn {
+    pub weight: Param<Tensor<4>>,
+    pub bias: Param<Tensor<1>>,
+    pub groups: usize,
+}
+
+impl ConvBn {
+    pub fn zeros(cin: usize, cout: usize, kernel: usize, groups: usize, device: &Device) -> Self {
+        let weight = Tensor::zeros([cout, cin / groups, kernel, kernel], device);
+        let bias = Tensor::zeros([cout], device);
+        Self { weight: Param::from_tensor(weight), bias: Param::from_tensor(bias), groups }
+    }
+
+    pub fn from_folded(w: Vec<f32>, shape: [usize; 4], b: Vec<f32>, groups: usize, device: &Device) -> Self {
+        let weight = Tensor::from_data(TensorData::new(w, shape), device);
+        let bias = Tensor::from_data(TensorData::new(b, [shape[0]]), device);
+        Self { weight: Param::from_tensor(weight), bias: Param::from_tensor(bias), groups }
+    }
+
+    fn kernel(&self) -> usize {
+        self.weight.dims()[2]
+    }
+
+    /// Stride 1 pads symmetrically; stride 2 pads as TensorFlow's "same" (extra on the right).
+    pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize) -> Tensor<4> {
+        let [_, _, h, w] = x.dims();
+        let span = (self.kernel() - 1) * dilation + 1;
+        let pad = |n: usize| -> (usize, usize) {
+            let total = ((n.div_ceil(stride) - 1) * stride + span).saturating_sub(n);
+            (total / 2, total - total / 2)
+        };
+        let options = ConvOptions {
+            stride: [stride, stride],
+            padding: [pad(h), pad(w)],
+            dilation: [dilation, dilation],
+            groups: self.groups,
+        };
+        conv2d(x, self.weight.val(), Some(self.bias.val()), options)
+    }
+}
+
+fn relu6(x: Tensor<4>) -> Tensor<4> {
+    x.clamp(0.0, 6.0)
+}
+
+/// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
+#[derive(Module, Debug)]
+pub struct MbConv {
+    pub expand: Option<ConvBn>,
+    pub depthwise: ConvBn,
+    pub project: ConvBn,
+    pub stride: usize,
+    pub residual: bool,
+}
+
+impl MbConv {
+    pub fn zeros(spec: BlockSpec, device: &Device) -> Self {
+        let mid = spec.in_channels * spec.expand_ratio;
+        Self {
+            expand: (spec.expand_ratio != 1).then(|| ConvBn::zeros(spec.in_channels, mid, 1, 1, device)),
+            depthwise: ConvBn::zeros(mid, mid, spec.kernel, mid, device),
+            project: ConvBn::zeros(mid, spec.out_channels, 1, 1, device),
+            stride: spec.stride,
+            residual: spec.stride == 1 && spec.in_channels == spec.out_channels,
+        }
+    }
+
+    /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
+    pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool) -> Tensor<4> {
+        let stride = if dilated { 1 } else { self.stride };
+        let mut h = x.clone();
+        if let Some(expand) = &self.expand {
+            h = relu6(expand.forward(h, 1, 1));
+        }
+        h = relu6(self.depthwise.forward(h, stride, dilation));
+        h = self.project.forward(h, 1, 1);
+        if self.residual { h + x } else { h }
+    }
+}
+
+/// Stage outputs of the backbone.
+pub struct Stages {
+    /// Stride 4 (end of stage 2).
+    pub c1: Tensor<4>,
+    /// Stride 8 (end of stage 3).
+    pub c2: Tensor<4>,
+    /// End of stage 5: stride 16, or stride 8 when dilated.
+    pub c3: Tensor<4>,
+    /// Stride 32 (end of stage 6 without its 320-channel block).
+    pub c4: Tensor<4>,
+}
+
+/// The feature extractor: stem and MBConv blocks up to the stride-32 stage.
+#[derive(Module, Debug)]
+pub struct Backbone {
+    pub stem: ConvBn,
+    pub blocks: Vec<MbConv>,
+    /// Block indices where stages 2, 3, 5 and 6 end (inclusive).
+    pub stage_ends: Vec<usize>,
+}
+
+impl Backbone {
+    pub fn zeros(variant: Variant, device: &Device) -> Self {
+        let stages = variant.stages();
+        let mut ends = Vec::new();
+        let mut count = 0;
+        for (i, s) in stages.iter().enumerate() {
+            count += s.len();
+            if [1, 2, 4, 5].contains(&i) {
+                ends.push(count - 1);
+            }
+        }
+        // The final 320-channel stage feeds only the classifier.
+        let blocks = stages[..6].iter().flatten().map(|&s| MbConv::zeros(s, device)).collect();
+        Self { stem: ConvBn::zeros(3, 32, 3, 1, device), blocks, stage_ends: ends }
+    }
+
+    /// Runs the network on normalised NCHW input. With `dilate`, stage 4-5 (stride 16) runs at
+    /// stride 8 with dilation 2.
+    pub fn forward(&self, x: Tensor<4>, dilate: bool) -> Stages {
+        let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
+        let mut h = relu6(self.stem.forward(x, 2, 1));
+        let mut outs = Vec::with_capacity(4);
+        for (i, block) in self.blocks.iter().enumerate() {
+            if i == e3 + 1 && dilate {
+                // Every other cell of the dilated map is the trained stride-16 map.
+                h = h.slice(s![.., .., ..;2, ..;2]);
+            }
+            let in_dilated = dilate && i > e2 && i <= e3;
+            let dilation = if in_dilated && block.stride == 1 { 2 } else { 1 };
+            h = block.forward(h, dilation, in_dilated && block.stride == 2);
+            if [e1, e2, e3, e4].contains(&i) {
+                outs.push(h.clone());
+            }
+        }
+        let mut it = outs.into_iter();
+        Stages { c1: it.next().unwrap(), c2: it.next().unwrap(), c3: it.next().unwrap(), c4: it.next().unwrap() }
+    }
+}

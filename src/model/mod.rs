@@ -1,0 +1,7 @@
+//! Networks: the pretrained backbone and its classifier head.
+
+mod classifier;
+mod efficientnet;
+
+pub use classifier::Classifier;
+pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Stages, Variant};

@@ -1,0 +1,258 @@
+//! The one pipeline: photo -> keypoints, local and global descriptors -> matches and
+//! verified geometry. The CLI, the benchmark and the wasm bindings all call this.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use ::image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::features::detect::{self, Detection, DetectorConfig, GridKeypoint, Planes};
+use crate::features::{global, local};
+use crate::geometry::{GeometryModel, Ransac};
+use crate::image::NetInput;
+use crate::matching::{self, MatchConfig};
+use crate::model::{Backbone, Variant};
+use crate::timing::now_ms;
+use crate::{readback, weights};
+
+/// Stride of the local feature maps (stage 3 and the dilated stage 5).
+pub const LOCAL_STRIDE: usize = 8;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ExtractConfig {
+    /// Longer side of the network input; larger photos are downscaled.
+    pub max_size: u32,
+    pub detector: DetectorConfig,
+}
+
+impl Default for ExtractConfig {
+    fn default() -> Self {
+        Self { max_size: 1024, detector: DetectorConfig::default() }
+    }
+}
+
+/// Features of one photo; keypoints in original pixels (x right, y down, origin at the centre
+/// of the top-left pixel).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Features {
+    pub width: u32,
+    pub height: u32,
+    pub keypoints: Vec<[f32; 2]>,
+    pub scores: Vec<f32>,
+    /// Row-major, `keypoints.len() x descriptor_dim`, rows L2-normalised.
+    pub descriptors: Vec<f32>,
+    pub descriptor_dim: usize,
+    /// L2-normalised global descriptor for retrieval.
+    pub global: Vec<f32>,
+    #[serde(default)]
+    pub timings: ExtractTimings,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+
+    pub fn descriptor(&self, i: usize) -> &[f32] {
+        &self.descriptors[i * self.descriptor_dim..(i + 1) * self.descriptor_dim]
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct ExtractTimings {
+    pub preprocess_ms: f64,
+    pub network_ms: f64,
+    pub detect_ms: f64,
+    pub describe_ms: f64,
+    pub total_ms: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct VerifyConfig {
+    pub model: GeometryModel,
+    pub threshold_px: f64,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self { model: GeometryModel::Fundamental, threshold_px: 3.0 }
+    }
+}
+
+/// Matches between two feature sets, verified by RANSAC.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MatchResult {
+    /// `(index in A, index in B)`.
+    pub matches: Vec<[u32; 2]>,
+    pub similarity: Vec<f32>,
+    pub inliers: Vec<bool>,
+    pub num_inliers: usize,
+    pub model_kind: GeometryModel,
+    /// Row-major 3x3 homography (A -> B) or fundamental matrix (x_Bᵀ F x_A = 0).
+    pub model: Option<[f64; 9]>,
+    /// Cosine similarity of the global descriptors.
+    pub retrieval_score: f32,
+    pub match_ms: f64,
+    pub verify_ms: f64,
+}
+
+/// The network and its settings.
+pub struct Ur2kid {
+    backbone: Backbone,
+    variant: Variant,
+    device: Device,
+    pub config: ExtractConfig,
+}
+
+impl Ur2kid {
+    /// From the bytes of a backbone weights file (see `scripts/fetch-weights`).
+    pub fn from_bytes(bytes: &[u8], device: Device) -> Result<Self> {
+        let (backbone, variant) = weights::load_backbone(bytes, &device)?;
+        Ok(Self { backbone, variant, device, config: ExtractConfig::default() })
+    }
+
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn backbone(&self) -> &Backbone {
+        &self.backbone
+    }
+
+    /// Network input tensor [1,3,H,W].
+    pub fn input_tensor(&self, input: &NetInput) -> Tensor<4> {
+        let data = TensorData::new(input.chw.clone(), [1, 3, input.height, input.width]);
+        Tensor::from_data(data, &self.device)
+    }
+
+    /// Keypoints, descriptors and the global descriptor of one photo.
+    pub async fn extract(&self, img: &RgbImage) -> Result<Features> {
+        let t0 = now_ms();
+        let input = NetInput::new(img, self.config.max_size);
+        let x = self.input_tensor(&input);
+        let t1 = now_ms();
+        let stages = self.backbone.forward(x, true);
+        let global = readback::floats(global::global_descriptor(&[
+            stages.c1.clone(),
+            stages.c2.clone(),
+            stages.c3.clone(),
+            stages.c4,
+        ]))
+        .await?;
+        let t2 = now_ms();
+
+        let teacher = Tensor::cat(vec![stages.c2.clone(), stages.c3.clone()], 1);
+        let [_, c, h, w] = teacher.dims();
+        let det = &self.config.detector;
+        let grid = match det.detection {
+            Detection::GcDad { groups } => {
+                let responses = readback::floats(local::group_responses(&teacher, groups)).await?;
+                let n = responses.len() / (h * w);
+                detect::detect_peaks(&Planes { data: &responses, n, h, w }, det)
+            }
+            Detection::Dad => {
+                let raw = readback::floats(teacher).await?;
+                detect::detect_dad(&Planes { data: &raw, n: c, h, w }, det)
+            }
+        };
+        let t3 = now_ms();
+
+        let desc_map = Tensor::cat(vec![unit_channels(stages.c2), unit_channels(stages.c3)], 1);
+        let desc_map = readback::floats(desc_map).await?;
+        let mut features = Features {
+            width: input.original[0],
+            height: input.original[1],
+            descriptor_dim: c,
+            global,
+            ..Default::default()
+        };
+        features.descriptors = vec![0f32; grid.len() * c];
+        for (kp, row) in grid.iter().zip(features.descriptors.chunks_exact_mut(c)) {
+            local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
+            local::normalize(row);
+        }
+        for kp in &grid {
+            let [x, y] = grid_to_original(&input, kp, LOCAL_STRIDE);
+            features.keypoints.push([x as f32, y as f32]);
+            features.scores.push(kp.score);
+        }
+        let t4 = now_ms();
+        features.timings = ExtractTimings {
+            preprocess_ms: t1 - t0,
+            network_ms: t2 - t1,
+            detect_ms: t3 - t2,
+            describe_ms: t4 - t3,
+            total_ms: t4 - t0,
+        };
+        Ok(features)
+    }
+
+    /// Mutual-nearest-neighbour matches of `a` and `b`, verified with RANSAC.
+    pub async fn match_features(
+        &self,
+        a: &Features,
+        b: &Features,
+        matching: &MatchConfig,
+        verify: &VerifyConfig,
+    ) -> Result<MatchResult> {
+        let t0 = now_ms();
+        let dim = a.descriptor_dim;
+        if dim != b.descriptor_dim && !(a.is_empty() || b.is_empty()) {
+            return Err(crate::Error::InvalidArgument(format!(
+                "descriptor sizes differ: {} and {}",
+                a.descriptor_dim, b.descriptor_dim
+            )));
+        }
+        let corr = matching::mutual_nearest(&a.descriptors, &b.descriptors, dim, matching, &self.device).await?;
+        let t1 = now_ms();
+        let (src, dst): (Vec<_>, Vec<_>) = corr
+            .pairs
+            .iter()
+            .map(|&[i, j]| {
+                let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
+                ([p[0] as f64, p[1] as f64], [q[0] as f64, q[1] as f64])
+            })
+            .unzip();
+        let fit = Ransac::new(verify.model, verify.threshold_px).fit(&src, &dst);
+        let t2 = now_ms();
+        let (inliers, num_inliers, model) = match fit {
+            Some(r) => {
+                let m: [f64; 9] = std::array::from_fn(|k| r.model[(k / 3, k % 3)]);
+                (r.inliers, r.num_inliers, Some(m))
+            }
+            None => (vec![false; corr.pairs.len()], 0, None),
+        };
+        Ok(MatchResult {
+            matches: corr.pairs,
+            similarity: corr.similarity,
+            inliers,
+            num_inliers,
+            model_kind: verify.model,
+            model,
+            retrieval_score: global::cosine(&a.global, &b.global),
+            match_ms: t1 - t0,
+            verify_ms: t2 - t1,
+        })
+    }
+}
+
+/// Each cell's channel vector scaled to unit length: [1,C,H,W].
+fn unit_channels(x: Tensor<4>) -> Tensor<4> {
+    let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-12);
+    x / norm
+}
+
+/// A cell of a stride-`s` map sits at network pixel `s*g + s - 1`: each stride-2 layer with
+/// "same" padding on even input centres output `j` on input `2j + 1`.
+pub fn grid_to_original(input: &NetInput, kp: &GridKeypoint, stride: usize) -> [f64; 2] {
+    let s = stride as f64;
+    input.to_original(s * kp.x as f64 + s - 1.0, s * kp.y as f64 + s - 1.0)
+}
