@@ -1,0 +1,122 @@
+//! The `ur2kid` binary: JSON output and clean failures (exit 2, one line, no panic trace).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ur2kid(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ur2kid"))
+        .args(args)
+        .arg("--weights")
+        .arg(common::weights_dir().join("ur2kid-lite0.bpk"))
+        .output()
+        .expect("run ur2kid")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ur2kid-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn assert_clean_failure(out: &Output, what: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{what}: {stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{what}: one line expected: {stderr}");
+    assert!(stderr.starts_with("ur2kid: ") && !stderr.contains("panicked"), "{what}: {stderr}");
+}
+
+#[test]
+fn extract_writes_the_documented_json() {
+    let img = common::data("homography/oxford-affine/ubc/img1.png");
+    let out = tmp("ubc1.json");
+    let run = ur2kid(&["extract", img.to_str().unwrap(), out.to_str().unwrap(), "--max-keypoints", "300", "--max-size", "512"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!((v["width"].as_u64(), v["height"].as_u64()), (Some(800), Some(640)));
+    let kps = v["keypoints"].as_array().unwrap();
+    assert!(kps.len() > 100 && kps.len() <= 300, "{}", kps.len());
+    assert_eq!(v["scores"].as_array().unwrap().len(), kps.len());
+    let desc = v["descriptors"].as_array().unwrap();
+    assert_eq!(desc.len(), kps.len());
+    let d0: Vec<f64> = desc[0].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert!((d0.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-3, "unit descriptors");
+    assert!(!v["global"].as_array().unwrap().is_empty());
+    // Keypoints are in original pixels although the network saw 512x416.
+    assert!(kps.iter().any(|k| k[0].as_f64().unwrap() > 600.0));
+}
+
+#[test]
+fn extract_many_into_a_folder_and_match_with_json_and_viz() {
+    let a = common::data("homography/oxford-affine/graf/img1.png");
+    let b = common::data("homography/oxford-affine/graf/img2.png");
+    let dir = tmp("many");
+    let run = ur2kid(&["extract", "--out-dir", dir.to_str().unwrap(), a.to_str().unwrap(), b.to_str().unwrap(), "--max-size", "512"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(dir.join("img1.json").exists() && dir.join("img2.json").exists());
+
+    let (json, viz) = (tmp("match.json"), tmp("match.png"));
+    let run = ur2kid(&[
+        "match", a.to_str().unwrap(), b.to_str().unwrap(), "--model", "homography",
+        "--json", json.to_str().unwrap(), "--viz", viz.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let matches = v["matches"].as_array().unwrap();
+    assert_eq!(v["inliers"].as_array().unwrap().len(), matches.len());
+    assert!(v["num_inliers"].as_u64().unwrap() > 100);
+    assert_eq!(v["model"].as_array().unwrap().len(), 9);
+    assert!(v["retrieval_score"].as_f64().unwrap() > 0.0);
+    assert!(v["keypoints0"].as_array().unwrap().len() > 100);
+    let drawn = image::open(&viz).unwrap();
+    assert!(drawn.width() > drawn.height(), "side by side");
+}
+
+#[test]
+fn bad_input_exits_2_with_one_line() {
+    let good = common::data("homography/oxford-affine/graf/img1.png");
+    let good = good.to_str().unwrap();
+    let corrupt = tmp("corrupt.jpg");
+    std::fs::write(&corrupt, b"\xff\xd8\xff\xe0 garbage that is no jpeg").unwrap();
+    let truncated = tmp("truncated.png");
+    let png = std::fs::read(good).unwrap();
+    std::fs::write(&truncated, &png[..png.len() / 3]).unwrap();
+    let text = tmp("notes.txt");
+    std::fs::write(&text, "just some text").unwrap();
+    let tiny = tmp("tiny.png");
+    image::RgbImage::new(4, 4).save(&tiny).unwrap();
+    let empty = tmp("empty.png");
+    std::fs::write(&empty, b"").unwrap();
+    let huge = tmp("huge.png");
+    let mut header = png.clone();
+    header[16..24].copy_from_slice(&[0, 1, 0x86, 0xa0, 0, 1, 0x86, 0xa0]);
+    std::fs::write(&huge, &header).unwrap();
+    let out = tmp("out.json");
+    let out = out.to_str().unwrap();
+    for (what, path) in [
+        ("missing", Path::new("/nonexistent/photo.jpg")),
+        ("corrupt", corrupt.as_path()),
+        ("truncated", truncated.as_path()),
+        ("text", text.as_path()),
+        ("tiny", tiny.as_path()),
+        ("empty", empty.as_path()),
+        ("huge", huge.as_path()),
+    ] {
+        assert_clean_failure(&ur2kid(&["extract", path.to_str().unwrap(), out]), what);
+        assert_clean_failure(&ur2kid(&["match", good, path.to_str().unwrap()]), what);
+    }
+    let missing_weights = Command::new(env!("CARGO_BIN_EXE_ur2kid"))
+        .args(["extract", good, out, "--weights", "/nonexistent/weights.bpk"])
+        .output()
+        .unwrap();
+    assert_clean_failure(&missing_weights, "missing weights");
+    assert!(String::from_utf8_lossy(&missing_weights.stderr).contains("fetch-weights"));
+    let garbage = tmp("garbage.bpk");
+    std::fs::write(&garbage, b"garbage").unwrap();
+    let bad_weights = Command::new(env!("CARGO_BIN_EXE_ur2kid"))
+        .args(["extract", good, out, "--weights", garbage.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_clean_failure(&bad_weights, "corrupt weights");
+}

@@ -1,0 +1,63 @@
+//! Real pairs from the shared data through the whole pipeline. Floors are below what was
+//! measured (see README) so that they catch regressions, not noise.
+
+mod common;
+
+use nalgebra::Matrix3;
+use ur2kid::geometry::{GeometryModel, project};
+use ur2kid::matching::MatchConfig;
+use ur2kid::{Features, VerifyConfig};
+
+fn extract(model: &ur2kid::Ur2kid, rel: &str) -> Features {
+    pollster::block_on(model.extract(&common::open(rel))).unwrap()
+}
+
+#[test]
+fn graf_pair_matches_under_the_ground_truth_homography() {
+    let model = common::model();
+    let a = extract(&model, "homography/oxford-affine/graf/img1.png");
+    let b = extract(&model, "homography/oxford-affine/graf/img2.png");
+    assert_eq!((a.width, a.height), (800, 640));
+    assert!(a.len() > 1000 && a.len() <= 2048, "{} keypoints", a.len());
+    assert_eq!(a.descriptors.len(), a.len() * a.descriptor_dim);
+    for kp in &a.keypoints {
+        assert!(kp[0] >= -0.5 && kp[0] <= 799.5 && kp[1] >= -0.5 && kp[1] <= 639.5, "{kp:?}");
+    }
+    let text = std::fs::read_to_string(common::data("homography/oxford-affine/graf/H1to2p")).unwrap();
+    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
+    let h = Matrix3::from_row_slice(&v);
+    let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
+    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
+    let within = |t: f64| {
+        r.matches
+            .iter()
+            .filter(|&&[i, j]| {
+                let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
+                let m = project(&h, [p[0] as f64, p[1] as f64]);
+                (m[0] - q[0] as f64).hypot(m[1] - q[1] as f64) <= t
+            })
+            .count() as f64
+            / r.matches.len() as f64
+    };
+    assert!(r.matches.len() > 400, "{} matches", r.matches.len());
+    assert!(within(3.0) > 0.35, "MMA@3 {}", within(3.0));
+    assert!(r.num_inliers > 200, "{} inliers", r.num_inliers);
+    let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
+    let corner = project(&est, [799.0, 639.0]);
+    let truth = project(&h, [799.0, 639.0]);
+    assert!((corner[0] - truth[0]).hypot(corner[1] - truth[1]) < 10.0, "{corner:?} vs {truth:?}");
+}
+
+#[test]
+fn landmark_pair_verifies_and_outscores_an_unrelated_photo() {
+    let model = common::model();
+    let a = extract(&model, "pairs/sacre_coeur1.jpg");
+    let b = extract(&model, "pairs/sacre_coeur2.jpg");
+    let other = extract(&model, "homography/oxford-affine/boat/img1.png");
+    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
+    assert!(r.num_inliers >= 20, "{} inliers of {} matches", r.num_inliers, r.matches.len());
+    assert_eq!(r.inliers.len(), r.matches.len());
+    let unrelated = pollster::block_on(model.match_features(&a, &other, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
+    assert!(r.num_inliers > 2 * unrelated.num_inliers, "{} vs {}", r.num_inliers, unrelated.num_inliers);
+    assert!(r.retrieval_score > unrelated.retrieval_score, "{} vs {}", r.retrieval_score, unrelated.retrieval_score);
+}
