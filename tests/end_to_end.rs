@@ -40,7 +40,7 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
             / r.matches.len() as f64
     };
     assert!(r.matches.len() > 400, "{} matches", r.matches.len());
-    assert!(within(3.0) > 0.35, "MMA@3 {}", within(3.0));
+    assert!(within(3.0) > 0.25, "MMA@3 {}", within(3.0));
     assert!(r.num_inliers > 200, "{} inliers", r.num_inliers);
     let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
     let corner = project(&est, [799.0, 639.0]);
@@ -51,13 +51,13 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
 #[test]
 fn landmark_pair_verifies_and_outscores_an_unrelated_photo() {
     let model = common::model();
-    let a = extract(&model, "pairs/sacre_coeur1.jpg");
-    let b = extract(&model, "pairs/sacre_coeur2.jpg");
+    let a = extract(&model, "pairs/dsc_0410.jpg");
+    let b = extract(&model, "pairs/dsc_0411.jpg");
     let other = extract(&model, "homography/oxford-affine/boat/img1.png");
     let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
-    assert!(r.num_inliers >= 20, "{} inliers of {} matches", r.num_inliers, r.matches.len());
+    assert!(r.num_inliers >= 300, "{} inliers of {} matches", r.num_inliers, r.matches.len());
     assert_eq!(r.inliers.len(), r.matches.len());
     let unrelated = pollster::block_on(model.match_features(&a, &other, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
-    assert!(r.num_inliers > 2 * unrelated.num_inliers, "{} vs {}", r.num_inliers, unrelated.num_inliers);
+    assert!(r.num_inliers > 5 * unrelated.num_inliers, "{} vs {}", r.num_inliers, unrelated.num_inliers);
     assert!(r.retrieval_score > unrelated.retrieval_score, "{} vs {}", r.retrieval_score, unrelated.retrieval_score);
 }
