@@ -138,6 +138,9 @@ fn main() {
     if let Some(s) = arg(&args, "--max-size") {
         model.config.max_size = s;
     }
+    if let Some(s) = arg(&args, "--local-stride") {
+        model.config.local_stride = s;
+    }
     if let Some(k) = arg(&args, "--max-keypoints") {
         model.config.detector.max_keypoints = k;
     }
@@ -151,9 +154,10 @@ fn main() {
         ]);
     }
     println!(
-        "ur2kid {} (teacher descriptor, mutual NN), max size {}, max keypoints {}, {} CPU threads",
+        "ur2kid {} (teacher descriptor, mutual NN), max size {}, local stride {}, max keypoints {}, {} CPU threads",
         model.variant().name(),
         model.config.max_size,
+        model.config.local_stride,
         model.config.detector.max_keypoints,
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );

@@ -15,19 +15,25 @@ use crate::model::{Backbone, Variant};
 use crate::timing::now_ms;
 use crate::{readback, weights};
 
-/// Stride of the local feature maps (stage 3 and the dilated stage 5).
-pub const LOCAL_STRIDE: usize = 8;
-
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExtractConfig {
     /// Longer side of the network input; larger photos are downscaled.
     pub max_size: u32,
+    /// Stride of the local feature maps (stages 3 and 5, dilated): 4, or 8 for any larger
+    /// value. Keypoints are found on this grid: stride 4 localises better (Oxford MMA@3
+    /// 0.35 against 0.25) at about 3.5 times the extraction time on the CPU.
+    #[serde(default = "default_local_stride")]
+    pub local_stride: usize,
     pub detector: DetectorConfig,
+}
+
+fn default_local_stride() -> usize {
+    4
 }
 
 impl Default for ExtractConfig {
     fn default() -> Self {
-        Self { max_size: 1024, detector: DetectorConfig::default() }
+        Self { max_size: 1024, local_stride: default_local_stride(), detector: DetectorConfig::default() }
     }
 }
 
@@ -139,7 +145,8 @@ impl Ur2kid {
         let input = NetInput::new(img, self.config.max_size);
         let x = self.input_tensor(&input);
         let t1 = now_ms();
-        let stages = self.backbone.forward(x, true);
+        let stride = if self.config.local_stride <= 4 { 4 } else { 8 };
+        let stages = self.backbone.forward(x, stride);
         let global = readback::floats(global::global_descriptor(&[
             stages.c1.clone(),
             stages.c2.clone(),
@@ -180,7 +187,7 @@ impl Ur2kid {
             local::normalize(row);
         }
         for kp in &grid {
-            let [x, y] = grid_to_original(&input, kp, LOCAL_STRIDE);
+            let [x, y] = grid_to_original(&input, kp, stride);
             features.keypoints.push([x as f32, y as f32]);
             features.scores.push(kp.score);
         }

@@ -1,9 +1,9 @@
 //! EfficientNet-Lite (Tan & Le; the "lite" variant: ReLU6, no squeeze-excitation, fixed stem
 //! and head), BatchNorm folded into the convolutions, TensorFlow "same" padding.
 //!
-//! The backbone can run its stride-16 stage at stride 8 (the dilation trick); the stride-32
-//! stage then runs on every other cell of that output, which gives exactly the stride-16 map
-//! the trained network computes, so the deeper stages stay as trained.
+//! The backbone can run its stride-8 and stride-16 stages at a finer stride (the dilation
+//! trick); the stride-32 stage then runs on the cells of that output that make exactly the
+//! stride-16 map the trained network computes, so the deeper stages stay as trained.
 
 use burn::module::{Module, Param};
 use burn::tensor::module::conv2d;
@@ -184,9 +184,9 @@ impl MbConv {
 pub struct Stages {
     /// Stride 4 (end of stage 2).
     pub c1: Tensor<4>,
-    /// Stride 8 (end of stage 3).
+    /// End of stage 3: stride 8, or the local stride when finer.
     pub c2: Tensor<4>,
-    /// End of stage 5: stride 16, or stride 8 when dilated.
+    /// End of stage 5: stride 16, or the local stride when finer.
     pub c3: Tensor<4>,
     /// Stride 32 (end of stage 6 without its 320-channel block).
     pub c4: Tensor<4>,
@@ -217,25 +217,89 @@ impl Backbone {
         Self { stem: ConvBn::zeros(3, 32, 3, 1, device), blocks, stage_ends: ends }
     }
 
-    /// Runs the network on normalised NCHW input. With `dilate`, stage 4-5 (stride 16) runs at
-    /// stride 8 with dilation 2.
-    pub fn forward(&self, x: Tensor<4>, dilate: bool) -> Stages {
+    /// Runs the network on normalised NCHW input. Stages 3-5 run no coarser than
+    /// `local_stride` (4, 8 or 16): each stride-2 block past it runs at stride 1 and the
+    /// layers after it dilated (à trous), so c2 and c3 come at `local_stride` on the grid of
+    /// the stride-`local_stride` layer. Stage 6 then runs on the cells of the trained
+    /// stride-16 lattice.
+    pub fn forward(&self, x: Tensor<4>, local_stride: usize) -> Stages {
         let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
         let mut h = relu6(self.stem.forward(x, 2, 1));
+        let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(4);
         for (i, block) in self.blocks.iter().enumerate() {
-            if i == e3 + 1 && dilate {
-                // Every other cell of the dilated map is the trained stride-16 map.
-                h = h.slice(s![.., .., ..;2, ..;2]);
+            if i == e3 + 1 && dilation > 1 {
+                // Trained stride-16 cell j is centred on dense cell d*j + d - 1, as each
+                // stride-2 "same" layer centres output j on input 2j + 1.
+                let d = dilation;
+                h = h.slice(s![.., .., (d - 1)..;d, (d - 1)..;d]);
+                dilation = 1;
             }
-            let in_dilated = dilate && i > e2 && i <= e3;
-            let dilation = if in_dilated && block.stride == 1 { 2 } else { 1 };
-            h = block.forward(h, dilation, in_dilated && block.stride == 2);
+            if block.stride == 2 && i <= e3 && stride >= local_stride {
+                h = block.forward(h, dilation, true);
+                dilation *= 2;
+            } else {
+                h = block.forward(h, dilation, false);
+                stride *= block.stride;
+            }
             if [e1, e2, e3, e4].contains(&i) {
                 outs.push(h.clone());
             }
         }
         let mut it = outs.into_iter();
         Stages { c1: it.next().unwrap(), c2: it.next().unwrap(), c3: it.next().unwrap(), c4: it.next().unwrap() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lite0's shape with small pseudo-random weights.
+    fn random_backbone(device: &Device) -> Backbone {
+        let mut state = 12345u64;
+        let mut conv = |cin: usize, cout: usize, k: usize, groups: usize| {
+            let n = cout * cin / groups * k * k;
+            let mut next = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.6
+            };
+            let w = (0..n).map(|_| next() / ((cin / groups * k * k) as f32).sqrt()).collect();
+            let b = (0..cout).map(|_| next() * 0.1).collect();
+            ConvBn::from_folded(w, [cout, cin / groups, k, k], b, groups, device)
+        };
+        let mut net = Backbone::zeros(Variant::Lite0, device);
+        net.stem = conv(3, 32, 3, 1);
+        for (block, spec) in net.blocks.iter_mut().zip(Variant::Lite0.blocks()) {
+            let mid = spec.in_channels * spec.expand_ratio;
+            if block.expand.is_some() {
+                block.expand = Some(conv(spec.in_channels, mid, 1, 1));
+            }
+            block.depthwise = conv(mid, mid, spec.kernel, mid);
+            block.project = conv(mid, spec.out_channels, 1, 1);
+        }
+        net
+    }
+
+    fn max_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b).abs().max().into_scalar()
+    }
+
+    #[test]
+    fn dense_stages_contain_the_trained_lattice() {
+        let device = Device::default();
+        let net = random_backbone(&device);
+        let x = Tensor::<4>::random([1, 3, 64, 96], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+        let [s4, s8, s16] = [4, 8, 16].map(|s| net.forward(x.clone(), s));
+        assert_eq!(s4.c2.dims(), [1, 40, 16, 24]);
+        assert_eq!(s8.c3.dims(), [1, 112, 8, 12]);
+        // Trained cell j of a stride-2s map is dense cell 2j + 1 of the stride-s map.
+        let odd = |t: Tensor<4>| t.slice(s![.., .., 1..;2, 1..;2]);
+        assert!(max_diff(odd(s4.c2.clone()), s8.c2.clone()) < 1e-4);
+        assert!(max_diff(odd(s8.c3.clone()), s16.c3.clone()) < 1e-4);
+        assert!(max_diff(odd(s4.c3), s8.c3) < 1e-4);
+        assert!(max_diff(s4.c4.clone(), s16.c4.clone()) < 1e-4);
+        assert!(max_diff(s8.c4, s16.c4) < 1e-4);
     }
 }
