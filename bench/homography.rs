@@ -6,7 +6,8 @@
 //! mean of at most t px from where the ground truth puts them.
 //! Same protocol as bench/opencv_baseline.py.
 //!
-//! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--ablation] [--json OUT]
+//! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8]
+//!     [--ablation] [--per-sequence] [--json OUT]
 
 use std::path::{Path, PathBuf};
 
@@ -21,6 +22,7 @@ const OXFORD: [&str; 8] = ["bark", "bikes", "boat", "graf", "leuven", "trees", "
 
 struct Sequence {
     dataset: &'static str,
+    name: &'static str,
     images: Vec<PathBuf>,
     /// H from image 1 to image k+2.
     homographies: Vec<Matrix3<f64>>,
@@ -38,6 +40,7 @@ fn sequences(data: &Path) -> Vec<Sequence> {
         let dir = data.join("homography/oxford-affine").join(seq);
         out.push(Sequence {
             dataset: "oxford",
+            name: seq,
             images: (1..=6).map(|i| dir.join(format!("img{i}.png"))).collect(),
             homographies: (2..=6).map(|i| read_h(&dir.join(format!("H1to{i}p")))).collect(),
         });
@@ -45,6 +48,7 @@ fn sequences(data: &Path) -> Vec<Sequence> {
     let dir = data.join("homography/hpatches/v_dogman");
     out.push(Sequence {
         dataset: "v_dogman",
+        name: "v_dogman",
         images: (1..=6).map(|i| dir.join(format!("{i}.png"))).collect(),
         homographies: (2..=6).map(|i| read_h(&dir.join(format!("H_1_{i}")))).collect(),
     });
@@ -75,10 +79,12 @@ fn corner_error(h_est: &Matrix3<f64>, h_gt: &Matrix3<f64>, w: u32, h: u32) -> f6
         / 4.0
 }
 
-fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str) -> Tally {
-    let mut t = Tally::default();
+/// Tallies of each sequence of `dataset`, in order.
+fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str) -> Vec<(&'static str, Tally)> {
     let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
+    let mut out = Vec::new();
     for seq in seqs.iter().filter(|s| s.dataset == dataset) {
+        let mut t = Tally::default();
         let feats: Vec<Features> = seq
             .images
             .iter()
@@ -118,6 +124,21 @@ fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str) -> Tally {
                 }
             }
         }
+        out.push((seq.name, t));
+    }
+    out
+}
+
+fn total(parts: &[(&str, Tally)]) -> Tally {
+    let mut t = Tally::default();
+    for (_, p) in parts {
+        t.pairs += p.pairs;
+        t.keypoints += p.keypoints;
+        t.images += p.images;
+        t.matches += p.matches;
+        t.seconds += p.seconds;
+        t.mma.iter_mut().zip(p.mma).for_each(|(a, b)| *a += b);
+        t.ha.iter_mut().zip(p.ha).for_each(|(a, b)| *a += b);
     }
     t
 }
@@ -145,6 +166,7 @@ fn main() {
         model.config.detector.max_keypoints = k;
     }
     let seqs = sequences(&data);
+    let per_sequence = args.iter().any(|a| a == "--per-sequence");
     let mut detections = vec![("GC-DAD G=6", Detection::GcDad { groups: 6 })];
     if args.iter().any(|a| a == "--ablation") {
         detections.extend([
@@ -167,7 +189,16 @@ fn main() {
     for (name, detection) in detections {
         model.config.detector.detection = detection;
         for dataset in ["oxford", "v_dogman"] {
-            let t = evaluate(&model, &seqs, dataset);
+            let parts = evaluate(&model, &seqs, dataset);
+            if per_sequence && dataset == "oxford" {
+                for (seq, p) in &parts {
+                    let n = p.pairs as f64;
+                    println!("|   {seq} | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | | | |",
+                        p.mma[0] / n, p.mma[2] / n, p.mma[4] / n, p.mma[9] / n,
+                        p.ha[0] as f64 / n, p.ha[1] as f64 / n, p.ha[2] as f64 / n);
+                }
+            }
+            let t = total(&parts);
             let n = t.pairs as f64;
             let mma: Vec<f64> = t.mma.iter().map(|v| v / n).collect();
             let ha: Vec<f64> = t.ha.iter().map(|&v| v as f64 / n).collect();

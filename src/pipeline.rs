@@ -19,16 +19,16 @@ use crate::{readback, weights};
 pub struct ExtractConfig {
     /// Longer side of the network input; larger photos are downscaled.
     pub max_size: u32,
-    /// Stride of the local feature maps (stages 3 and 5, dilated): 4, or 8 for any larger
+    /// Stride of the local feature maps (stages 3 and 5, dilated): 8, or 4 for any smaller
     /// value. Keypoints are found on this grid: stride 4 localises better (Oxford MMA@3
-    /// 0.35 against 0.25) at about 3.5 times the extraction time on the CPU.
+    /// 0.35 against 0.25) at about 4.5 times the extraction time, so 8 is the default.
     #[serde(default = "default_local_stride")]
     pub local_stride: usize,
     pub detector: DetectorConfig,
 }
 
 fn default_local_stride() -> usize {
-    4
+    8
 }
 
 impl Default for ExtractConfig {

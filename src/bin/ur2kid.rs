@@ -22,6 +22,9 @@ struct Cli {
     max_size: Option<u32>,
     #[arg(long, global = true)]
     max_keypoints: Option<usize>,
+    /// Stride of the local feature grid: 8 (fast) or 4 (better localised, slower).
+    #[arg(long, global = true)]
+    local_stride: Option<usize>,
     /// Detection: "gc-dad" (with --groups) or "dad".
     #[arg(long, global = true, default_value = "gc-dad")]
     detection: String,
@@ -122,6 +125,11 @@ fn load(cli: &Cli) -> Result<Ur2kid> {
             return Err(Error::InvalidArgument(format!("--max-size {s} is outside 32..=8192")));
         }
         model.config.max_size = s;
+    }
+    match cli.local_stride {
+        None => {}
+        Some(s @ (4 | 8)) => model.config.local_stride = s,
+        Some(s) => return Err(Error::InvalidArgument(format!("--local-stride {s} is neither 4 nor 8"))),
     }
     if let Some(k) = cli.max_keypoints {
         model.config.detector.max_keypoints = k;
