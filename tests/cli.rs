@@ -106,6 +106,8 @@ fn bad_input_exits_2_with_one_line() {
         assert_clean_failure(&ur2kid(&["extract", path.to_str().unwrap(), out]), what);
         assert_clean_failure(&ur2kid(&["match", good, path.to_str().unwrap()]), what);
     }
+    assert_clean_failure(&ur2kid(&["extract", good, out, "--local-stride", "5"]), "bad local stride");
+    assert_clean_failure(&ur2kid(&["match", good, good, "--model", "affine"]), "unknown model");
     let missing_weights = Command::new(env!("CARGO_BIN_EXE_ur2kid"))
         .args(["extract", good, out, "--weights", "/nonexistent/weights.bpk"])
         .output()
