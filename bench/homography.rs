@@ -8,6 +8,7 @@
 //!
 //! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8]
 //!     [--ablation] [--per-sequence] [--json OUT]
+//!     [--no-refine | --refine-radius R --refine-temperature T]
 
 use std::path::{Path, PathBuf};
 
@@ -80,7 +81,7 @@ fn corner_error(h_est: &Matrix3<f64>, h_gt: &Matrix3<f64>, w: u32, h: u32) -> f6
 }
 
 /// Tallies of each sequence of `dataset`, in order.
-fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str) -> Vec<(&'static str, Tally)> {
+fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str, matching: &MatchConfig) -> Vec<(&'static str, Tally)> {
     let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
     let mut out = Vec::new();
     for seq in seqs.iter().filter(|s| s.dataset == dataset) {
@@ -100,15 +101,16 @@ fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str) -> Vec<(&'static s
             .collect();
         for (k, h_gt) in seq.homographies.iter().enumerate() {
             let (a, b) = (&feats[0], &feats[k + 1]);
-            let r = pollster::block_on(model.match_features(a, b, &MatchConfig::default(), &verify)).expect("match");
+            let r = pollster::block_on(model.match_features(a, b, &matching, &verify)).expect("match");
             t.pairs += 1;
             t.matches += r.matches.len();
             if !r.matches.is_empty() {
                 let errors: Vec<f64> = r
                     .matches
                     .iter()
-                    .map(|&[i, j]| {
-                        let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
+                    .zip(&r.points1)
+                    .map(|(&[i, _], &q)| {
+                        let p = a.keypoints[i as usize];
                         let m = project(h_gt, [p[0] as f64, p[1] as f64]);
                         ((m[0] - q[0] as f64).powi(2) + (m[1] - q[1] as f64).powi(2)).sqrt()
                     })
@@ -167,6 +169,14 @@ fn main() {
     }
     let seqs = sequences(&data);
     let per_sequence = args.iter().any(|a| a == "--per-sequence");
+    let mut matching = MatchConfig::default();
+    if let Some(refine) = &mut matching.refine {
+        refine.radius = arg(&args, "--refine-radius").unwrap_or(refine.radius);
+        refine.temperature = arg(&args, "--refine-temperature").unwrap_or(refine.temperature);
+    }
+    if args.iter().any(|a| a == "--no-refine") {
+        matching.refine = None;
+    }
     let mut detections = vec![("GC-DAD G=6", Detection::GcDad { groups: 6 })];
     if args.iter().any(|a| a == "--ablation") {
         detections.extend([
@@ -176,8 +186,9 @@ fn main() {
         ]);
     }
     println!(
-        "ur2kid {} (teacher descriptor, mutual NN), max size {}, local stride {}, max keypoints {}, {} CPU threads",
+        "ur2kid {} (teacher descriptor, mutual NN, refinement {}), max size {}, local stride {}, max keypoints {}, {} CPU threads",
         model.variant().name(),
+        if matching.refine.is_some() { "on" } else { "off" },
         model.config.max_size,
         model.config.local_stride,
         model.config.detector.max_keypoints,
@@ -189,7 +200,7 @@ fn main() {
     for (name, detection) in detections {
         model.config.detector.detection = detection;
         for dataset in ["oxford", "v_dogman"] {
-            let parts = evaluate(&model, &seqs, dataset);
+            let parts = evaluate(&model, &seqs, dataset, &matching);
             if per_sequence && dataset == "oxford" {
                 for (seq, p) in &parts {
                     let n = p.pairs as f64;

@@ -4,12 +4,21 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::features::refine::RefineConfig;
 use crate::readback;
 
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MatchConfig {
     /// Lowe's ratio on descriptor distances (best / second best); `None` keeps every mutual match.
     pub ratio: Option<f32>,
+    /// Match-time refinement of the points in B on stride-4 features; `None` keeps keypoints.
+    pub refine: Option<RefineConfig>,
+}
+
+impl Default for MatchConfig {
+    fn default() -> Self {
+        Self { ratio: None, refine: Some(RefineConfig::default()) }
+    }
 }
 
 /// Index pairs `(i in A, j in B)` of mutual nearest neighbours and their cosine similarity.

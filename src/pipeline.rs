@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::features::detect::{self, Detection, DetectorConfig, GridKeypoint, Planes};
+use crate::features::refine::{FineMap, refine_point};
 use crate::features::{global, local};
 use crate::geometry::{GeometryModel, Ransac};
 use crate::image::NetInput;
@@ -52,6 +53,10 @@ pub struct Features {
     pub global: Vec<f32>,
     #[serde(default)]
     pub timings: ExtractTimings,
+    /// Dense stride-4 features for match-time refinement; not serialised, so features read
+    /// back from JSON match without refinement.
+    #[serde(skip)]
+    pub fine: Option<FineMap>,
 }
 
 impl Features {
@@ -94,6 +99,9 @@ impl Default for VerifyConfig {
 pub struct MatchResult {
     /// `(index in A, index in B)`.
     pub matches: Vec<[u32; 2]>,
+    /// Where each match lands in B after refinement (B's keypoint when not refined); the
+    /// model is fitted to these.
+    pub points1: Vec<[f32; 2]>,
     pub similarity: Vec<f32>,
     pub inliers: Vec<bool>,
     pub num_inliers: usize,
@@ -174,11 +182,20 @@ impl Ur2kid {
 
         let desc_map = Tensor::cat(vec![unit_channels(stages.c2), unit_channels(stages.c3)], 1);
         let desc_map = readback::floats(desc_map).await?;
+        let [_, fc, fh, fw] = stages.c1.dims();
+        let fine = FineMap {
+            data: readback::floats(unit_channels(stages.c1)).await?,
+            channels: fc,
+            height: fh,
+            width: fw,
+            scale: input.scale,
+        };
         let mut features = Features {
             width: input.original[0],
             height: input.original[1],
             descriptor_dim: c,
             global,
+            fine: Some(fine),
             ..Default::default()
         };
         features.descriptors = vec![0f32; grid.len() * c];
@@ -220,14 +237,20 @@ impl Ur2kid {
         }
         let corr = matching::mutual_nearest(&a.descriptors, &b.descriptors, dim, matching, &self.device).await?;
         let t1 = now_ms();
-        let (src, dst): (Vec<_>, Vec<_>) = corr
+        let points1: Vec<[f32; 2]> = corr
             .pairs
             .iter()
             .map(|&[i, j]| {
                 let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
-                ([p[0] as f64, p[1] as f64], [q[0] as f64, q[1] as f64])
+                match (&a.fine, &b.fine, &matching.refine) {
+                    (Some(fa), Some(fb), Some(cfg)) => refine_point(fa, p, fb, q, cfg),
+                    _ => q,
+                }
             })
-            .unzip();
+            .collect();
+        let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
+        let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(a.keypoints[i as usize])).collect();
+        let dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
         let fit = Ransac::new(verify.model, verify.threshold_px).fit(&src, &dst);
         let t2 = now_ms();
         let (inliers, num_inliers, model) = match fit {
@@ -239,6 +262,7 @@ impl Ur2kid {
         };
         Ok(MatchResult {
             matches: corr.pairs,
+            points1,
             similarity: corr.similarity,
             inliers,
             num_inliers,

@@ -78,7 +78,7 @@ fn mutual_nearest_neighbours_and_ratio_test() {
     assert_eq!(m.similarity.iter().filter(|&&s| s > 0.99).count(), 3);
     // A3's distances to B3 and B1 are 0.37 and 0.67 (ratio 0.54): a 0.3 ratio drops it, the
     // clear matches (ratios under 0.25) stay.
-    let strict = MatchConfig { ratio: Some(0.3) };
+    let strict = MatchConfig { ratio: Some(0.3), ..Default::default() };
     let m = pollster::block_on(mutual_nearest(&a, &b, 3, &strict, &device())).unwrap();
     assert!(m.pairs.len() == 3 && !m.pairs.contains(&[3, 3]), "{:?}", m.pairs);
     let empty = pollster::block_on(mutual_nearest(&a, &[], 3, &MatchConfig::default(), &device())).unwrap();

@@ -63,6 +63,9 @@ enum Command {
         /// Lowe's ratio test on top of mutual nearest neighbours.
         #[arg(long)]
         ratio: Option<f32>,
+        /// Keep matches at the keypoints (no match-time refinement on stride-4 features).
+        #[arg(long)]
+        no_refine: bool,
     },
     /// Top-5 ImageNet classes of a photo (checks the converted weights).
     Classify { image: PathBuf },
@@ -209,7 +212,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
-        Command::Match { a, b, json, viz, model: kind, threshold, ratio } => {
+        Command::Match { a, b, json, viz, model: kind, threshold, ratio, no_refine } => {
             let model_kind = match kind.as_str() {
                 "homography" => GeometryModel::Homography,
                 "fundamental" => GeometryModel::Fundamental,
@@ -219,7 +222,11 @@ fn run(cli: Cli) -> Result<()> {
             let (fa, ia) = extract(&model, a)?;
             let (fb, ib) = extract(&model, b)?;
             let verify = VerifyConfig { model: model_kind, threshold_px: *threshold };
-            let r = pollster::block_on(model.match_features(&fa, &fb, &MatchConfig { ratio: *ratio }, &verify))?;
+            let mut matching = MatchConfig { ratio: *ratio, ..Default::default() };
+            if *no_refine {
+                matching.refine = None;
+            }
+            let r = pollster::block_on(model.match_features(&fa, &fb, &matching, &verify))?;
             println!(
                 "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}, extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
                 fa.len(), fb.len(), r.matches.len(), r.num_inliers, r.retrieval_score,
@@ -238,8 +245,9 @@ fn run(cli: Cli) -> Result<()> {
                 let lines: Vec<_> = r
                     .matches
                     .iter()
+                    .zip(&r.points1)
                     .zip(&r.inliers)
-                    .map(|(&[i, j], &inl)| (fa.keypoints[i as usize], fb.keypoints[j as usize], inl))
+                    .map(|((&[i, _], &q), &inl)| (fa.keypoints[i as usize], q, inl))
                     .collect();
                 let canvas = ur2kid::viz::draw_matches(&ia, &ib, &lines, ia.height().max(ib.height()).min(800), false);
                 canvas.save(path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;

@@ -3,5 +3,6 @@
 pub mod detect;
 pub mod global;
 pub mod local;
+pub mod refine;
 
 pub use detect::{Detection, DetectorConfig, GridKeypoint};
