@@ -1,6 +1,6 @@
 //! Extraction speed of one photo: per-stage milliseconds, median of several runs.
 //!
-//! cargo bench --bench extract -- [IMAGE] [--max-size S] [--runs N]
+//! cargo bench --bench extract -- [IMAGE] [--max-size S] [--local-stride 4|8|16] [--runs N]
 //! (default IMAGE: graf img1, 800x640, from the shared data)
 
 use std::path::PathBuf;
@@ -29,14 +29,17 @@ fn main() {
     if let Some(s) = arg(&args, "--max-size") {
         model.config.max_size = s;
     }
+    if let Some(s) = arg(&args, "--local-stride") {
+        model.config.local_stride = s;
+    }
     let runs: usize = arg(&args, "--runs").unwrap_or(5);
     let img = ur2kid::image::open(&image).expect("image");
     pollster::block_on(model.extract(&img)).expect("warm-up");
     let timings: Vec<_> = (0..runs).map(|_| pollster::block_on(model.extract(&img)).expect("extract").timings).collect();
     let col = |f: fn(&ur2kid::pipeline::ExtractTimings) -> f64| median(timings.iter().map(f).collect());
     println!(
-        "{} ({}x{}), max size {}, {:?}, {} threads, median of {runs} runs:",
-        image.display(), img.width(), img.height(), model.config.max_size, model.device(),
+        "{} ({}x{}), max size {}, local stride {}, {:?}, {} threads, median of {runs} runs:",
+        image.display(), img.width(), img.height(), model.config.max_size, model.config.local_stride, model.device(),
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
     println!(

@@ -20,9 +20,10 @@ use crate::{readback, weights};
 pub struct ExtractConfig {
     /// Longer side of the network input; larger photos are downscaled.
     pub max_size: u32,
-    /// Stride of the local feature maps (stages 3 and 5, dilated): 8, or 4 for any smaller
-    /// value. Keypoints are found on this grid: stride 4 localises better (Oxford MMA@3
-    /// 0.35 against 0.25) at about 4.5 times the extraction time, so 8 is the default.
+    /// Grid of the local features. 8 (default): stage 5 dilated to stride 8, as in the paper.
+    /// 4 (or less): stages 3-5 dilated to stride 4, better localised, about 4x slower.
+    /// 16 (or more): no dilation, stage 5 upsampled onto stage 3's stride-8 grid, about a
+    /// third faster and a little less accurate (see the README).
     #[serde(default = "default_local_stride")]
     pub local_stride: usize,
     pub detector: DetectorConfig,
@@ -154,7 +155,11 @@ impl Ur2kid {
         let x = self.input_tensor(&input);
         let t1 = now_ms();
         let stride = if self.config.local_stride <= 4 { 4 } else { 8 };
-        let stages = self.backbone.forward(x, stride);
+        let undilated = self.config.local_stride >= 16;
+        let mut stages = self.backbone.forward(x, if undilated { 16 } else { stride });
+        if undilated {
+            stages.c3 = local::upsample2_aligned(stages.c3);
+        }
         let global = readback::floats(global::global_descriptor(&[
             stages.c1.clone(),
             stages.c2.clone(),

@@ -22,7 +22,7 @@ struct Cli {
     max_size: Option<u32>,
     #[arg(long, global = true)]
     max_keypoints: Option<usize>,
-    /// Stride of the local feature grid: 8 (fast) or 4 (better localised, slower).
+    /// Local features: 8 (default, dilated), 4 (better localised, slower), 16 (undilated, faster).
     #[arg(long, global = true)]
     local_stride: Option<usize>,
     /// Detection: "gc-dad" (with --groups) or "dad".
@@ -131,8 +131,8 @@ fn load(cli: &Cli) -> Result<Ur2kid> {
     }
     match cli.local_stride {
         None => {}
-        Some(s @ (4 | 8)) => model.config.local_stride = s,
-        Some(s) => return Err(Error::InvalidArgument(format!("--local-stride {s} is neither 4 nor 8"))),
+        Some(s @ (4 | 8 | 16)) => model.config.local_stride = s,
+        Some(s) => return Err(Error::InvalidArgument(format!("--local-stride {s} is not 4, 8 or 16"))),
     }
     if let Some(k) = cli.max_keypoints {
         model.config.detector.max_keypoints = k;

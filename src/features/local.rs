@@ -41,6 +41,18 @@ mod tests {
     use super::*;
 
     #[test]
+    fn aligned_upsampling_interleaves_copies_and_midpoints() {
+        let device = burn::tensor::Device::default();
+        let x = Tensor::<4>::from_data(burn::tensor::TensorData::new(vec![0.0f32, 2.0, 4.0], [1, 1, 1, 3]), &device);
+        let x = Tensor::cat(vec![x.clone(), x + 10.0], 2);
+        let up: Vec<f32> = upsample2_aligned(x).into_data().iter::<f32>().collect();
+        // Rows: 0 = mean of rows -1 (border) and 0, 1 = row 0, 2 = mean of rows 0 and 1, 3 = row 1.
+        let row0 = [0.0, 0.0, 1.0, 2.0, 3.0, 4.0];
+        let expect: Vec<f32> = [0.0, 0.0, 5.0, 10.0].iter().flat_map(|r| row0.iter().map(move |v| v + r)).collect();
+        assert_eq!(up, expect);
+    }
+
+    #[test]
     fn bilinear_interpolates_linearly() {
         // Two channels over a 3x4 grid: f0 = x + 10 y, f1 = 2.
         let (h, w) = (3, 4);
@@ -52,4 +64,20 @@ mod tests {
         sample_bilinear(&map, 2, h, w, 9.0, -3.0, &mut out);
         assert!((out[0] - 3.0).abs() < 1e-5, "clamped to the last column, first row: {out:?}");
     }
+}
+
+/// Doubles the resolution of a stride-2s map onto the stride-s grid of the same network:
+/// stride-s cell i sits at coarse cell (i - 1) / 2, so odd cells copy and even cells average
+/// their two neighbours (the first one repeats the border).
+pub fn upsample2_aligned(x: Tensor<4>) -> Tensor<4> {
+    fn along(x: Tensor<4>, dim: usize) -> Tensor<4> {
+        let n = x.dims()[dim];
+        let shifted = Tensor::cat(vec![x.clone().narrow(dim, 0, 1), x.clone().narrow(dim, 0, n - 1)], dim);
+        let even = (shifted + x.clone()) / 2.0;
+        let mut dims = x.dims();
+        dims[dim] *= 2;
+        let pairs: Tensor<5> = Tensor::stack(vec![even, x], dim + 1);
+        pairs.reshape(dims)
+    }
+    along(along(x, 3), 2)
 }
