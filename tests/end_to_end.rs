@@ -27,27 +27,8 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
     let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
     let h = Matrix3::from_row_slice(&v);
     let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
-    let mma3 = |r: &ur2kid::MatchResult| {
-        r.matches
-            .iter()
-            .zip(&r.points1)
-            .filter(|&(&[i, _], &q)| {
-                let p = a.keypoints[i as usize];
-                let m = project(&h, [p[0] as f64, p[1] as f64]);
-                (m[0] - q[0] as f64).hypot(m[1] - q[1] as f64) <= 3.0
-            })
-            .count() as f64
-            / r.matches.len() as f64
-    };
-    let unrefined = MatchConfig { refine: None, ..Default::default() };
-    let coarse = pollster::block_on(model.match_features(&a, &b, &unrefined, &verify)).unwrap();
-    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
-    assert_eq!(r.points1.len(), r.matches.len());
-    assert_eq!(r.matches, coarse.matches, "refinement moves points, it does not change matches");
-    // Measured: MMA@3 0.30 -> 0.42, inliers 265 -> 341.
-    assert!(mma3(&r) > mma3(&coarse) + 0.05, "refined {} vs {}", mma3(&r), mma3(&coarse));
-    assert!(r.num_inliers > coarse.num_inliers, "{} vs {}", r.num_inliers, coarse.num_inliers);
-    let within = |t: f64| {
+    // Share of matches within t px of where the ground truth puts them.
+    let within = |r: &ur2kid::MatchResult, t: f64| {
         r.matches
             .iter()
             .zip(&r.points1)
@@ -59,8 +40,16 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
             .count() as f64
             / r.matches.len() as f64
     };
+    let unrefined = MatchConfig { refine: None, ..Default::default() };
+    let coarse = pollster::block_on(model.match_features(&a, &b, &unrefined, &verify)).unwrap();
+    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
+    assert_eq!(r.points1.len(), r.matches.len());
+    assert_eq!(r.matches, coarse.matches, "refinement moves points, it does not change matches");
+    // Measured: MMA@3 0.30 -> 0.42, inliers 265 -> 341.
+    assert!(within(&r, 3.0) > within(&coarse, 3.0) + 0.05, "refined {} vs {}", within(&r, 3.0), within(&coarse, 3.0));
+    assert!(r.num_inliers > coarse.num_inliers, "{} vs {}", r.num_inliers, coarse.num_inliers);
     assert!(r.matches.len() > 400, "{} matches", r.matches.len());
-    assert!(within(3.0) > 0.35, "MMA@3 {}", within(3.0));
+    assert!(within(&r, 3.0) > 0.35, "MMA@3 {}", within(&r, 3.0));
     assert!(r.num_inliers > 280, "{} inliers", r.num_inliers);
     let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
     let corner = project(&est, [799.0, 639.0]);
