@@ -6,7 +6,8 @@
 //! mean of at most t px from where the ground truth puts them.
 //! Same protocol as bench/opencv_baseline.py.
 //!
-//! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8]
+//! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8|16]
+//!     [--edge-ratio R] [--threshold T]
 //!     [--ablation] [--per-sequence] [--json OUT]
 //!     [--no-refine | --refine-radius R --refine-temperature T]
 
@@ -163,6 +164,12 @@ fn main() {
     }
     if let Some(s) = arg(&args, "--local-stride") {
         model.config.local_stride = s;
+    }
+    if let Some(r) = arg(&args, "--edge-ratio") {
+        model.config.detector.edge_ratio = r;
+    }
+    if let Some(t) = arg(&args, "--threshold") {
+        model.config.detector.threshold = t;
     }
     if let Some(k) = arg(&args, "--max-keypoints") {
         model.config.detector.max_keypoints = k;

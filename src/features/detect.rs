@@ -32,7 +32,7 @@ impl Default for DetectorConfig {
         Self {
             detection: Detection::GcDad { groups: 6 },
             threshold: 1.0,
-            edge_ratio: 10.0,
+            edge_ratio: 5.0,
             max_keypoints: 2048,
             border: 1,
         }
