@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::features::detect::{self, Detection, DetectorConfig, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, refine_point};
-use crate::features::{global, local};
+use crate::features::{global, l2_normalize, local};
 use crate::geometry::{GeometryModel, Ransac};
 use crate::image::NetInput;
 use crate::matching::{self, MatchConfig};
@@ -185,11 +185,11 @@ impl Ur2kid {
         };
         let t3 = now_ms();
 
-        let desc_map = Tensor::cat(vec![unit_channels(stages.c2), unit_channels(stages.c3)], 1);
+        let desc_map = Tensor::cat(vec![l2_normalize(stages.c2), l2_normalize(stages.c3)], 1);
         let desc_map = readback::floats(desc_map).await?;
         let [_, fc, fh, fw] = stages.c1.dims();
         let fine = FineMap {
-            data: readback::floats(unit_channels(stages.c1)).await?,
+            data: readback::floats(l2_normalize(stages.c1)).await?,
             channels: fc,
             height: fh,
             width: fw,
@@ -278,12 +278,6 @@ impl Ur2kid {
             verify_ms: t2 - t1,
         })
     }
-}
-
-/// Each cell's channel vector scaled to unit length: [1,C,H,W].
-fn unit_channels(x: Tensor<4>) -> Tensor<4> {
-    let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-12);
-    x / norm
 }
 
 /// A cell of a stride-`s` map sits at network pixel `s*g + s - 1`: each stride-2 layer with

@@ -2,17 +2,14 @@
 
 use burn::tensor::Tensor;
 
+use super::l2_normalize;
+
 pub const GEM_P: f32 = 3.0;
 const GEM_EPS: f32 = 1e-6;
 
 /// GeM over the spatial dims: (mean x^p)^(1/p), x clamped positive. [N,C,H,W] -> [N,C].
 pub fn gem(x: Tensor<4>, p: f32) -> Tensor<2> {
     x.clamp_min(GEM_EPS).powf_scalar(p).mean_dims(&[2, 3]).powf_scalar(1.0 / p).flatten(1, 3)
-}
-
-pub fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
-    let norm = x.clone().powf_scalar(2.0).sum_dim(1).sqrt().clamp_min(1e-12);
-    x / norm
 }
 
 /// Each level pooled and normalised on its own so no stage dominates, then joined.
