@@ -1,5 +1,7 @@
 //! Decoding: every supported format, EXIF orientation, and bad input failing cleanly.
 
+mod common;
+
 use std::io::Cursor;
 
 use image::{ImageFormat, Rgb, RgbImage};
@@ -134,4 +136,20 @@ fn network_input_is_aligned_and_maps_back() {
     // Never upscaled, still aligned.
     let small = NetInput::new(&gradient(100, 50), 1024);
     assert_eq!((small.width, small.height), (96, 64));
+}
+
+#[test]
+fn truncated_camera_jpegs_are_refused_and_trailing_data_is_not() {
+    // Unlike the small encoded gradient, a real photo truncated anywhere decoded "fine" (grey
+    // fill) before the marker walk in `decode`.
+    let photo = std::fs::read(common::data("pairs/dsc_0410.jpg")).expect("read photo");
+    for cut in [5_000, photo.len() / 2, photo.len() - 10] {
+        match decode(&photo[..cut]) {
+            Err(Error::Decode(m)) => assert!(m.contains("truncated"), "{m}"),
+            other => panic!("cut at {cut}: expected a decode error, got {:?}", other.map(|i| i.dimensions())),
+        }
+    }
+    let mut with_trailer = photo.clone();
+    with_trailer.extend_from_slice(b"\xFF\xDAappended video bytes");
+    assert_eq!(decode(&with_trailer).expect("decodes").dimensions(), decode(&photo).unwrap().dimensions());
 }

@@ -17,8 +17,13 @@ pub fn decode(bytes: &[u8]) -> Result<RgbImage> {
     let mut reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::Decode(e.to_string()))?;
-    if reader.format().is_none() {
-        return Err(Error::Decode("unknown file format".into()));
+    match reader.format() {
+        None => return Err(Error::Decode("unknown file format".into())),
+        // The JPEG decoder fills a truncated scan with grey instead of failing.
+        Some(::image::ImageFormat::Jpeg) if !jpeg_is_complete(bytes) => {
+            return Err(Error::Decode("truncated JPEG (no end-of-image marker)".into()));
+        }
+        Some(_) => {}
     }
     let mut limits = Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
@@ -32,6 +37,38 @@ pub fn decode(bytes: &[u8]) -> Result<RgbImage> {
     let mut img = DynamicImage::from_decoder(decoder).map_err(decode_error)?;
     img.apply_orientation(orientation);
     Ok(img.into_rgb8())
+}
+
+/// Walks the JPEG marker segments and entropy-coded scans up to the end-of-image marker.
+/// Data after it (some phones append a video) is ignored.
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    const EOI: u8 = 0xD9;
+    const SOS: u8 = 0xDA;
+    let mut i = 2; // after SOI
+    while i + 1 < bytes.len() {
+        if bytes[i] != 0xFF {
+            return false;
+        }
+        let marker = bytes[i + 1];
+        match marker {
+            EOI => return true,
+            0xFF => i += 1, // fill byte
+            0x01 | 0xD0..=0xD7 => i += 2,
+            _ => {
+                let Some(len) = bytes.get(i + 2..i + 4).map(|b| u16::from_be_bytes([b[0], b[1]]) as usize) else {
+                    return false;
+                };
+                i += 2 + len;
+                if marker == SOS {
+                    // Entropy-coded data runs to the next marker other than a stuffed 0xFF00 or a restart.
+                    while i + 1 < bytes.len() && !(bytes[i] == 0xFF && !matches!(bytes[i + 1], 0x00 | 0xD0..=0xD7)) {
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+    false
 }
 
 /// Reads and decodes an image file.
