@@ -9,7 +9,7 @@
 //! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8|16]
 //!     [--edge-ratio R] [--threshold T]
 //!     [--ablation] [--per-sequence] [--json OUT]
-//!     [--no-refine | --refine-radius R --refine-temperature T]
+//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T]
 
 use std::path::{Path, PathBuf};
 
@@ -158,7 +158,7 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("weights/ur2kid-lite0.bpk"));
     let bytes = std::fs::read(&weights).unwrap_or_else(|e| panic!("{}: {e} (run scripts/fetch-weights)", weights.display()));
-    let mut model = Ur2kid::from_bytes(&bytes, burn::tensor::Device::default()).expect("weights");
+    let mut model = Ur2kid::from_bytes(&bytes, pollster::block_on(ur2kid::Backend::from_env()).expect("backend").device).expect("weights");
     if let Some(s) = arg(&args, "--max-size") {
         model.config.max_size = s;
     }
@@ -179,6 +179,7 @@ fn main() {
     let mut matching = MatchConfig::default();
     if let Some(refine) = &mut matching.refine {
         refine.radius = arg(&args, "--refine-radius").unwrap_or(refine.radius);
+        refine.step = arg(&args, "--refine-step").unwrap_or(refine.step);
         refine.temperature = arg(&args, "--refine-temperature").unwrap_or(refine.temperature);
     }
     if args.iter().any(|a| a == "--no-refine") {
@@ -234,3 +235,4 @@ fn main() {
         std::fs::write(&out, serde_json::to_string_pretty(&rows).unwrap()).expect("write json");
     }
 }
+

@@ -22,14 +22,22 @@ pub struct FineMap {
 pub struct RefineConfig {
     /// Search radius in stride-4 cells.
     pub radius: isize,
+    /// Spacing of the candidate positions in cells, centred on the guess itself: a grid of
+    /// whole cells around the rounded guess would pull every point to a cell centre.
+    #[serde(default = "default_step")]
+    pub step: f32,
     /// Soft-argmax temperature on cosine similarities.
     pub temperature: f32,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        Self { radius: 1, temperature: 0.05 }
+        Self { radius: 1, step: default_step(), temperature: 0.05 }
     }
+}
+
+fn default_step() -> f32 {
+    0.5
 }
 
 impl FineMap {
@@ -54,11 +62,6 @@ impl FineMap {
         normalize(&mut d);
         d
     }
-
-    fn dot(&self, d: &[f32], x: usize, y: usize) -> f32 {
-        let plane = self.height * self.width;
-        d.iter().enumerate().map(|(k, v)| v * self.data[k * plane + y * self.width + x]).sum()
-    }
 }
 
 /// Moves `q` (in B, original pixels) to where A's feature at `p` correlates best within the
@@ -66,13 +69,16 @@ impl FineMap {
 pub fn refine_point(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &RefineConfig) -> [f32; 2] {
     let d = a.descriptor(a.to_cell(p));
     let c = b.to_cell(q);
-    let (cx, cy) = (c[0].round() as isize, c[1].round() as isize);
-    let r = config.radius;
-    let mut scores = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
-    for y in cy - r..=cy + r {
-        for x in cx - r..=cx + r {
-            if x >= 0 && y >= 0 && (x as usize) < b.width && (y as usize) < b.height {
-                scores.push((x as f32, y as f32, b.dot(&d, x as usize, y as usize)));
+    let step = config.step.max(0.05);
+    let n = (config.radius as f32 / step).round() as isize;
+    let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
+    let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
+    for iy in -n..=n {
+        for ix in -n..=n {
+            let (x, y) = (c[0] + ix as f32 * step, c[1] + iy as f32 * step);
+            if (0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y) {
+                let s: f32 = d.iter().zip(b.descriptor([x, y])).map(|(u, v)| u * v).sum();
+                scores.push((x, y, s));
             }
         }
     }
@@ -119,7 +125,7 @@ mod tests {
         // A's feature at cell 4 is B's at cell 5: B's guess at cell 6 moves back to about 5.
         let p = a.to_original([4.0, 1.0]);
         let q = b.to_original([6.0, 1.0]);
-        let config = RefineConfig { radius: 2, temperature: 0.01 };
+        let config = RefineConfig { radius: 2, step: 1.0, temperature: 0.01 };
         let r = refine_point(&a, p, &b, q, &config);
         let cell = b.to_cell(r);
         assert!((cell[0] - 5.0).abs() < 0.1 && (cell[1] - 1.0).abs() < 0.1, "{cell:?}");
