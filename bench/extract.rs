@@ -25,7 +25,7 @@ fn main() {
         .unwrap_or_else(|| data.join("homography/oxford-affine/graf/img1.png"));
     let weights = root.join("weights/ur2kid-lite0.bpk");
     let bytes = std::fs::read(&weights).unwrap_or_else(|e| panic!("{}: {e} (run scripts/fetch-weights)", weights.display()));
-    let mut model = ur2kid::Ur2kid::from_bytes(&bytes, burn::tensor::Device::default()).expect("weights");
+    let mut model = ur2kid::Ur2kid::from_bytes(&bytes, pollster::block_on(ur2kid::Backend::from_env()).expect("backend").device).expect("weights");
     if let Some(s) = arg(&args, "--max-size") {
         model.config.max_size = s;
     }
@@ -47,3 +47,4 @@ fn main() {
         col(|t| t.total_ms), col(|t| t.preprocess_ms), col(|t| t.network_ms), col(|t| t.detect_ms), col(|t| t.describe_ms)
     );
 }
+

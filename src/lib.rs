@@ -1,6 +1,7 @@
 //! UR2KiD: keypoints, local descriptors and a global descriptor from one network, for image
 //! matching and retrieval, natively and in the browser.
 
+pub mod backend;
 pub mod classify;
 pub mod error;
 pub mod features;
@@ -12,7 +13,10 @@ pub mod pipeline;
 mod readback;
 pub mod timing;
 pub mod viz;
+#[cfg(target_arch = "wasm32")]
+pub mod web;
 pub mod weights;
 
+pub use backend::{Backend, BackendChoice};
 pub use error::{Error, Result};
 pub use pipeline::{ExtractConfig, Features, MatchResult, Ur2kid, VerifyConfig};

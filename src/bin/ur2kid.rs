@@ -30,6 +30,9 @@ struct Cli {
     detection: String,
     #[arg(long, global = true)]
     groups: Option<usize>,
+    /// Backend: "cpu" (burn-flex, default), "ndarray", "wgpu" or "auto" (default: $UR2KID_BACKEND).
+    #[arg(long, global = true)]
+    backend: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -94,8 +97,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn device() -> burn::tensor::Device {
-    burn::tensor::Device::default()
+fn device(cli: &Cli) -> Result<burn::tensor::Device> {
+    let backend = match &cli.backend {
+        Some(name) => pollster::block_on(ur2kid::Backend::new(name.parse()?))?,
+        None => pollster::block_on(ur2kid::Backend::from_env())?,
+    };
+    Ok(backend.device)
 }
 
 fn weights_path(cli: &Cli, file: &str) -> PathBuf {
@@ -122,7 +129,7 @@ fn load(cli: &Cli) -> Result<Ur2kid> {
         Error::Io { path, message } => Error::Weights(format!("{path}: {message} (run scripts/fetch-weights)")),
         other => other,
     })?;
-    let mut model = Ur2kid::from_bytes(&bytes, device())?;
+    let mut model = Ur2kid::from_bytes(&bytes, device(cli)?)?;
     if let Some(s) = cli.max_size {
         if !(32..=8192).contains(&s) {
             return Err(Error::InvalidArgument(format!("--max-size {s} is outside 32..=8192")));
@@ -267,7 +274,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Convert { checkpoint, variant, out_dir } => {
             let variant = Variant::parse(variant)
                 .ok_or_else(|| Error::InvalidArgument(format!("unknown variant {variant:?} (lite0, lite1, lite2)")))?;
-            let (backbone, classifier) = weights::convert_pytorch(checkpoint, variant, &device())?;
+            let (backbone, classifier) = weights::convert_pytorch(checkpoint, variant, &burn::tensor::Device::flex())?;
             std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
             for (file, bytes) in [
                 (weights::backbone_file(variant), weights::to_bytes(&backbone)?),

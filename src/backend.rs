@@ -1,0 +1,135 @@
+//! Which device runs the pipeline, chosen at run time. The pipeline itself never asks.
+
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    /// wgpu when an adapter initialises, else the CPU.
+    Auto,
+    /// burn-flex natively, burn-ndarray in wasm.
+    Cpu,
+    /// burn-ndarray (the wasm CPU backend), also natively for comparison.
+    Ndarray,
+    /// burn's wgpu backend: WebGPU in the browser, Vulkan/Metal/DX12 natively.
+    Wgpu,
+}
+
+impl std::str::FromStr for BackendChoice {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" => Ok(Self::Auto),
+            "cpu" | "flex" => Ok(Self::Cpu),
+            "ndarray" => Ok(Self::Ndarray),
+            "wgpu" | "webgpu" | "gpu" => Ok(Self::Wgpu),
+            other => Err(Error::InvalidArgument(format!(
+                "unknown backend {other:?}; expected auto, cpu, ndarray or webgpu"
+            ))),
+        }
+    }
+}
+
+/// A ready device and what it is.
+#[derive(Clone, Debug)]
+pub struct Backend {
+    pub device: Device,
+    /// "cpu" or "webgpu" (in the browser) / "wgpu" (natively).
+    pub kind: &'static str,
+    /// The library and adapter, for people to read.
+    pub adapter: String,
+}
+
+impl Backend {
+    pub async fn new(choice: BackendChoice) -> Result<Self> {
+        match choice {
+            BackendChoice::Cpu => Ok(cpu()),
+            BackendChoice::Ndarray => Ok(ndarray()),
+            BackendChoice::Wgpu => wgpu().await,
+            BackendChoice::Auto => Ok(wgpu().await.unwrap_or_else(|_| cpu())),
+        }
+    }
+
+    /// The backend named by `$UR2KID_BACKEND`, else the CPU.
+    pub async fn from_env() -> Result<Self> {
+        match std::env::var("UR2KID_BACKEND") {
+            Ok(name) => Self::new(name.parse()?).await,
+            Err(_) => Ok(cpu()),
+        }
+    }
+}
+
+#[allow(deprecated)] // burn-ndarray is the CPU backend that builds for wasm32
+fn ndarray() -> Backend {
+    Backend { device: Device::ndarray(), kind: "cpu", adapter: format!("ndarray ({})", threads()) }
+}
+
+#[cfg(feature = "native")]
+fn cpu() -> Backend {
+    Backend { device: Device::flex(), kind: "cpu", adapter: format!("flex ({})", threads()) }
+}
+
+#[cfg(not(feature = "native"))]
+fn cpu() -> Backend {
+    ndarray()
+}
+
+fn threads() -> String {
+    if cfg!(target_arch = "wasm32") {
+        "wasm, 1 thread".into()
+    } else {
+        let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        format!("{n} threads")
+    }
+}
+
+#[cfg(feature = "wgpu")]
+async fn wgpu() -> Result<Backend> {
+    use std::sync::OnceLock;
+    // A wgpu runtime registers once per process; later callers share it.
+    static READY: OnceLock<std::result::Result<Backend, String>> = OnceLock::new();
+    if READY.get().is_none() {
+        let made = init_wgpu().await;
+        let _ = READY.set(made);
+    }
+    READY.get().expect("set above").clone().map_err(Error::Backend)
+}
+
+#[cfg(feature = "wgpu")]
+async fn init_wgpu() -> std::result::Result<Backend, String> {
+    #[cfg(target_arch = "wasm32")]
+    if !navigator_has_gpu() {
+        return Err("WebGPU is not available in this browser (navigator.gpu is missing)".into());
+    }
+    let (device, setup) =
+        Device::wgpu_options().init_with_setup_async().await.map_err(|e| format!("WebGPU/wgpu did not start: {e}"))?;
+    let info = setup.adapter.get_info();
+    let kind = if cfg!(target_arch = "wasm32") { "webgpu" } else { "wgpu" };
+    let software = matches!(info.device_type, burn::tensor::wgpu::wgpu::DeviceType::Cpu);
+    let adapter = format!(
+        "{}{} ({:?})",
+        if info.name.is_empty() { "unnamed adapter" } else { &info.name },
+        if software { ", software" } else { "" },
+        info.backend
+    );
+    Ok(Backend { device, kind, adapter })
+}
+
+#[cfg(all(feature = "wgpu", target_arch = "wasm32"))]
+fn navigator_has_gpu() -> bool {
+    let global = js_sys::global();
+    js_sys::Reflect::get(&global, &"navigator".into())
+        .ok()
+        .filter(|n| !n.is_undefined())
+        .and_then(|n| js_sys::Reflect::get(&n, &"gpu".into()).ok())
+        .is_some_and(|g| !g.is_undefined() && !g.is_null())
+}
+
+#[cfg(not(feature = "wgpu"))]
+async fn wgpu() -> Result<Backend> {
+    Err(Error::Backend("this build has no wgpu backend (enable the `wgpu` feature)".into()))
+}
