@@ -1,0 +1,463 @@
+//! The JavaScript API (the npm package): a thin wasm-bindgen shell over [`Ur2kid`].
+//! Results are plain objects with typed arrays, so they cross `postMessage` unchanged.
+
+use std::rc::Rc;
+
+use js_sys::{Float32Array, Float64Array, Object, Promise, Reflect, Uint8Array, Uint32Array};
+use serde::Deserialize;
+use wasm_bindgen::prelude::*;
+use wasm_bindgen::JsCast;
+use wasm_bindgen_futures::{JsFuture, future_to_promise};
+
+use crate::backend::{Backend, BackendChoice};
+use crate::features::refine::FineMap;
+use crate::geometry::GeometryModel;
+use crate::matching::MatchConfig;
+use crate::pipeline::{ExtractTimings, Features, MatchResult, Ur2kid, VerifyConfig};
+use crate::{Error, Result};
+
+#[wasm_bindgen(typescript_custom_section)]
+const TYPES: &str = r#"
+export type ImageInput = Uint8Array | ArrayBuffer | Blob | ImageData | ImageBitmap;
+export interface CreateOptions {
+  /** The weights file: bytes or a URL. */
+  weights: Uint8Array | ArrayBuffer | string;
+  backend?: "auto" | "webgpu" | "cpu";
+  /** Longer side of the network input (default 1024). */
+  maxSize?: number;
+  maxKeypoints?: number;
+}
+export interface ExtractTimings { preprocessMs: number; networkMs: number; detectMs: number; describeMs: number; totalMs: number }
+export interface Features {
+  width: number;
+  height: number;
+  /** x,y interleaved, original pixels (origin at the centre of the top-left pixel). */
+  keypoints: Float32Array;
+  scores: Float32Array;
+  /** keypoints x descriptorDim, rows L2-normalised. */
+  descriptors: Float32Array;
+  descriptorDim: number;
+  global: Float32Array;
+  timings: ExtractTimings;
+  /** Dense fine features for match-time refinement; pass back unchanged. */
+  fine?: { data: Float32Array; channels: number; height: number; width: number; scale: Float64Array };
+}
+export interface MatchOptions { model?: "fundamental" | "homography"; ratio?: number; refine?: boolean }
+export interface MatchResult {
+  width0: number; height0: number; width1: number; height1: number;
+  keypoints0: Float32Array;
+  keypoints1: Float32Array;
+  /** i0,j0,i1,j1,...: indices into keypoints0 and keypoints1. */
+  matches: Uint32Array;
+  /** x,y per match: where it lands in the second image after refinement. */
+  points1: Float32Array;
+  similarity: Float32Array;
+  /** 1 for the matches the model accepts. */
+  inliers: Uint8Array;
+  numInliers: number;
+  model: { kind: "fundamental" | "homography"; matrix: Float64Array } | null;
+  /** Cosine similarity of the global descriptors. */
+  retrievalScore: number;
+  timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number };
+}
+"#;
+
+#[wasm_bindgen(start)]
+fn start() {
+    // Only diagnostics: every expected failure is returned as an Error, not a panic.
+    console_error_panic_hook::set_once();
+}
+
+struct CreateOptions {
+    backend: Option<String>,
+    max_size: Option<u32>,
+    max_keypoints: Option<usize>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(rename_all = "camelCase", default)]
+struct MatchOptions {
+    model: Option<String>,
+    ratio: Option<f32>,
+    refine: Option<bool>,
+}
+
+/// Extracts features from photos and matches them, on WebGPU or the CPU.
+#[wasm_bindgen]
+pub struct Matcher {
+    inner: Rc<Inner>,
+}
+
+struct Inner {
+    engine: Ur2kid,
+    backend: Backend,
+}
+
+fn js_error(e: Error) -> JsValue {
+    js_sys::Error::new(&e.to_string()).into()
+}
+
+#[wasm_bindgen]
+impl Matcher {
+    /// `await Matcher.create({ weights, backend = "auto", maxSize, maxKeypoints })`; `weights` is
+    /// a `Uint8Array`, an `ArrayBuffer` or a URL.
+    pub async fn create(
+        #[wasm_bindgen(unchecked_param_type = "CreateOptions")] options: JsValue,
+    ) -> std::result::Result<Matcher, JsValue> {
+        if !options.is_object() {
+            return Err(js_error(Error::InvalidArgument("Matcher.create expects an options object".into())));
+        }
+        // Read by hand: serde would walk the (large) weights array too.
+        let weights = Reflect::get(&options, &"weights".into()).unwrap_or(JsValue::UNDEFINED);
+        let opts = CreateOptions {
+            backend: Reflect::get(&options, &"backend".into()).ok().and_then(|v| v.as_string()),
+            max_size: positive(&options, "maxSize").map_err(js_error)?.map(|v| v as u32),
+            max_keypoints: positive(&options, "maxKeypoints").map_err(js_error)?.map(|v| v as usize),
+        };
+        let choice: BackendChoice = opts.backend.as_deref().unwrap_or("auto").parse().map_err(js_error)?;
+        let bytes = weight_bytes(weights).await.map_err(js_error)?;
+        let backend = Backend::new(choice).await.map_err(js_error)?;
+        let mut engine = Ur2kid::from_bytes(&bytes, backend.device.clone()).map_err(js_error)?;
+        if let Some(s) = opts.max_size {
+            engine.config.max_size = s;
+        }
+        if let Some(k) = opts.max_keypoints {
+            engine.config.detector.max_keypoints = k;
+        }
+        Ok(Matcher { inner: Rc::new(Inner { engine, backend }) })
+    }
+
+    /// "webgpu" or "cpu".
+    #[wasm_bindgen(getter)]
+    pub fn backend(&self) -> String {
+        self.inner.backend.kind.into()
+    }
+
+    /// The library and adapter doing the work, for people to read.
+    #[wasm_bindgen(getter)]
+    pub fn adapter(&self) -> String {
+        self.inner.backend.adapter.clone()
+    }
+
+    /// Keypoints, descriptors and the global descriptor of an image: encoded bytes
+    /// (`Uint8Array`, `ArrayBuffer`, `Blob`), `ImageData` or `ImageBitmap`. Resolves to a
+    /// plain object.
+    #[wasm_bindgen(unchecked_return_type = "Promise<Features>")]
+    pub fn extract(&self, #[wasm_bindgen(unchecked_param_type = "ImageInput")] image: JsValue) -> Promise {
+        let inner = self.inner.clone();
+        future_to_promise(async move {
+            let features = inner.extract(&image).await.map_err(js_error)?;
+            Ok(features_to_js(&features).into())
+        })
+    }
+
+    /// Matches two images or two feature objects from `extract`, and verifies them with RANSAC.
+    /// `options`: `{ model: "fundamental" | "homography", ratio, refine }`.
+    #[wasm_bindgen(js_name = "match", unchecked_return_type = "Promise<MatchResult>")]
+    pub fn match_(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] a: JsValue,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] b: JsValue,
+        #[wasm_bindgen(unchecked_param_type = "MatchOptions | undefined")] options: JsValue,
+    ) -> Promise {
+        let inner = self.inner.clone();
+        future_to_promise(async move { inner.match_pair(&a, &b, &options).await.map_err(js_error) })
+    }
+}
+
+impl Inner {
+    async fn extract(&self, image: &JsValue) -> Result<Features> {
+        let img = decode(image).await?;
+        self.engine.extract(&img).await
+    }
+
+    /// Features given as a plain object, or extracted here from an image.
+    async fn features(&self, value: &JsValue) -> Result<(Features, bool)> {
+        if value.is_object() && Reflect::has(value, &"descriptors".into()).unwrap_or(false) {
+            Ok((features_from_js(value)?, false))
+        } else {
+            Ok((self.extract(value).await?, true))
+        }
+    }
+
+    async fn match_pair(&self, a: &JsValue, b: &JsValue, options: &JsValue) -> Result<JsValue> {
+        let opts: MatchOptions = if options.is_undefined() || options.is_null() {
+            MatchOptions::default()
+        } else {
+            serde_wasm_bindgen::from_value(options.clone())
+                .map_err(|e| Error::InvalidArgument(format!("match options: {e}")))?
+        };
+        let mut verify = VerifyConfig::default();
+        match opts.model.as_deref() {
+            None | Some("fundamental") => {}
+            Some("homography") => verify.model = GeometryModel::Homography,
+            Some(other) => {
+                return Err(Error::InvalidArgument(format!(
+                    "model {other:?}: expected \"fundamental\" or \"homography\""
+                )));
+            }
+        }
+        let mut matching = MatchConfig { ratio: opts.ratio, ..MatchConfig::default() };
+        if opts.refine == Some(false) {
+            matching.refine = None;
+        }
+        let (fa, extracted_a) = self.features(a).await?;
+        let (fb, extracted_b) = self.features(b).await?;
+        let result = self.engine.match_features(&fa, &fb, &matching, &verify).await?;
+        Ok(match_to_js(&fa, &fb, &result, extracted_a, extracted_b).into())
+    }
+}
+
+fn positive(options: &JsValue, key: &str) -> Result<Option<f64>> {
+    match Reflect::get(options, &key.into()).ok().filter(|v| !v.is_undefined() && !v.is_null()) {
+        None => Ok(None),
+        Some(v) => match v.as_f64() {
+            Some(x) if x >= 1.0 && x.fract() == 0.0 && x <= 1e9 => Ok(Some(x)),
+            _ => Err(Error::InvalidArgument(format!("{key} must be a positive integer"))),
+        },
+    }
+}
+
+async fn weight_bytes(weights: JsValue) -> Result<Vec<u8>> {
+    if let Some(url) = weights.as_string() {
+        let resp = fetch(&url).await?;
+        let buf = JsFuture::from(
+            resp.array_buffer().map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?,
+        )
+        .await
+        .map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
+        return Ok(Uint8Array::new(&buf).to_vec());
+    }
+    if let Some(bytes) = bytes_of(&weights) {
+        return Ok(bytes);
+    }
+    Err(Error::InvalidArgument("weights: expected a Uint8Array, an ArrayBuffer or a URL".into()))
+}
+
+/// `fetch` from a window, a worker or node alike.
+async fn fetch(url: &str) -> Result<web_sys::Response> {
+    let global = js_sys::global();
+    let fetch = Reflect::get(&global, &"fetch".into())
+        .ok()
+        .and_then(|f| f.dyn_into::<js_sys::Function>().ok())
+        .ok_or_else(|| Error::Weights("this environment has no fetch; pass the weights as bytes".into()))?;
+    let promise = fetch
+        .call1(&global, &url.into())
+        .map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
+    let resp: web_sys::Response = JsFuture::from(Promise::from(promise))
+        .await
+        .map_err(|e| Error::Weights(format!("cannot download {url}: {}", describe(&e))))?
+        .unchecked_into();
+    if !resp.ok() {
+        return Err(Error::Weights(format!("cannot download {url}: HTTP {}", resp.status())));
+    }
+    Ok(resp)
+}
+
+fn describe(e: &JsValue) -> String {
+    e.dyn_ref::<js_sys::Error>()
+        .map(|e| String::from(e.message()))
+        .or_else(|| e.as_string())
+        .unwrap_or_else(|| format!("{e:?}"))
+}
+
+fn bytes_of(value: &JsValue) -> Option<Vec<u8>> {
+    if let Some(a) = value.dyn_ref::<Uint8Array>() {
+        return Some(a.to_vec());
+    }
+    if let Some(b) = value.dyn_ref::<js_sys::ArrayBuffer>() {
+        return Some(Uint8Array::new(b).to_vec());
+    }
+    None
+}
+
+async fn decode(value: &JsValue) -> Result<::image::RgbImage> {
+    if let Some(bytes) = bytes_of(value) {
+        return crate::image::decode(&bytes);
+    }
+    if let Some(blob) = value.dyn_ref::<web_sys::Blob>() {
+        let buf = JsFuture::from(blob.array_buffer())
+            .await
+            .map_err(|e| Error::Decode(format!("cannot read the Blob: {}", describe(&e))))?;
+        return crate::image::decode(&Uint8Array::new(&buf).to_vec());
+    }
+    if let Some(data) = value.dyn_ref::<web_sys::ImageData>() {
+        return crate::image::from_rgba(data.width(), data.height(), &data.data());
+    }
+    if let Some(bitmap) = value.dyn_ref::<web_sys::ImageBitmap>() {
+        return bitmap_pixels(bitmap);
+    }
+    Err(Error::InvalidArgument(
+        "image: expected encoded bytes (Uint8Array, ArrayBuffer, Blob), ImageData or ImageBitmap".into(),
+    ))
+}
+
+fn bitmap_pixels(bitmap: &web_sys::ImageBitmap) -> Result<::image::RgbImage> {
+    let (w, h) = (bitmap.width(), bitmap.height());
+    if w == 0 || h == 0 {
+        return Err(Error::ImageTooSmall { width: w, height: h, min: 1 });
+    }
+    let fail = |e: JsValue| Error::Decode(format!("ImageBitmap: {}", describe(&e)));
+    let canvas = web_sys::OffscreenCanvas::new(w, h).map_err(fail)?;
+    let ctx: web_sys::OffscreenCanvasRenderingContext2d = canvas
+        .get_context("2d")
+        .map_err(fail)?
+        .ok_or_else(|| Error::Decode("ImageBitmap: no 2d context".into()))?
+        .unchecked_into();
+    ctx.draw_image_with_image_bitmap(bitmap, 0.0, 0.0).map_err(fail)?;
+    let data = ctx.get_image_data(0.0, 0.0, w as f64, h as f64).map_err(fail)?;
+    crate::image::from_rgba(w, h, &data.data())
+}
+
+fn set(obj: &Object, key: &str, value: impl Into<JsValue>) {
+    // Cannot fail on a plain object.
+    let _ = Reflect::set(obj, &key.into(), &value.into());
+}
+
+fn flat_points(points: &[[f32; 2]]) -> Float32Array {
+    Float32Array::from(points.as_flattened())
+}
+
+fn timings_to_js(t: &ExtractTimings) -> Object {
+    let o = Object::new();
+    set(&o, "preprocessMs", t.preprocess_ms);
+    set(&o, "networkMs", t.network_ms);
+    set(&o, "detectMs", t.detect_ms);
+    set(&o, "describeMs", t.describe_ms);
+    set(&o, "totalMs", t.total_ms);
+    o
+}
+
+fn features_to_js(f: &Features) -> Object {
+    let o = Object::new();
+    set(&o, "width", f.width);
+    set(&o, "height", f.height);
+    set(&o, "keypoints", flat_points(&f.keypoints));
+    set(&o, "scores", Float32Array::from(&f.scores[..]));
+    set(&o, "descriptors", Float32Array::from(&f.descriptors[..]));
+    set(&o, "descriptorDim", f.descriptor_dim as u32);
+    set(&o, "global", Float32Array::from(&f.global[..]));
+    set(&o, "timings", timings_to_js(&f.timings));
+    if let Some(fine) = &f.fine {
+        let m = Object::new();
+        set(&m, "data", Float32Array::from(&fine.data[..]));
+        set(&m, "channels", fine.channels as u32);
+        set(&m, "height", fine.height as u32);
+        set(&m, "width", fine.width as u32);
+        set(&m, "scale", Float64Array::from(&fine.scale[..]));
+        set(&o, "fine", m);
+    }
+    o
+}
+
+fn get(obj: &JsValue, key: &str) -> Result<JsValue> {
+    Reflect::get(obj, &key.into())
+        .ok()
+        .filter(|v| !v.is_undefined() && !v.is_null())
+        .ok_or_else(|| Error::InvalidArgument(format!("features: `{key}` is missing")))
+}
+
+fn get_u32(obj: &JsValue, key: &str) -> Result<u32> {
+    get(obj, key)?
+        .as_f64()
+        .filter(|v| v.fract() == 0.0 && *v >= 0.0 && *v <= u32::MAX as f64)
+        .map(|v| v as u32)
+        .ok_or_else(|| Error::InvalidArgument(format!("features: `{key}` must be a non-negative integer")))
+}
+
+fn get_f32s(obj: &JsValue, key: &str) -> Result<Vec<f32>> {
+    get(obj, key)?
+        .dyn_into::<Float32Array>()
+        .map(|a| a.to_vec())
+        .map_err(|_| Error::InvalidArgument(format!("features: `{key}` must be a Float32Array")))
+}
+
+/// The inverse of [`features_to_js`], checking every size so that bad input is an error.
+fn features_from_js(o: &JsValue) -> Result<Features> {
+    let bad = |m: String| Error::InvalidArgument(format!("features: {m}"));
+    let keypoints = get_f32s(o, "keypoints")?;
+    if keypoints.len() % 2 != 0 {
+        return Err(bad("`keypoints` must hold x,y pairs".into()));
+    }
+    let keypoints: Vec<[f32; 2]> = keypoints.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+    let n = keypoints.len();
+    let descriptor_dim = get_u32(o, "descriptorDim")? as usize;
+    let descriptors = get_f32s(o, "descriptors")?;
+    if descriptors.len() != n * descriptor_dim || (n > 0 && descriptor_dim == 0) {
+        return Err(bad(format!("{} descriptor values for {n} keypoints of dimension {descriptor_dim}", descriptors.len())));
+    }
+    let scores = get_f32s(o, "scores").unwrap_or_else(|_| vec![0.0; n]);
+    if scores.len() != n {
+        return Err(bad(format!("{} scores for {n} keypoints", scores.len())));
+    }
+    let fine = match Reflect::get(o, &"fine".into()) {
+        Ok(m) if m.is_object() => {
+            let data = get_f32s(&m, "data")?;
+            let (channels, height, width) =
+                (get_u32(&m, "channels")? as usize, get_u32(&m, "height")? as usize, get_u32(&m, "width")? as usize);
+            let scale = get(&m, "scale")?
+                .dyn_into::<Float64Array>()
+                .map(|a| a.to_vec())
+                .ok()
+                .filter(|s| s.len() == 2)
+                .ok_or_else(|| bad("`fine.scale` must be a Float64Array of 2".into()))?;
+            if data.len() != channels * height * width {
+                return Err(bad("`fine.data` does not match its shape".into()));
+            }
+            Some(FineMap { data, channels, height, width, scale: [scale[0], scale[1]] })
+        }
+        _ => None,
+    };
+    Ok(Features {
+        width: get_u32(o, "width")?,
+        height: get_u32(o, "height")?,
+        keypoints,
+        scores,
+        descriptors,
+        descriptor_dim,
+        global: get_f32s(o, "global")?,
+        timings: ExtractTimings::default(),
+        fine,
+    })
+}
+
+fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, extracted_b: bool) -> Object {
+    let o = Object::new();
+    set(&o, "width0", a.width);
+    set(&o, "height0", a.height);
+    set(&o, "width1", b.width);
+    set(&o, "height1", b.height);
+    set(&o, "keypoints0", flat_points(&a.keypoints));
+    set(&o, "keypoints1", flat_points(&b.keypoints));
+    set(&o, "matches", Uint32Array::from(r.matches.as_flattened()));
+    set(&o, "points1", flat_points(&r.points1));
+    set(&o, "similarity", Float32Array::from(&r.similarity[..]));
+    let inliers: Vec<u8> = r.inliers.iter().map(|&b| b as u8).collect();
+    set(&o, "inliers", Uint8Array::from(&inliers[..]));
+    set(&o, "numInliers", r.num_inliers as u32);
+    let model: JsValue = match &r.model {
+        Some(m) => {
+            let mo = Object::new();
+            let kind = match r.model_kind {
+                GeometryModel::Homography => "homography",
+                GeometryModel::Fundamental => "fundamental",
+            };
+            set(&mo, "kind", kind);
+            set(&mo, "matrix", Float64Array::from(&m[..]));
+            mo.into()
+        }
+        None => JsValue::NULL,
+    };
+    set(&o, "model", model);
+    set(&o, "retrievalScore", r.retrieval_score);
+    let timings = Object::new();
+    let extract_timings = |f: &Features, extracted: bool| -> JsValue {
+        if extracted { timings_to_js(&f.timings).into() } else { JsValue::NULL }
+    };
+    set(&timings, "extract0", extract_timings(a, extracted_a));
+    set(&timings, "extract1", extract_timings(b, extracted_b));
+    set(&timings, "matchMs", r.match_ms);
+    set(&timings, "verifyMs", r.verify_ms);
+    set(&o, "timings", timings);
+    o
+}

@@ -1,0 +1,168 @@
+//! The JavaScript API, run as wasm under node and in headless Chromium (scripts/test-web).
+//! Real weights and a real photo pair, embedded at build time by build.rs.
+#![cfg(target_arch = "wasm32")]
+
+use js_sys::{Float32Array, Object, Reflect, Uint8Array, Uint32Array};
+use ur2kid::web::Matcher;
+use wasm_bindgen::{JsCast, JsValue};
+use wasm_bindgen_futures::JsFuture;
+use wasm_bindgen_test::*;
+
+mod fixtures {
+    include!(concat!(env!("OUT_DIR"), "/fixtures.rs"));
+}
+
+// Floors for the dsc pair at max size 640, measured in wasm (ndarray): 0.998 and 283 inliers.
+const MIN_INLIERS: u32 = 150;
+const MIN_RETRIEVAL: f64 = 0.95;
+
+fn fixture(f: Result<&'static [u8], &'static str>) -> JsValue {
+    Uint8Array::from(f.unwrap_or_else(|e| panic!("{e}"))).into()
+}
+
+fn options(pairs: &[(&str, JsValue)]) -> JsValue {
+    let o = Object::new();
+    for (k, v) in pairs {
+        Reflect::set(&o, &(*k).into(), v).unwrap();
+    }
+    o.into()
+}
+
+fn field(o: &JsValue, key: &str) -> JsValue {
+    Reflect::get(o, &key.into()).unwrap()
+}
+
+fn num(o: &JsValue, key: &str) -> f64 {
+    field(o, key).as_f64().unwrap_or_else(|| panic!("{key} is not a number"))
+}
+
+fn error_message(e: JsValue) -> String {
+    e.dyn_into::<js_sys::Error>().map(|e| String::from(e.message())).expect("a JS Error")
+}
+
+/// The message of a promise that must reject (without printing a large resolved value).
+async fn rejection(what: &str, p: js_sys::Promise) -> String {
+    match JsFuture::from(p).await {
+        Ok(_) => panic!("{what}: resolved, expected an error"),
+        Err(e) => error_message(e),
+    }
+}
+
+async fn matcher(backend: &str) -> Result<Matcher, JsValue> {
+    let opts = options(&[
+        ("weights", fixture(fixtures::WEIGHTS)),
+        ("backend", backend.into()),
+        ("maxSize", 640.into()),
+    ]);
+    Matcher::create(opts).await
+}
+
+fn in_browser() -> bool {
+    Reflect::has(&js_sys::global(), &"document".into()).unwrap_or(false)
+        || Reflect::has(&js_sys::global(), &"WorkerGlobalScope".into()).unwrap_or(false)
+}
+
+#[wasm_bindgen_test]
+async fn cpu_matcher_matches_the_pair() {
+    let m = matcher("cpu").await.expect("create");
+    assert_eq!(m.backend(), "cpu");
+    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), fixture(fixtures::PHOTO_B), JsValue::UNDEFINED))
+        .await
+        .expect("match");
+    let inliers = num(&r, "numInliers") as u32;
+    let score = num(&r, "retrievalScore");
+    web_sys::console::log_1(&format!("cpu: {inliers} inliers, retrieval {score:.3}").into());
+    assert!(inliers >= MIN_INLIERS, "{inliers} inliers < {MIN_INLIERS}");
+    assert!(score >= MIN_RETRIEVAL, "retrieval score {score}");
+
+    // Keypoints are in original pixels of the 1000-ish wide photo, not the 640 network input.
+    let k0: Float32Array = field(&r, "keypoints0").dyn_into().unwrap();
+    let width0 = num(&r, "width0") as f32;
+    let max_x = k0.to_vec().chunks(2).map(|p| p[0]).fold(0f32, f32::max);
+    assert!(width0 > 640.0 && max_x > 640.0 && max_x < width0, "max x {max_x} of {width0}");
+    let matches: Uint32Array = field(&r, "matches").dyn_into().unwrap();
+    let inlier_flags: Uint8Array = field(&r, "inliers").dyn_into().unwrap();
+    assert_eq!(matches.length(), 2 * inlier_flags.length());
+    assert_eq!(inlier_flags.to_vec().iter().map(|&f| f as u32).sum::<u32>(), inliers);
+    assert_eq!(field(&field(&r, "model"), "kind").as_string().as_deref(), Some("fundamental"));
+
+    // An unrelated photo scores lower and verifies far fewer matches.
+    let u = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), fixture(fixtures::UNRELATED), JsValue::UNDEFINED))
+        .await
+        .expect("match unrelated");
+    assert!(num(&u, "retrievalScore") < score);
+    assert!((num(&u, "numInliers") as u32) < inliers / 3);
+}
+
+#[wasm_bindgen_test]
+async fn extracted_features_match_like_images() {
+    let m = matcher("cpu").await.expect("create");
+    let a = JsFuture::from(m.extract(fixture(fixtures::PHOTO_A))).await.expect("extract a");
+    let b = JsFuture::from(m.extract(fixture(fixtures::PHOTO_B))).await.expect("extract b");
+    let n = field(&a, "keypoints").dyn_into::<Float32Array>().unwrap().length() / 2;
+    let dim = num(&a, "descriptorDim") as u32;
+    assert!(n > 500, "{n} keypoints");
+    assert_eq!(field(&a, "descriptors").dyn_into::<Float32Array>().unwrap().length(), n * dim);
+    let from_features = JsFuture::from(m.match_(a.clone(), b, JsValue::UNDEFINED)).await.expect("match features");
+    let from_images =
+        JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), fixture(fixtures::PHOTO_B), JsValue::UNDEFINED))
+            .await
+            .expect("match images");
+    assert_eq!(num(&from_features, "numInliers"), num(&from_images, "numInliers"));
+    assert!(field(&field(&from_features, "timings"), "extract0").is_null());
+
+    // A homography can be asked for; broken feature objects are errors, not panics.
+    let opts = options(&[("model", "homography".into())]);
+    let h = JsFuture::from(m.match_(a.clone(), a.clone(), opts)).await.expect("self match");
+    assert_eq!(field(&field(&h, "model"), "kind").as_string().as_deref(), Some("homography"));
+    assert!(num(&h, "numInliers") as u32 >= n * 9 / 10);
+    Reflect::set(&a, &"descriptorDim".into(), &7.into()).unwrap();
+    let e = rejection("wrong descriptorDim", m.match_(a, fixture(fixtures::PHOTO_B), JsValue::UNDEFINED)).await;
+    assert!(e.contains("descriptor"), "{e}");
+}
+
+#[wasm_bindgen_test]
+async fn bad_input_throws_errors_with_messages() {
+    let m = matcher("cpu").await.expect("create");
+    let not_an_image = Uint8Array::from(&b"definitely not a JPEG"[..]).into();
+    let e = rejection("text bytes", m.extract(not_an_image)).await;
+    assert!(e.contains("not a supported image"), "{e}");
+    let photo = fixtures::PHOTO_A.unwrap();
+    let e = rejection("truncated JPEG", m.extract(Uint8Array::from(&photo[..photo.len() / 2]).into())).await;
+    assert!(e.contains("truncated"), "{e}");
+    let e = rejection("a number", m.extract(42.into())).await;
+    assert!(e.contains("expected encoded bytes"), "{e}");
+
+    let corrupt = options(&[("weights", Uint8Array::from(&[1u8, 2, 3][..]).into()), ("backend", "cpu".into())]);
+    let e = Matcher::create(corrupt).await.err().expect("corrupt weights must fail");
+    assert!(error_message(e).contains("weights"));
+    let e = matcher("quantum").await.err().expect("unknown backend must fail");
+    assert!(error_message(e).contains("unknown backend"));
+    let e = Matcher::create(options(&[])).await.err().expect("no weights must fail");
+    assert!(error_message(e).contains("weights"));
+}
+
+#[wasm_bindgen_test]
+async fn webgpu_agrees_with_cpu() {
+    if !in_browser() {
+        web_sys::console::log_1(&"webgpu_agrees_with_cpu: node has no WebGPU; checked in the browser run".into());
+        return;
+    }
+    let gpu = matcher("webgpu").await.unwrap_or_else(|e| panic!("WebGPU in headless Chromium: {}", error_message(e)));
+    assert_eq!(gpu.backend(), "webgpu");
+    web_sys::console::log_1(&format!("webgpu adapter: {}", gpu.adapter()).into());
+    let cpu = matcher("cpu").await.expect("cpu");
+    let a = fixture(fixtures::PHOTO_A);
+    let fg = JsFuture::from(gpu.extract(a.clone())).await.expect("gpu extract");
+    let fc = JsFuture::from(cpu.extract(a)).await.expect("cpu extract");
+    let global = |f: &JsValue| field(f, "global").dyn_into::<Float32Array>().unwrap().to_vec();
+    let cos: f32 = global(&fg).iter().zip(global(&fc)).map(|(x, y)| x * y).sum();
+    assert!(cos > 0.999, "global descriptors differ: cosine {cos}");
+    let kps = |f: &JsValue| field(f, "keypoints").dyn_into::<Float32Array>().unwrap().to_vec();
+    let (kg, kc) = (kps(&fg), kps(&fc));
+    let same = kg.chunks(2).filter(|p| kc.chunks(2).any(|q| (p[0] - q[0]).abs() < 0.5 && (p[1] - q[1]).abs() < 0.5));
+    let share = same.count() as f32 / (kg.len() / 2).max(1) as f32;
+    assert!(share > 0.95, "only {share} of WebGPU keypoints within 0.5 px of a CPU keypoint");
+    let r = JsFuture::from(gpu.match_(fg, fixture(fixtures::PHOTO_B), JsValue::UNDEFINED)).await.expect("gpu match");
+    assert!(num(&r, "numInliers") as u32 >= MIN_INLIERS);
+}
