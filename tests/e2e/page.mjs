@@ -1,0 +1,199 @@
+// End-to-end test of the demo page in headless Chromium: loads the page, matches two photos
+// through the file inputs, checks the figures and that the page stayed responsive, then a broken
+// photo (clear error, page recovers) and offline reload (service worker).
+// Run from the repo root: npm ci --prefix tests/e2e && node tests/e2e/page.mjs
+// Env: CHROMIUM, UR2KID_DATA (default ../shared/data), E2E_MIN_INLIERS (default 100),
+//      E2E_OUT (screenshot, default target/e2e/page.png), E2E_BACKEND (auto|webgpu|cpu).
+import { spawn } from "node:child_process";
+import fs from "node:fs";
+import net from "node:net";
+import os from "node:os";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "../..");
+const www = path.join(root, "www");
+const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
+const photoA = path.join(data, "pairs/dsc_0410.jpg");
+const photoB = path.join(data, "pairs/dsc_0411.jpg");
+const minInliers = Number(process.env.E2E_MIN_INLIERS ?? 100);
+const shot = path.resolve(root, process.env.E2E_OUT || "target/e2e/page.png");
+const phoneShot = shot.replace(/(\.png)?$/i, "-phone.png");
+const MATCH_TIMEOUT = 240_000;  // CPU wasm on 2 cores
+const MAX_GAP_MS = 500;
+
+class Failure extends Error {}
+const check = (ok, message) => { if (!ok) throw new Failure(message); };
+const log = (...a) => console.log("[e2e]", ...a);
+
+function freePort() {
+  return new Promise((resolve, reject) => {
+    const s = net.createServer().once("error", reject).listen(0, "127.0.0.1", () => {
+      const { port } = s.address();
+      s.close(() => resolve(port));
+    });
+  });
+}
+
+async function startServer(port) {
+  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", www],
+    { stdio: ["ignore", "ignore", "pipe"] });
+  let stderr = "";
+  server.stderr.on("data", (d) => { stderr = (stderr + d).slice(-2000); });
+  const exited = new Promise((resolve) => server.once("exit", resolve));
+  server.stopped = exited;
+  for (const t0 = Date.now(); Date.now() - t0 < 15_000;) {
+    if (server.exitCode !== null) break;
+    try {
+      if ((await fetch(`http://127.0.0.1:${port}/index.html`)).ok) return server;
+    } catch { /* not listening yet */ }
+    await new Promise((r) => setTimeout(r, 200));
+  }
+  server.kill();
+  throw new Failure(`python3 -m http.server did not start on port ${port}: ${stderr.trim()}`);
+}
+
+// Waits for body[data-state] to be `want`; an unexpected "error" state fails at once, with the message.
+async function waitState(page, want, timeout) {
+  try {
+    await page.waitForFunction((w) => [w, "error"].includes(document.body.dataset.state), want, { timeout, polling: 250 });
+  } catch {
+    const now = await page.evaluate(() => [document.body.dataset.state, document.getElementById("status-text").textContent]);
+    throw new Failure(`page did not reach state "${want}" within ${timeout / 1000} s (state "${now[0]}": ${now[1]})`);
+  }
+  const [state, error] = await page.evaluate(() => [document.body.dataset.state, document.getElementById("error").textContent]);
+  check(state === want, `page reached state "${state}" instead of "${want}": ${error}`);
+}
+
+const text = (page, id) => page.locator(`#${id}`).textContent();
+
+// Starts a setTimeout loop on the page's main thread; stopProbe returns the longest gap between ticks.
+const startProbe = (page) => page.evaluate(() => {
+  const p = (window.__probe = { max: 0, last: performance.now(), stop: false });
+  const tick = () => {
+    const now = performance.now();
+    p.max = Math.max(p.max, now - p.last);
+    p.last = now;
+    if (!p.stop) setTimeout(tick, 16);
+  };
+  setTimeout(tick, 16);
+});
+const stopProbe = (page) => page.evaluate(() => { window.__probe.stop = true; return window.__probe.max; });
+
+async function figures(page) {
+  const f = {};
+  for (const id of ["backend", "adapter", "keypoints-a", "keypoints-b", "matches", "inliers", "retrieval"]) f[id] = (await text(page, id)).trim();
+  return f;
+}
+
+async function run() {
+  for (const f of ["pkg/ur2kid.js", "pkg/ur2kid_bg.wasm", "weights/ur2kid-lite0.bpk"]) {
+    check(fs.existsSync(path.join(www, f)), `www/${f} is missing: run scripts/build-web first`);
+  }
+  for (const f of [photoA, photoB]) check(fs.existsSync(f), `test photo ${f} is missing (set UR2KID_DATA)`);
+
+  const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-e2e-"));
+  const port = await freePort();
+  const server = await startServer(port);
+  let context;
+  const cleanup = () => { server.kill(); };
+  process.once("exit", cleanup);
+  try {
+    context = await chromium.launchPersistentContext(path.join(tmp, "profile"), {
+      executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+      headless: true,
+      args: ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--enable-unsafe-webgpu"],
+      viewport: { width: 1280, height: 900 },
+    });
+    const page = context.pages()[0] || (await context.newPage());
+    page.on("pageerror", (e) => log("page error:", e.message));
+    page.on("console", (m) => { if (m.type() === "error" || m.type() === "warning") log(`console ${m.type()}:`, m.text()); });
+
+    const url = `http://127.0.0.1:${port}/`;
+    await page.goto(url);
+    await waitState(page, "ready", 120_000);
+    if (process.env.E2E_BACKEND) {
+      await page.selectOption("#backend-select", process.env.E2E_BACKEND);
+      await waitState(page, "ready", 120_000);
+    }
+
+    // 1. Match the pair through the file inputs, with the main thread under watch.
+    await startProbe(page);
+    const t0 = Date.now();
+    await page.setInputFiles("#file-a", photoA);
+    await page.setInputFiles("#file-b", photoB);
+    await page.waitForFunction(() => document.body.dataset.state === "working", null, { timeout: 10_000 }).catch(() => {});
+    // The controls must answer while the worker computes.
+    const c0 = Date.now();
+    await page.click("#show-outliers", { timeout: MAX_GAP_MS * 4 }).catch(() => {
+      throw new Failure(`the show-outliers checkbox did not take a click within ${MAX_GAP_MS * 4} ms during the match`);
+    });
+    const clickMs = Date.now() - c0;
+    await waitState(page, "done", MATCH_TIMEOUT);
+    const endToEnd = (Date.now() - t0) / 1000;
+    const gap = await stopProbe(page);
+    const f = await figures(page);
+    check(await page.isChecked("#show-outliers"), "the show-outliers checkbox did not respond to a click during the match");
+    check(Number(f.inliers) >= minInliers, `inliers ${f.inliers} < ${minInliers} (E2E_MIN_INLIERS)`);
+    const score = Number(f.retrieval);
+    check(score > 0.5 && score <= 1.0, `retrieval score ${f.retrieval} is not in (0.5, 1.0]`);
+    check(f.backend === "cpu" || f.backend === "webgpu", `backend shown is "${f.backend}"`);
+    check(await page.locator("#error").isHidden(), "the error box is visible after a successful match");
+    fs.mkdirSync(path.dirname(shot), { recursive: true });
+    await page.screenshot({ path: shot, fullPage: true });
+    check(gap < MAX_GAP_MS, `the page froze: longest main-thread gap ${gap.toFixed(0)} ms during the match (limit ${MAX_GAP_MS} ms)`);
+
+    // The same result laid out on a phone: stacked, no sideways scrolling.
+    await page.setViewportSize({ width: 390, height: 844 });
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+    const overflow = await page.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
+    await page.screenshot({ path: phoneShot, fullPage: true });
+    check(overflow <= 0, `the page is ${overflow} px wider than a 390 px phone screen`);
+    await page.setViewportSize({ width: 1280, height: 900 });
+
+    // 2. A file that is not an image: a clear error, then the page still works.
+    const bad = path.join(tmp, "not-a-photo.jpg");
+    fs.writeFileSync(bad, "this is text, not a JPEG\n".repeat(20));
+    await page.setInputFiles("#file-a", bad);
+    await waitState(page, "error", 60_000);
+    const message = (await text(page, "error")).trim();
+    check(await page.locator("#error").isVisible() && message.length > 0, "no visible error message for a non-image file");
+    log(`error shown for a non-image file: ${message}`);
+    await page.setInputFiles("#file-a", photoA);
+    await waitState(page, "done", MATCH_TIMEOUT);
+    check(await page.locator("#error").isHidden(), "the error message stayed after a good photo replaced the bad one");
+    const again = await figures(page);
+    check(Number(again.inliers) >= minInliers, `after the error: inliers ${again.inliers} < ${minInliers}`);
+
+    // 3. Offline: with the server gone, a reload must come up from the service worker's cache.
+    const installed = await page.evaluate(() => Promise.race([
+      navigator.serviceWorker.ready.then(() => true),
+      new Promise((r) => setTimeout(() => r(false), 60_000)),
+    ]));
+    check(installed, "the service worker did not install (is every file in sw.js FILES served?)");
+    server.kill();
+    await server.stopped;
+    await page.reload();
+    await waitState(page, "ready", 120_000);
+    check(await page.evaluate(() => !!navigator.serviceWorker.controller), "the reloaded page is not controlled by the service worker");
+
+    console.log(`e2e ok: backend ${f.backend} ${f.adapter}, keypoints ${f["keypoints-a"]}/${f["keypoints-b"]}, ` +
+      `matches ${f.matches}, inliers ${f.inliers}, retrieval ${f.retrieval}, end to end ${endToEnd.toFixed(1)} s, ` +
+      `longest main-thread gap ${gap.toFixed(0)} ms, click ${clickMs} ms; error case ok; offline reload ok; ` +
+      `screenshots ${path.relative(root, shot)}, ${path.relative(root, phoneShot)}`);
+  } finally {
+    await context?.close().catch(() => {});
+    cleanup();
+    process.removeListener("exit", cleanup);
+    fs.rmSync(tmp, { recursive: true, force: true });
+  }
+}
+
+// The last line in cargo's format, so that scripts/test counts this test with the others.
+run().then(() => console.log("test result: ok. 1 passed; 0 failed"), (e) => {
+  console.error(`e2e FAILED: ${e instanceof Failure ? e.message : e.stack || e}`);
+  console.log("test result: FAILED. 0 passed; 1 failed");
+  process.exitCode = 1;
+});

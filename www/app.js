@@ -1,0 +1,259 @@
+// Page logic: picks photos, talks to the matcher in worker.js (protocol described there), draws.
+// Everything shown is derived from the variables below by render() and draw(); every message
+// carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
+const $ = (id) => document.getElementById(id);
+const SLOTS = ["a", "b"];
+const ms = (t) => (t == null ? "–" : `${Math.round(t)} ms`);
+
+let worker = null;
+let seq = 0;             // source of message ids
+let initId = 0;          // id of the current "init"
+let ready = false;       // the matcher answered the current "init"
+let initError = null;
+let pageError = null;    // failures outside the worker (sample download, worker script)
+let progress = null;     // { loaded, total } of the weights download
+let engine = null;       // { backend, adapter }
+const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedAt, numKeypoints, timings, error }
+let match = null;        // { id, result, error, ms }
+let swRegistered = false;
+
+function startWorker() {
+  worker = new Worker("worker.js", { type: "module" });
+  worker.onmessage = ({ data }) => { on[data.type](data); render(); };
+  // A module worker that fails to load (missing pkg/, syntax error) only gets a bare event.
+  worker.onerror = (e) => {
+    e.preventDefault();
+    initError = `The matcher could not be loaded (${e.message || "worker.js or pkg/ur2kid.js failed to load"}).`;
+    render();
+  };
+}
+
+function startMatcher() {
+  initId = ++seq;
+  ready = false; initError = null; progress = null; engine = null; match = null;
+  for (const p of Object.values(photos)) if (p) Object.assign(p, { id: 0, numKeypoints: null, timings: null, error: null });
+  worker.postMessage({ type: "init", id: initId, backend: $("backend-select").value });
+  render(); draw();
+}
+
+const on = {
+  progress({ loaded, total }) { progress = { loaded, total }; },
+  ready({ id, backend, adapter }) {
+    if (id !== initId) return;
+    ready = true;
+    engine = { backend, adapter };
+    for (const slot of SLOTS) if (photos[slot]) extract(slot);
+    // Registering only now lets the service worker's copy of the weights come from the HTTP
+    // cache instead of competing with the first download.
+    if (!swRegistered && "serviceWorker" in navigator) {
+      swRegistered = true;
+      navigator.serviceWorker.register("sw.js").catch((e) => console.warn("no offline mode:", e));
+    }
+  },
+  extracted({ id, slot, numKeypoints, timings }) {
+    const p = photos[slot];
+    if (p?.id !== id) return;
+    Object.assign(p, { numKeypoints, timings });
+    if (SLOTS.every((s) => photos[s]?.timings)) {
+      match = { id: ++seq };
+      worker.postMessage({ type: "match", id: match.id });
+    }
+  },
+  result({ id, result }) {
+    if (match?.id !== id) return;
+    match.result = result;
+    match.ms = performance.now() - Math.max(photos.a.startedAt, photos.b.startedAt);
+    draw();
+  },
+  error({ op, id, slot, message }) {
+    if (op === "init" && id === initId) initError = `The matcher could not start: ${message}`;
+    const p = photos[slot];
+    if (op === "extract" && p?.id === id) p.error = `Photo ${slot.toUpperCase()} (${p.file.name}): ${message}`;
+    if (op === "match" && match?.id === id) match.error = `Matching failed: ${message}`;
+  },
+};
+
+async function extract(slot) {
+  const p = photos[slot];
+  const id = p.id = ++seq;
+  p.startedAt = performance.now();
+  match = null;
+  try {
+    const bytes = await p.file.arrayBuffer();
+    // Posting after a newer choice would let stale features overwrite the new ones.
+    if (photos[slot] !== p || p.id !== id) return;
+    worker.postMessage({ type: "extract", id, slot, bytes }, [bytes]);
+  } catch (e) {
+    if (photos[slot] === p && p.id === id) p.error = `Photo ${slot.toUpperCase()} (${p.file.name}) could not be read: ${e.message}`;
+  }
+  render();
+}
+
+function choose(slot, file) {
+  pageError = null;
+  const p = photos[slot] = { file, bitmap: null, noPreview: false, id: 0 };
+  match = null;
+  $(`name-${slot}`).textContent = `${file.name} (${(file.size / 1e6).toFixed(1)} MB)`;
+  // The engine honours EXIF orientation too, so keypoints line up with this bitmap.
+  createImageBitmap(file, { imageOrientation: "from-image" }).then(
+    (bitmap) => { if (photos[slot] === p) { p.bitmap = bitmap; draw(); } else bitmap.close(); },
+    () => { p.noPreview = true; draw(); });
+  if (ready) extract(slot);
+  render(); draw();
+}
+
+async function loadSamples() {
+  try {
+    const files = await Promise.all(SLOTS.map(async (s) => {
+      const res = await fetch(`samples/${s}.jpg`);
+      if (!res.ok) throw new Error(`samples/${s}.jpg: HTTP ${res.status}`);
+      return new File([await res.blob()], `sample-${s}.jpg`, { type: "image/jpeg" });
+    }));
+    SLOTS.forEach((s, i) => choose(s, files[i]));
+  } catch (e) {
+    pageError = `Could not load the sample photos: ${e.message}`;
+    render();
+  }
+}
+
+// [state, status text, error message or null], in order of precedence.
+function currentState() {
+  const { a, b } = photos;
+  const failed = pageError || initError || a?.error || b?.error || match?.error;
+  if (failed) return ["error", "Something went wrong", failed];
+  if (!ready) {
+    if (!progress) return ["loading", "Loading the matcher…"];
+    const mb = (n) => (n / 1e6).toFixed(1);
+    return progress.loaded < progress.total || !progress.total
+      ? ["loading", `Downloading the weights… ${mb(progress.loaded)}${progress.total ? ` / ${mb(progress.total)}` : ""} MB`]
+      : ["loading", "Starting the matcher…"];
+  }
+  for (const s of SLOTS) {
+    if (photos[s] && !photos[s].timings) return ["working", `Finding keypoints in photo ${s.toUpperCase()}…`];
+  }
+  if (match && !match.result) return ["working", "Matching…"];
+  if (match?.result) return ["done", `Done in ${(match.ms / 1000).toFixed(1)} s`];
+  if (a || b) return ["ready", `Now pick photo ${a ? "B" : "A"}`];
+  return ["ready", "Pick or drop two photos, or use the sample pair"];
+}
+
+function render() {
+  const [state, text, error] = currentState();
+  document.body.dataset.state = state;
+  $("status-text").textContent = text;
+  $("error").textContent = error || "";
+  $("error").hidden = !error;
+  const bar = $("progress");
+  if (state === "loading" && progress?.total) bar.value = progress.loaded / progress.total;
+  else bar.removeAttribute("value");  // indeterminate: it keeps moving while the worker is busy
+
+  const r = match?.result;
+  $("backend").textContent = engine?.backend ?? "–";
+  $("adapter").textContent = engine ? `(${engine.adapter})` : "";
+  $("keypoints-a").textContent = photos.a?.numKeypoints ?? "–";
+  $("keypoints-b").textContent = photos.b?.numKeypoints ?? "–";
+  $("matches").textContent = r ? r.matches.length / 2 : "–";
+  $("inliers").textContent = r ? r.numInliers : "–";
+  $("model").textContent = r ? (r.model ? `(${r.model.kind})` : "(no model)") : "";
+  $("retrieval").textContent = r ? r.retrievalScore.toFixed(3) : "–";
+
+  const [ta, tb] = [photos.a?.timings, photos.b?.timings];
+  const rows = ["preprocess", "network", "detect", "describe", "total"]
+    .map((k) => `<tr><td>${k}</td><td>${ms(ta?.[`${k}Ms`])}</td><td>${ms(tb?.[`${k}Ms`])}</td></tr>`);
+  if (r) {
+    rows.push(`<tr><td>match</td><td colspan="2">${ms(r.timings.matchMs)}</td></tr>`,
+      `<tr><td>verify</td><td colspan="2">${ms(r.timings.verifyMs)}</td></tr>`,
+      `<tr><td>end to end</td><td colspan="2">${ms(match.ms)}</td></tr>`);
+  }
+  $("timings").innerHTML = `<tr><th></th><th>A</th><th>B</th></tr>${rows.join("")}`;
+}
+
+function draw() {
+  const canvas = $("canvas");
+  const width = $("canvas-box").clientWidth;
+  const r = match?.result;
+  // Sizes in image pixels: those the keypoints refer to once known, else the preview's.
+  const size = (slot, i) => (r ? [r[`width${i}`], r[`height${i}`]]
+    : photos[slot]?.bitmap ? [photos[slot].bitmap.width, photos[slot].bitmap.height] : null);
+  let sizes = [size("a", 0), size("b", 1)];
+  if (!photos.a && !photos.b) { canvas.style.height = "0"; canvas.height = 0; return; }
+  sizes = sizes.map((s) => s || sizes.find(Boolean) || [4, 3]);
+
+  const gap = 8;
+  const sideBySide = width >= 560;
+  const boxes = sideBySide
+    ? (() => {
+      const h = (width - gap) / (sizes[0][0] / sizes[0][1] + sizes[1][0] / sizes[1][1]);
+      const w0 = (h * sizes[0][0]) / sizes[0][1];
+      return [{ x: 0, y: 0, s: h / sizes[0][1] }, { x: w0 + gap, y: 0, s: h / sizes[1][1] }];
+    })()
+    : [{ x: 0, y: 0, s: width / sizes[0][0] }, { x: 0, y: (width * sizes[0][1]) / sizes[0][0] + gap, s: width / sizes[1][0] }];
+  const height = sideBySide ? boxes[0].s * sizes[0][1] : boxes[1].y + boxes[1].s * sizes[1][1];
+
+  const dpr = window.devicePixelRatio || 1;
+  canvas.width = Math.round(width * dpr);
+  canvas.height = Math.round(height * dpr);
+  canvas.style.height = `${height}px`;
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+
+  SLOTS.forEach((slot, i) => {
+    const { x, y, s } = boxes[i];
+    const [w, h] = [sizes[i][0] * s, sizes[i][1] * s];
+    const p = photos[slot];
+    if (p?.bitmap) { ctx.drawImage(p.bitmap, x, y, w, h); return; }
+    ctx.fillStyle = "#8883";
+    ctx.fillRect(x, y, w, h);
+    ctx.fillStyle = "#888";
+    ctx.font = "16px system-ui, sans-serif";
+    ctx.textAlign = "center";
+    ctx.fillText(p ? (p.noPreview ? "no preview" : "…") : `photo ${slot.toUpperCase()}`, x + w / 2, y + h / 2);
+  });
+  if (!r) return;
+
+  const [A, B] = boxes;
+  const line = (k) => {
+    const i = r.matches[2 * k];
+    ctx.moveTo(A.x + r.keypoints0[2 * i] * A.s, A.y + r.keypoints0[2 * i + 1] * A.s);
+    ctx.lineTo(B.x + r.points1[2 * k] * B.s, B.y + r.points1[2 * k + 1] * B.s);
+  };
+  const n = r.matches.length / 2;
+  ctx.lineWidth = 1;
+  // Inliers go last so that they stay visible on top of the outliers.
+  for (const inlier of [0, 1]) {
+    if (!inlier && !$("show-outliers").checked) continue;
+    ctx.strokeStyle = inlier ? "rgba(40, 220, 90, 0.85)" : "rgba(240, 50, 50, 0.6)";
+    ctx.beginPath();
+    for (let k = 0; k < n; k++) if (r.inliers[k] === inlier) line(k);
+    ctx.stroke();
+  }
+}
+
+for (const slot of SLOTS) {
+  const input = $(`file-${slot}`);
+  const zone = $(`drop-${slot}`);
+  input.addEventListener("change", () => {
+    if (input.files[0]) choose(slot, input.files[0]);
+    input.value = "";  // so that choosing the same file again still counts
+  });
+  zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
+  zone.addEventListener("dragleave", () => zone.classList.remove("over"));
+  zone.addEventListener("drop", (e) => {
+    e.preventDefault();
+    zone.classList.remove("over");
+    if (e.dataTransfer.files[0]) choose(slot, e.dataTransfer.files[0]);
+  });
+}
+// A photo dropped next to a zone would otherwise replace the page.
+for (const type of ["dragover", "drop"]) window.addEventListener(type, (e) => e.preventDefault());
+$("sample").addEventListener("click", loadSamples);
+$("backend-select").addEventListener("change", startMatcher);
+$("show-outliers").addEventListener("change", draw);
+let drawnWidth = 0;
+new ResizeObserver(() => {
+  const w = $("canvas-box").clientWidth;
+  if (w !== drawnWidth) { drawnWidth = w; draw(); }
+}).observe($("canvas-box"));
+
+startWorker();
+startMatcher();
