@@ -1,47 +1,82 @@
-// The npm package as a front-end app gets it: `npm pack` pkg/, install the tarball into a fresh
-// project, import it by name, match the sample pair on the CPU backend under node.
-import { execFileSync } from "node:child_process";
-import { mkdtempSync, readFileSync, writeFileSync, rmSync, statSync } from "node:fs";
+// The npm package as front-end apps get it: `npm pack` pkg/, install the tarball into fresh
+// projects and import it by name.
+// 1. node: match the sample pair (auto must fall back to the CPU there).
+// 2. Vite: build a page that imports the package and its weights, serve it, run it in headless
+//    Chromium on the CPU backend.
+// Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`.
+import { execFileSync, spawn } from "node:child_process";
+import { cpSync, mkdtempSync, readFileSync, writeFileSync, rmSync, statSync } from "node:fs";
+import { createRequire } from "node:module";
+import net from "node:net";
 import { tmpdir } from "node:os";
 import { join, resolve } from "node:path";
 
 const root = resolve(import.meta.dirname, "../..");
+const tools = createRequire(join(root, "tests/e2e/package.json"));
 const data = process.env.UR2KID_DATA ?? join(root, "../shared/data");
-const app = mkdtempSync(join(tmpdir(), "ur2kid-app-"));
-try {
-  const tarball = execFileSync("npm", ["pack", "--silent", "--pack-destination", app, join(root, "pkg")], { encoding: "utf8" }).trim();
-  console.log(`packed ${tarball}: ${(statSync(join(app, tarball)).size / 1048576).toFixed(2)} MiB`);
-  writeFileSync(join(app, "package.json"), JSON.stringify({ name: "app", private: true, type: "module" }));
-  execFileSync("npm", ["install", "--silent", "--no-audit", "--no-fund", "--offline", `./${tarball}`], { cwd: app });
-  writeFileSync(join(app, "main.mjs"), `
-    import { readFileSync } from "node:fs";
-    import { fileURLToPath } from "node:url";
-    import init, { Matcher } from "ur2kid";
-    const file = (spec) => readFileSync(fileURLToPath(import.meta.resolve(spec)));
-    await init({ module_or_path: file("ur2kid/ur2kid_bg.wasm") });
-    const matcher = await Matcher.create({ weights: file("ur2kid/weights"), backend: "auto", maxSize: 640 });
-    const [a, b] = process.argv.slice(2).map((p) => readFileSync(p));
-    const t0 = performance.now();
-    const r = await matcher.match(a, b);
-    let error = "";
-    try { await matcher.extract(new Uint8Array([1, 2, 3])); } catch (e) { error = e.message; }
-    console.log(JSON.stringify({ backend: matcher.backend, adapter: matcher.adapter, inliers: r.numInliers,
-      matches: r.matches.length / 2, retrieval: r.retrievalScore, ms: performance.now() - t0, error }));
-  `);
-  const out = execFileSync("node", ["main.mjs", join(data, "pairs/dsc_0410.jpg"), join(data, "pairs/dsc_0411.jpg")], { cwd: app, encoding: "utf8" });
-  const r = JSON.parse(out.trim().split("\n").pop());
-  console.log(`npm consumer: backend ${r.backend} (${r.adapter}), ${r.inliers} inliers of ${r.matches}, retrieval ${r.retrieval.toFixed(3)}, ${r.ms.toFixed(0)} ms`);
-  const failures = [];
-  if (r.backend !== "cpu") failures.push(`node has no WebGPU, so auto must fall back to cpu, got ${r.backend}`);
-  if (r.inliers < 150) failures.push(`${r.inliers} inliers < 150`);
-  if (!(r.retrieval > 0.95)) failures.push(`retrieval ${r.retrieval}`);
-  if (!r.error.includes("not a supported image")) failures.push(`bad bytes gave "${r.error}"`);
-  if (failures.length) {
-    console.error(`npm consumer FAILED: ${failures.join("; ")}`);
-    console.log("test result: FAILED. 0 passed; 1 failed");
-    process.exit(1);
-  }
-  console.log("test result: ok. 1 passed; 0 failed");
-} finally {
-  rmSync(app, { recursive: true, force: true });
+const [photoA, photoB] = ["pairs/dsc_0410.jpg", "pairs/dsc_0411.jpg"].map((p) => join(data, p));
+const work = mkdtempSync(join(tmpdir(), "ur2kid-apps-"));
+const failures = [];
+const check = (ok, message) => { if (!ok) failures.push(message); };
+
+function install(dir, tarball) {
+  execFileSync("npm", ["install", "--silent", "--no-audit", "--no-fund", "--offline", tarball], { cwd: dir });
 }
+
+try {
+  const tarball = join(work, execFileSync("npm", ["pack", "--silent", "--pack-destination", work, join(root, "pkg")], { encoding: "utf8" }).trim());
+  console.log(`packed ${tarball}: ${(statSync(tarball).size / 1048576).toFixed(2)} MiB`);
+
+  // 1. node
+  const nodeApp = join(work, "node-app");
+  cpSync(join(root, "tests/npm/node-app"), nodeApp, { recursive: true });
+  install(nodeApp, tarball);
+  const out = execFileSync("node", ["main.mjs", photoA, photoB], { cwd: nodeApp, encoding: "utf8" });
+  const r = JSON.parse(out.trim().split("\n").pop());
+  console.log(`node app: backend ${r.backend} (${r.adapter}), ${r.inliers} inliers of ${r.matches}, retrieval ${r.retrieval.toFixed(3)}, ${r.ms.toFixed(0)} ms`);
+  check(r.backend === "cpu", `node has no WebGPU, so auto must fall back to cpu, got ${r.backend}`);
+  check(r.inliers >= 150, `node app: ${r.inliers} inliers < 150`);
+  check(r.retrieval > 0.95, `node app: retrieval ${r.retrieval}`);
+  check(r.error.includes("not a supported image"), `node app: bad bytes gave "${r.error}"`);
+
+  // 2. Vite, in Chromium
+  const viteApp = join(work, "vite-app");
+  cpSync(join(root, "tests/npm/vite-app"), viteApp, { recursive: true });
+  cpSync(photoA, join(viteApp, "a.jpg"));
+  cpSync(photoB, join(viteApp, "b.jpg"));
+  install(viteApp, tarball);
+  const { build } = await import(tools.resolve("vite"));
+  await build({ root: viteApp, logLevel: "warn", build: { outDir: join(viteApp, "dist") } });
+  const port = await new Promise((ok) => { const s = net.createServer().listen(0, "127.0.0.1", () => { const { port } = s.address(); s.close(() => ok(port)); }); });
+  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", join(viteApp, "dist")], { stdio: "ignore" });
+  const { chromium } = tools("playwright-core");
+  const browser = await chromium.launch({
+    executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+    args: ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"],
+  });
+  try {
+    const page = await browser.newPage();
+    for (let t0 = Date.now(); ; await new Promise((ok) => setTimeout(ok, 200))) {
+      try { await page.goto(`http://127.0.0.1:${port}/`); break; } catch (e) { if (Date.now() - t0 > 15000) throw e; }
+    }
+    await page.waitForFunction(() => document.getElementById("out").dataset.done, null, { timeout: 240_000 });
+    const v = JSON.parse(await page.textContent("#out"));
+    console.log(`vite app in Chromium: ${v.error ? `error ${v.error}` : `backend ${v.backend}, ${v.inliers} inliers, retrieval ${v.retrieval.toFixed(3)}`}`);
+    check(!v.error, `vite app: ${v.error}`);
+    check(v.inliers >= 100, `vite app: ${v.inliers} inliers < 100`);
+    check(v.retrieval > 0.95, `vite app: retrieval ${v.retrieval}`);
+  } finally {
+    await browser.close();
+    server.kill();
+  }
+} catch (e) {
+  failures.push(e.stack || String(e));
+} finally {
+  rmSync(work, { recursive: true, force: true });
+}
+if (failures.length) {
+  console.error(`npm package FAILED: ${failures.join("; ")}`);
+  console.log("test result: FAILED. 0 passed; 1 failed");
+  process.exit(1);
+}
+console.log("test result: ok. 1 passed; 0 failed");

@@ -1,0 +1,17 @@
+// A Vite app using the installed package; the wasm and the weights become hashed assets.
+import init, { Matcher } from "ur2kid";
+import weightsUrl from "ur2kid/weights?url";
+import photoA from "./a.jpg?url";
+import photoB from "./b.jpg?url";
+
+const out = document.getElementById("out");
+try {
+  await init();
+  const matcher = await Matcher.create({ weights: weightsUrl, backend: "cpu", maxSize: 512 });
+  const bytes = async (url) => new Uint8Array(await (await fetch(url)).arrayBuffer());
+  const r = await matcher.match(await bytes(photoA), await bytes(photoB));
+  out.textContent = JSON.stringify({ backend: matcher.backend, inliers: r.numInliers, retrieval: r.retrievalScore });
+} catch (e) {
+  out.textContent = JSON.stringify({ error: String(e.message || e) });
+}
+out.dataset.done = "1";
