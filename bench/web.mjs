@@ -1,0 +1,81 @@
+// Browser benchmark: two photos resized to 640x480 matched end to end (extract both + match +
+// RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend.
+// Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
+//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480]
+import { spawn } from "node:child_process";
+import net from "node:net";
+import os from "node:os";
+import fs from "node:fs";
+import path from "node:path";
+import { createRequire } from "node:module";
+
+const root = path.resolve(import.meta.dirname, "..");
+const { chromium } = createRequire(path.join(root, "tests/e2e/package.json"))("playwright-core");
+const arg = (name, fallback) => {
+  const i = process.argv.indexOf(name);
+  return i > 0 ? process.argv[i + 1] : fallback;
+};
+const runs = Number(arg("--runs", 3));
+const backends = arg("--backends", "cpu,webgpu").split(",");
+const [width, height] = arg("--size", "640x480").split("x").map(Number);
+if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
+
+const port = await new Promise((resolve) => {
+  const s = net.createServer().listen(0, "127.0.0.1", () => { const { port } = s.address(); s.close(() => resolve(port)); });
+});
+const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", path.join(root, "www")], { stdio: "ignore" });
+const userDir = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-bench-"));
+const browser = await chromium.launchPersistentContext(userDir, {
+  executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+  headless: true,
+  args: ["--no-sandbox", "--enable-unsafe-webgpu", "--disable-background-networking", "--disable-component-update",
+    "--disable-sync", "--no-first-run"],
+});
+try {
+  const page = await browser.newPage();
+  for (let t0 = Date.now(); ; ) {
+    try { await page.goto(`http://127.0.0.1:${port}/index.html`); break; } catch (e) {
+      if (Date.now() - t0 > 15000) throw e;
+      await new Promise((r) => setTimeout(r, 200));
+    }
+  }
+  console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up`);
+  console.log("| backend | adapter | end to end (ms) | network A + B (ms) | match + verify (ms) | inliers | retrieval |");
+  console.log("|---|---|---:|---:|---:|---:|---:|");
+  for (const backend of backends) {
+    const r = await page.evaluate(async ({ backend, runs, width, height }) => {
+      const source = `
+        import init, { Matcher } from "${location.origin}/pkg/ur2kid.js";
+        onmessage = async ({ data: { backend, runs, width, height } }) => {
+          try {
+            await init();
+            const weights = new Uint8Array(await (await fetch("${location.origin}/weights/ur2kid-lite0.bpk")).arrayBuffer());
+            const matcher = await Matcher.create({ weights, backend });
+            const photo = async (name) => createImageBitmap(await (await fetch("${location.origin}/samples/" + name)).blob(),
+              { resizeWidth: width, resizeHeight: height, resizeQuality: "high" });
+            const [a, b] = [await photo("a.jpg"), await photo("b.jpg")];
+            const out = [];
+            for (let i = 0; i <= runs; i++) {
+              const t0 = performance.now();
+              const r = await matcher.match(a, b);
+              const ms = performance.now() - t0;
+              if (i > 0) out.push({ ms, network: r.timings.extract0.networkMs + r.timings.extract1.networkMs,
+                match: r.timings.matchMs + r.timings.verifyMs, inliers: r.numInliers, retrieval: r.retrievalScore });
+            }
+            postMessage({ adapter: matcher.adapter, out });
+          } catch (e) { postMessage({ error: String(e.message || e) }); }
+        };`;
+      const worker = new Worker(URL.createObjectURL(new Blob([source], { type: "text/javascript" })), { type: "module" });
+      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height }); });
+      worker.terminate();
+      return reply;
+    }, { backend, runs, width, height });
+    if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | |`); continue; }
+    const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
+    console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
+  }
+} finally {
+  await browser.close();
+  server.kill();
+  fs.rmSync(userDir, { recursive: true, force: true });
+}
