@@ -1,7 +1,7 @@
 // Browser benchmark: two photos resized to 640x480 matched end to end (extract both + match +
 // RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend.
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
-//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480]
+//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480] [--options '{"localStride":16}']
 import { spawn } from "node:child_process";
 import net from "node:net";
 import os from "node:os";
@@ -18,6 +18,7 @@ const arg = (name, fallback) => {
 const runs = Number(arg("--runs", 3));
 const backends = arg("--backends", "cpu,webgpu").split(",");
 const [width, height] = arg("--size", "640x480").split("x").map(Number);
+const options = JSON.parse(arg("--options", "{}"));
 if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
 
 const port = await new Promise((resolve) => {
@@ -39,18 +40,18 @@ try {
       await new Promise((r) => setTimeout(r, 200));
     }
   }
-  console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up`);
+  console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
   console.log("| backend | adapter | end to end (ms) | network A + B (ms) | match + verify (ms) | inliers | retrieval |");
   console.log("|---|---|---:|---:|---:|---:|---:|");
   for (const backend of backends) {
     const r = await page.evaluate(async ({ backend, runs, width, height }) => {
       const source = `
         import init, { Matcher } from "${location.origin}/pkg/ur2kid.js";
-        onmessage = async ({ data: { backend, runs, width, height } }) => {
+        onmessage = async ({ data: { backend, runs, width, height, options } }) => {
           try {
             await init();
             const weights = new Uint8Array(await (await fetch("${location.origin}/weights/ur2kid-lite0.bpk")).arrayBuffer());
-            const matcher = await Matcher.create({ weights, backend });
+            const matcher = await Matcher.create({ ...options, weights, backend });
             const photo = async (name) => createImageBitmap(await (await fetch("${location.origin}/samples/" + name)).blob(),
               { resizeWidth: width, resizeHeight: height, resizeQuality: "high" });
             const [a, b] = [await photo("a.jpg"), await photo("b.jpg")];
@@ -66,10 +67,10 @@ try {
           } catch (e) { postMessage({ error: String(e.message || e) }); }
         };`;
       const worker = new Worker(URL.createObjectURL(new Blob([source], { type: "text/javascript" })), { type: "module" });
-      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height }); });
+      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options }); });
       worker.terminate();
       return reply;
-    }, { backend, runs, width, height });
+    }, { backend, runs, width, height, options });
     if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | |`); continue; }
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
     console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);

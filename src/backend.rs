@@ -8,7 +8,8 @@ use crate::error::{Error, Result};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendChoice {
-    /// wgpu when an adapter initialises, else the CPU.
+    /// wgpu on a hardware adapter, else the CPU (a software adapter such as SwiftShader or
+    /// lavapipe ran 3-4x slower than the CPU backend here).
     Auto,
     /// burn-flex natively, burn-ndarray in wasm.
     Cpu,
@@ -42,6 +43,8 @@ pub struct Backend {
     pub kind: &'static str,
     /// The library and adapter, for people to read.
     pub adapter: String,
+    /// A CPU pretending to be a GPU (SwiftShader, lavapipe).
+    pub software: bool,
 }
 
 impl Backend {
@@ -50,7 +53,7 @@ impl Backend {
             BackendChoice::Cpu => Ok(cpu()),
             BackendChoice::Ndarray => Ok(ndarray()),
             BackendChoice::Wgpu => wgpu().await,
-            BackendChoice::Auto => Ok(wgpu().await.unwrap_or_else(|_| cpu())),
+            BackendChoice::Auto => Ok(wgpu().await.ok().filter(|b| !b.software).unwrap_or_else(cpu)),
         }
     }
 
@@ -65,12 +68,12 @@ impl Backend {
 
 #[allow(deprecated)] // burn-ndarray is the CPU backend that builds for wasm32
 fn ndarray() -> Backend {
-    Backend { device: Device::ndarray(), kind: "cpu", adapter: format!("ndarray ({})", threads()) }
+    Backend { device: Device::ndarray(), kind: "cpu", adapter: format!("ndarray ({})", threads()), software: false }
 }
 
 #[cfg(feature = "native")]
 fn cpu() -> Backend {
-    Backend { device: Device::flex(), kind: "cpu", adapter: format!("flex ({})", threads()) }
+    Backend { device: Device::flex(), kind: "cpu", adapter: format!("flex ({})", threads()), software: false }
 }
 
 #[cfg(not(feature = "native"))]
@@ -116,7 +119,7 @@ async fn init_wgpu() -> std::result::Result<Backend, String> {
         if software { ", software" } else { "" },
         info.backend
     );
-    Ok(Backend { device, kind, adapter })
+    Ok(Backend { device, kind, adapter, software })
 }
 
 #[cfg(all(feature = "wgpu", target_arch = "wasm32"))]

@@ -26,6 +26,8 @@ export interface CreateOptions {
   /** Longer side of the network input (default 1024). */
   maxSize?: number;
   maxKeypoints?: number;
+  /** 8 (default, dilated); 16: undilated, about a third faster, a little less accurate; 4: finer, 4x slower. */
+  localStride?: number;
 }
 export interface ExtractTimings { preprocessMs: number; networkMs: number; detectMs: number; describeMs: number; totalMs: number }
 export interface Features {
@@ -72,6 +74,7 @@ struct CreateOptions {
     backend: Option<String>,
     max_size: Option<u32>,
     max_keypoints: Option<usize>,
+    local_stride: Option<usize>,
 }
 
 #[derive(Deserialize, Default)]
@@ -99,8 +102,8 @@ fn js_error(e: Error) -> JsValue {
 
 #[wasm_bindgen]
 impl Matcher {
-    /// `await Matcher.create({ weights, backend = "auto", maxSize, maxKeypoints })`; `weights` is
-    /// a `Uint8Array`, an `ArrayBuffer` or a URL.
+    /// `await Matcher.create({ weights, backend = "auto", maxSize, maxKeypoints, localStride })`;
+    /// `weights` is a `Uint8Array`, an `ArrayBuffer` or a URL.
     pub async fn create(
         #[wasm_bindgen(unchecked_param_type = "CreateOptions")] options: JsValue,
     ) -> std::result::Result<Matcher, JsValue> {
@@ -113,6 +116,7 @@ impl Matcher {
             backend: Reflect::get(&options, &"backend".into()).ok().and_then(|v| v.as_string()),
             max_size: positive(&options, "maxSize").map_err(js_error)?.map(|v| v as u32),
             max_keypoints: positive(&options, "maxKeypoints").map_err(js_error)?.map(|v| v as usize),
+            local_stride: positive(&options, "localStride").map_err(js_error)?.map(|v| v as usize),
         };
         let choice: BackendChoice = opts.backend.as_deref().unwrap_or("auto").parse().map_err(js_error)?;
         let bytes = weight_bytes(weights).await.map_err(js_error)?;
@@ -123,6 +127,9 @@ impl Matcher {
         }
         if let Some(k) = opts.max_keypoints {
             engine.config.detector.max_keypoints = k;
+        }
+        if let Some(stride) = opts.local_stride {
+            engine.config.local_stride = stride;
         }
         Ok(Matcher { inner: Rc::new(Inner { engine, backend }) })
     }

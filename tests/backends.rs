@@ -1,5 +1,6 @@
-//! The CPU backends agree: burn-flex (native default) and burn-ndarray (the wasm fallback)
-//! give the same features for the same photo.
+//! The backends agree: burn-flex (native default), burn-ndarray (the wasm fallback) and burn's
+//! wgpu (the GPU path; Vulkan here, on Mesa's lavapipe when there is no GPU) give the same
+//! features for the same photo.
 
 mod common;
 
@@ -13,22 +14,33 @@ fn extract(device: Device) -> Features {
     pollster::block_on(model.extract(&common::open("homography/oxford-affine/boat/img1.png"))).unwrap()
 }
 
-#[test]
-fn flex_and_ndarray_agree() {
-    let flex = extract(Device::flex());
-    #[allow(deprecated)]
-    let nd = extract(Device::ndarray());
-    let g: f32 = flex.global.iter().zip(&nd.global).map(|(a, b)| a * b).sum();
-    assert!(g > 0.9999, "global cosine {g}");
-    // Keypoints near the score cut-off may swap; the rest must coincide.
+/// Same global descriptor, and the keypoints away from the score cut-off coincide with
+/// the same descriptors.
+fn assert_agree(a: &Features, b: &Features, name: &str) {
+    let g: f32 = a.global.iter().zip(&b.global).map(|(x, y)| x * y).sum();
+    assert!(g > 0.9999, "{name}: global cosine {g}");
     let mut same = 0;
-    for (i, p) in flex.keypoints.iter().enumerate() {
-        let hit = nd.keypoints.iter().position(|q| (p[0] - q[0]).abs() < 0.05 && (p[1] - q[1]).abs() < 0.05);
+    for (i, p) in a.keypoints.iter().enumerate() {
+        let hit = b.keypoints.iter().position(|q| (p[0] - q[0]).abs() < 0.05 && (p[1] - q[1]).abs() < 0.05);
         if let Some(j) = hit {
-            let cos: f32 = flex.descriptor(i).iter().zip(nd.descriptor(j)).map(|(a, b)| a * b).sum();
-            assert!(cos > 0.999, "descriptor cosine {cos}");
+            let cos: f32 = a.descriptor(i).iter().zip(b.descriptor(j)).map(|(x, y)| x * y).sum();
+            assert!(cos > 0.999, "{name}: descriptor cosine {cos}");
             same += 1;
         }
     }
-    assert!(same as f64 >= 0.98 * flex.len() as f64, "{same} of {} keypoints coincide", flex.len());
+    assert!(same as f64 >= 0.98 * a.len() as f64, "{name}: {same} of {} keypoints coincide", a.len());
+}
+
+#[test]
+fn flex_and_ndarray_agree() {
+    #[allow(deprecated)]
+    assert_agree(&extract(Device::flex()), &extract(Device::ndarray()), "ndarray");
+}
+
+#[test]
+fn wgpu_agrees_with_the_cpu() {
+    let backend = pollster::block_on(ur2kid::Backend::new(ur2kid::BackendChoice::Wgpu))
+        .unwrap_or_else(|e| panic!("{e} (no GPU: install Mesa's Vulkan drivers, Debian package mesa-vulkan-drivers)"));
+    eprintln!("wgpu adapter: {}", backend.adapter);
+    assert_agree(&extract(Device::flex()), &extract(backend.device), "wgpu");
 }

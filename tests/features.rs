@@ -6,7 +6,7 @@ use ur2kid::features::local::group_responses;
 use ur2kid::matching::{MatchConfig, mutual_nearest};
 
 fn device() -> Device {
-    Device::default()
+    Device::flex()
 }
 
 fn tensor4(data: Vec<f32>, shape: [usize; 4]) -> Tensor<4> {

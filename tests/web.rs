@@ -140,6 +140,10 @@ async fn bad_input_throws_errors_with_messages() {
     assert!(error_message(e).contains("unknown backend"));
     let e = Matcher::create(options(&[])).await.err().expect("no weights must fail");
     assert!(error_message(e).contains("weights"));
+    if !in_browser() {
+        let e = error_message(matcher("webgpu").await.err().expect("node has no WebGPU: forcing it must fail"));
+        assert!(e.contains("WebGPU"), "{e}");
+    }
 }
 
 #[wasm_bindgen_test]
@@ -165,4 +169,36 @@ async fn webgpu_agrees_with_cpu() {
     assert!(share > 0.95, "only {share} of WebGPU keypoints within 0.5 px of a CPU keypoint");
     let r = JsFuture::from(gpu.match_(fg, fixture(fixtures::PHOTO_B), JsValue::UNDEFINED)).await.expect("gpu match");
     assert!(num(&r, "numInliers") as u32 >= MIN_INLIERS);
+}
+
+#[wasm_bindgen_test]
+async fn blob_image_bitmap_and_image_data_work_like_bytes() {
+    if !in_browser() {
+        web_sys::console::log_1(&"browser image types: checked in the browser run".into());
+        return;
+    }
+    let m = matcher("cpu").await.expect("create");
+    let bytes = fixture(fixtures::PHOTO_A);
+    let make = js_sys::Function::new_with_args(
+        "bytes",
+        "const blob = new Blob([bytes], { type: 'image/jpeg' });
+         return createImageBitmap(blob).then((bitmap) => {
+           const ctx = new OffscreenCanvas(bitmap.width, bitmap.height).getContext('2d');
+           ctx.drawImage(bitmap, 0, 0);
+           return [blob, bitmap, ctx.getImageData(0, 0, bitmap.width, bitmap.height)];
+         });",
+    );
+    let inputs = JsFuture::from(js_sys::Promise::from(make.call1(&JsValue::NULL, &bytes).unwrap())).await.unwrap();
+    let reference = JsFuture::from(m.extract(bytes)).await.expect("bytes");
+    let global = |f: &JsValue| field(f, "global").dyn_into::<Float32Array>().unwrap().to_vec();
+    let count = |f: &JsValue| field(f, "keypoints").dyn_into::<Float32Array>().unwrap().length() as f64 / 2.0;
+    for (name, input) in ["Blob", "ImageBitmap", "ImageData"].into_iter().zip(js_sys::Array::from(&inputs).iter()) {
+        let f = JsFuture::from(m.extract(input)).await.unwrap_or_else(|e| panic!("{name}: {}", error_message(e)));
+        assert_eq!((num(&f, "width"), num(&f, "height")), (num(&reference, "width"), num(&reference, "height")), "{name}");
+        // The browser's JPEG decoder differs from the image crate's by a grey level here and there.
+        let cos: f32 = global(&f).iter().zip(global(&reference)).map(|(x, y)| x * y).sum();
+        assert!(cos > 0.99, "{name}: global cosine {cos}");
+        let ratio = count(&f) / count(&reference);
+        assert!((0.9..=1.1).contains(&ratio), "{name}: {} keypoints against {}", count(&f), count(&reference));
+    }
 }

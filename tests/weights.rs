@@ -38,7 +38,7 @@ fn weights_file_is_small_and_fp16() {
 #[test]
 fn corrupt_weights_are_an_error() {
     let bytes = std::fs::read(common::weights_dir().join("ur2kid-lite0.bpk")).unwrap();
-    let device = burn::tensor::Device::default();
+    let device = burn::tensor::Device::flex();
     for bad in [vec![], b"not a weights file".to_vec(), bytes[..bytes.len() / 2].to_vec()] {
         match Ur2kid::from_bytes(&bad, device.clone()) {
             Err(Error::Weights(_)) => {}

@@ -42,7 +42,7 @@ mod tests {
 
     #[test]
     fn aligned_upsampling_interleaves_copies_and_midpoints() {
-        let device = burn::tensor::Device::default();
+        let device = burn::tensor::Device::flex();
         let x = Tensor::<4>::from_data(burn::tensor::TensorData::new(vec![0.0f32, 2.0, 4.0], [1, 1, 1, 3]), &device);
         let x = Tensor::cat(vec![x.clone(), x + 10.0], 2);
         let up: Vec<f32> = upsample2_aligned(x).into_data().iter::<f32>().collect();

@@ -288,7 +288,7 @@ mod tests {
 
     #[test]
     fn dense_stages_contain_the_trained_lattice() {
-        let device = Device::default();
+        let device = Device::flex();
         let net = random_backbone(&device);
         let x = Tensor::<4>::random([1, 3, 64, 96], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
         let [s4, s8, s16] = [4, 8, 16].map(|s| net.forward(x.clone(), s));

@@ -36,7 +36,7 @@ pub fn weights_dir() -> PathBuf {
 
 pub fn model() -> Ur2kid {
     let bytes = std::fs::read(weights_dir().join("ur2kid-lite0.bpk")).expect("read weights");
-    Ur2kid::from_bytes(&bytes, burn::tensor::Device::default()).expect("load weights")
+    Ur2kid::from_bytes(&bytes, burn::tensor::Device::flex()).expect("load weights")
 }
 
 pub fn open(rel: &str) -> image::RgbImage {
