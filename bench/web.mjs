@@ -44,7 +44,7 @@ try {
   console.log("| backend | adapter | end to end (ms) | network A + B (ms) | match + verify (ms) | inliers | retrieval |");
   console.log("|---|---|---:|---:|---:|---:|---:|");
   for (const backend of backends) {
-    const r = await page.evaluate(async ({ backend, runs, width, height }) => {
+    const r = await page.evaluate(async ({ backend, runs, width, height, options }) => {
       const source = `
         import init, { Matcher } from "${location.origin}/pkg/ur2kid.js";
         onmessage = async ({ data: { backend, runs, width, height, options } }) => {
