@@ -32,7 +32,7 @@ function startMatcher() {
   initId = ++seq;
   ready = false; initError = null; progress = null; engine = null; match = null;
   for (const p of Object.values(photos)) if (p) Object.assign(p, { id: 0, numKeypoints: null, timings: null, error: null });
-  worker.postMessage({ type: "init", id: initId, backend: $("backend-select").value });
+  worker.postMessage({ type: "init", id: initId, backend: $("backend-select").value, detail: $("detail-select").value });
   render(); draw();
 }
 
@@ -248,6 +248,7 @@ for (const slot of SLOTS) {
 for (const type of ["dragover", "drop"]) window.addEventListener(type, (e) => e.preventDefault());
 $("sample").addEventListener("click", loadSamples);
 $("backend-select").addEventListener("change", startMatcher);
+$("detail-select").addEventListener("change", startMatcher);
 $("show-outliers").addEventListener("change", draw);
 let drawnWidth = 0;
 new ResizeObserver(() => {

@@ -1,6 +1,6 @@
 // Runs the matcher off the main thread so the page never freezes.
 // Protocol (page -> worker, answers worker -> page):
-//   { type: "init", id, backend }             -> { type: "progress", loaded, total }*,
+//   { type: "init", id, backend, detail }     -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
 //   { type: "match", id }                     -> { type: "result", id, result } | { type: "error", op: "match", id, message }
@@ -9,6 +9,8 @@
 import init, { Matcher } from "./pkg/ur2kid.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
+// "fast": a smaller network input and the undilated backbone (see the README's benchmarks).
+const DETAIL = { accurate: {}, fast: { maxSize: 640, localStride: 16 } };
 
 let weights = null;   // kept so that switching backends does not download them again
 let matcher = null;
@@ -37,13 +39,13 @@ async function downloadWeights() {
 }
 
 const handlers = {
-  async init({ id, backend }) {
+  async init({ id, backend, detail }) {
     matcher?.free?.();
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
     await init();
     weights ??= await downloadWeights();
-    matcher = await Matcher.create({ weights, backend });
+    matcher = await Matcher.create({ ...DETAIL[detail], weights, backend });
     postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter });
   },
   async extract({ id, slot, bytes }) {

@@ -167,6 +167,15 @@ async function run() {
     const again = await figures(page);
     check(Number(again.inliers) >= minInliers, `after the error: inliers ${again.inliers} < ${minInliers}`);
 
+    // The "fast" detail setting re-extracts both photos with a smaller, undilated network.
+    const tFast = Date.now();
+    await page.selectOption("#detail-select", "fast");
+    await waitState(page, "done", MATCH_TIMEOUT);
+    const fastSeconds = (Date.now() - tFast) / 1000;
+    const fast = await figures(page);
+    check(Number(fast.inliers) >= minInliers / 2, `fast detail: inliers ${fast.inliers} < ${minInliers / 2}`);
+    log(`fast detail: ${fast.inliers} inliers, retrieval ${fast.retrieval}, ${fastSeconds.toFixed(1)} s`);
+
     // 3. Offline: with the server gone, a reload must come up from the service worker's cache.
     const installed = await page.evaluate(() => Promise.race([
       navigator.serviceWorker.ready.then(() => true),
@@ -181,7 +190,8 @@ async function run() {
 
     console.log(`e2e ok: backend ${f.backend} ${f.adapter}, keypoints ${f["keypoints-a"]}/${f["keypoints-b"]}, ` +
       `matches ${f.matches}, inliers ${f.inliers}, retrieval ${f.retrieval}, end to end ${endToEnd.toFixed(1)} s, ` +
-      `longest main-thread gap ${gap.toFixed(0)} ms, click ${clickMs} ms; error case ok; offline reload ok; ` +
+      `longest main-thread gap ${gap.toFixed(0)} ms, click ${clickMs} ms; error case ok; ` +
+      `fast detail ${fast.inliers} inliers in ${fastSeconds.toFixed(1)} s; offline reload ok; ` +
       `screenshots ${path.relative(root, shot)}, ${path.relative(root, phoneShot)}`);
   } finally {
     await context?.close().catch(() => {});
