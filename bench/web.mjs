@@ -2,8 +2,6 @@
 // RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend.
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
 //   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480] [--options '{"localStride":16}']
-import { spawn } from "node:child_process";
-import net from "node:net";
 import os from "node:os";
 import fs from "node:fs";
 import path from "node:path";
@@ -11,6 +9,7 @@ import { createRequire } from "node:module";
 
 const root = path.resolve(import.meta.dirname, "..");
 const { chromium } = createRequire(path.join(root, "tests/e2e/package.json"))("playwright-core");
+const { CHROMIUM, CHROMIUM_ARGS, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
 const arg = (name, fallback) => {
   const i = process.argv.indexOf(name);
   return i > 0 ? process.argv[i + 1] : fallback;
@@ -21,25 +20,16 @@ const [width, height] = arg("--size", "640x480").split("x").map(Number);
 const options = JSON.parse(arg("--options", "{}"));
 if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
 
-const port = await new Promise((resolve) => {
-  const s = net.createServer().listen(0, "127.0.0.1", () => { const { port } = s.address(); s.close(() => resolve(port)); });
-});
-const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", path.join(root, "www")], { stdio: "ignore" });
+const server = await startServer(path.join(root, "www"));
 const userDir = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-bench-"));
 const browser = await chromium.launchPersistentContext(userDir, {
-  executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+  executablePath: CHROMIUM,
   headless: true,
-  args: ["--no-sandbox", "--enable-unsafe-webgpu", "--disable-background-networking", "--disable-component-update",
-    "--disable-sync", "--no-first-run"],
+  args: CHROMIUM_ARGS,
 });
 try {
   const page = await browser.newPage();
-  for (let t0 = Date.now(); ; ) {
-    try { await page.goto(`http://127.0.0.1:${port}/index.html`); break; } catch (e) {
-      if (Date.now() - t0 > 15000) throw e;
-      await new Promise((r) => setTimeout(r, 200));
-    }
-  }
+  await page.goto(`${server.url}index.html`);
   console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
   console.log("| backend | adapter | end to end (ms) | network A + B (ms) | match + verify (ms) | inliers | retrieval |");
   console.log("|---|---|---:|---:|---:|---:|---:|");

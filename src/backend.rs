@@ -1,12 +1,9 @@
 //! Which device runs the pipeline, chosen at run time. The pipeline itself never asks.
 
 use burn::tensor::Device;
-use serde::{Deserialize, Serialize};
-
 use crate::error::{Error, Result};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BackendChoice {
     /// wgpu on a hardware adapter, else the CPU (a software adapter such as SwiftShader or
     /// lavapipe ran 3-4x slower than the CPU backend here).

@@ -11,7 +11,6 @@ use wasm_bindgen_futures::{JsFuture, future_to_promise};
 
 use crate::backend::{Backend, BackendChoice};
 use crate::features::refine::FineMap;
-use crate::geometry::GeometryModel;
 use crate::matching::MatchConfig;
 use crate::pipeline::{ExtractTimings, Features, MatchResult, Ur2kid, VerifyConfig};
 use crate::{Error, Result};
@@ -70,13 +69,6 @@ fn start() {
     console_error_panic_hook::set_once();
 }
 
-struct CreateOptions {
-    backend: Option<String>,
-    max_size: Option<u32>,
-    max_keypoints: Option<usize>,
-    local_stride: Option<usize>,
-}
-
 #[derive(Deserialize, Default)]
 #[serde(rename_all = "camelCase", default)]
 struct MatchOptions {
@@ -112,25 +104,18 @@ impl Matcher {
         }
         // Read by hand: serde would walk the (large) weights array too.
         let weights = Reflect::get(&options, &"weights".into()).unwrap_or(JsValue::UNDEFINED);
-        let opts = CreateOptions {
-            backend: Reflect::get(&options, &"backend".into()).ok().and_then(|v| v.as_string()),
-            max_size: positive(&options, "maxSize").map_err(js_error)?.map(|v| v as u32),
-            max_keypoints: positive(&options, "maxKeypoints").map_err(js_error)?.map(|v| v as usize),
-            local_stride: positive(&options, "localStride").map_err(js_error)?.map(|v| v as usize),
-        };
-        let choice: BackendChoice = opts.backend.as_deref().unwrap_or("auto").parse().map_err(js_error)?;
+        let backend = Reflect::get(&options, &"backend".into()).ok().and_then(|v| v.as_string());
+        let choice: BackendChoice = backend.as_deref().unwrap_or("auto").parse().map_err(js_error)?;
+        let max_size = positive(&options, "maxSize").map_err(js_error)?;
+        let max_keypoints = positive(&options, "maxKeypoints").map_err(js_error)?;
+        let local_stride = positive(&options, "localStride").map_err(js_error)?;
         let bytes = weight_bytes(weights).await.map_err(js_error)?;
         let backend = Backend::new(choice).await.map_err(js_error)?;
         let mut engine = Ur2kid::from_bytes(&bytes, backend.device.clone()).map_err(js_error)?;
-        if let Some(s) = opts.max_size {
-            engine.config.max_size = s;
-        }
-        if let Some(k) = opts.max_keypoints {
-            engine.config.detector.max_keypoints = k;
-        }
-        if let Some(stride) = opts.local_stride {
-            engine.config.local_stride = stride;
-        }
+        let config = &mut engine.config;
+        config.max_size = max_size.map_or(config.max_size, |v| v as u32);
+        config.detector.max_keypoints = max_keypoints.map_or(config.detector.max_keypoints, |v| v as usize);
+        config.local_stride = local_stride.map_or(config.local_stride, |v| v as usize);
         Ok(Matcher { inner: Rc::new(Inner { engine, backend }) })
     }
 
@@ -195,14 +180,8 @@ impl Inner {
                 .map_err(|e| Error::InvalidArgument(format!("match options: {e}")))?
         };
         let mut verify = VerifyConfig::default();
-        match opts.model.as_deref() {
-            None | Some("fundamental") => {}
-            Some("homography") => verify.model = GeometryModel::Homography,
-            Some(other) => {
-                return Err(Error::InvalidArgument(format!(
-                    "model {other:?}: expected \"fundamental\" or \"homography\""
-                )));
-            }
+        if let Some(model) = &opts.model {
+            verify.model = model.parse()?;
         }
         let mut matching = MatchConfig { ratio: opts.ratio, ..MatchConfig::default() };
         if opts.refine == Some(false) {
@@ -445,11 +424,7 @@ fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, e
     let model: JsValue = match &r.model {
         Some(m) => {
             let mo = Object::new();
-            let kind = match r.model_kind {
-                GeometryModel::Homography => "homography",
-                GeometryModel::Fundamental => "fundamental",
-            };
-            set(&mo, "kind", kind);
+            set(&mo, "kind", r.model_kind.name());
             set(&mo, "matrix", Float64Array::from(&m[..]));
             mo.into()
         }

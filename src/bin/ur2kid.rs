@@ -220,11 +220,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Match { a, b, json, viz, model: kind, threshold, ratio, no_refine } => {
-            let model_kind = match kind.as_str() {
-                "homography" => GeometryModel::Homography,
-                "fundamental" => GeometryModel::Fundamental,
-                other => return Err(Error::InvalidArgument(format!("unknown model {other:?}"))),
-            };
+            let model_kind: GeometryModel = kind.parse()?;
             let model = load(&cli)?;
             let (fa, ia) = extract(&model, a)?;
             let (fb, ib) = extract(&model, b)?;

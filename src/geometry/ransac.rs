@@ -3,6 +3,16 @@ use serde::Serialize;
 
 use super::{Point, fit_fundamental, fit_homography, sampson_distance, transfer_error};
 
+impl std::str::FromStr for GeometryModel {
+    type Err = crate::Error;
+
+    fn from_str(s: &str) -> crate::Result<Self> {
+        [Self::Fundamental, Self::Homography].into_iter().find(|m| m.name() == s).ok_or_else(|| {
+            crate::Error::InvalidArgument(format!("unknown model {s:?}; expected \"fundamental\" or \"homography\""))
+        })
+    }
+}
+
 /// Which two-view model to verify matches with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -14,6 +24,13 @@ pub enum GeometryModel {
 }
 
 impl GeometryModel {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Homography => "homography",
+            Self::Fundamental => "fundamental",
+        }
+    }
+
     fn sample_size(self) -> usize {
         match self {
             Self::Homography => 4,

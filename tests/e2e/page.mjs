@@ -4,13 +4,12 @@
 // Run from the repo root: npm ci --prefix tests/e2e && node tests/e2e/page.mjs
 // Env: CHROMIUM, UR2KID_DATA (default ../shared/data), E2E_MIN_INLIERS (default 100),
 //      E2E_OUT (screenshot, default target/e2e/page.png), E2E_BACKEND (auto|webgpu|cpu).
-import { spawn } from "node:child_process";
 import fs from "node:fs";
-import net from "node:net";
 import os from "node:os";
 import path from "node:path";
 import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
+import { CHROMIUM, CHROMIUM_ARGS, startServer } from "./local.mjs";
 
 const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "../..");
 const www = path.join(root, "www");
@@ -26,33 +25,6 @@ const MAX_GAP_MS = 500;
 class Failure extends Error {}
 const check = (ok, message) => { if (!ok) throw new Failure(message); };
 const log = (...a) => console.log("[e2e]", ...a);
-
-function freePort() {
-  return new Promise((resolve, reject) => {
-    const s = net.createServer().once("error", reject).listen(0, "127.0.0.1", () => {
-      const { port } = s.address();
-      s.close(() => resolve(port));
-    });
-  });
-}
-
-async function startServer(port) {
-  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", www],
-    { stdio: ["ignore", "ignore", "pipe"] });
-  let stderr = "";
-  server.stderr.on("data", (d) => { stderr = (stderr + d).slice(-2000); });
-  const exited = new Promise((resolve) => server.once("exit", resolve));
-  server.stopped = exited;
-  for (const t0 = Date.now(); Date.now() - t0 < 15_000;) {
-    if (server.exitCode !== null) break;
-    try {
-      if ((await fetch(`http://127.0.0.1:${port}/index.html`)).ok) return server;
-    } catch { /* not listening yet */ }
-    await new Promise((r) => setTimeout(r, 200));
-  }
-  server.kill();
-  throw new Failure(`python3 -m http.server did not start on port ${port}: ${stderr.trim()}`);
-}
 
 // Waits for body[data-state] to be `want`; an unexpected "error" state fails at once, with the message.
 async function waitState(page, want, timeout) {
@@ -94,24 +66,22 @@ async function run() {
   for (const f of [photoA, photoB]) check(fs.existsSync(f), `test photo ${f} is missing (set UR2KID_DATA)`);
 
   const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-e2e-"));
-  const port = await freePort();
-  const server = await startServer(port);
+  const server = await startServer(www);
   let context;
   const cleanup = () => { server.kill(); };
   process.once("exit", cleanup);
   try {
     context = await chromium.launchPersistentContext(path.join(tmp, "profile"), {
-      executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+      executablePath: CHROMIUM,
       headless: true,
-      args: ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--enable-unsafe-webgpu"],
+      args: CHROMIUM_ARGS,
       viewport: { width: 1280, height: 900 },
     });
     const page = context.pages()[0] || (await context.newPage());
     page.on("pageerror", (e) => log("page error:", e.message));
     page.on("console", (m) => { if (m.type() === "error" || m.type() === "warning") log(`console ${m.type()}:`, m.text()); });
 
-    const url = `http://127.0.0.1:${port}/`;
+    const url = server.url;
     await page.goto(url);
     await waitState(page, "ready", 120_000);
     if (process.env.E2E_BACKEND) {

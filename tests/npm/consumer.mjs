@@ -4,15 +4,15 @@
 // 2. Vite: build a page that imports the package and its weights, serve it, run it in headless
 //    Chromium on the CPU backend.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`.
-import { execFileSync, spawn } from "node:child_process";
+import { execFileSync } from "node:child_process";
 import { cpSync, mkdtempSync, readFileSync, writeFileSync, rmSync, statSync } from "node:fs";
 import { createRequire } from "node:module";
-import net from "node:net";
 import { tmpdir } from "node:os";
 import { join, resolve } from "node:path";
 
 const root = resolve(import.meta.dirname, "../..");
 const tools = createRequire(join(root, "tests/e2e/package.json"));
+const { CHROMIUM, CHROMIUM_ARGS, startServer } = await import(join(root, "tests/e2e/local.mjs"));
 const data = process.env.UR2KID_DATA ?? join(root, "../shared/data");
 const [photoA, photoB] = ["pairs/dsc_0410.jpg", "pairs/dsc_0411.jpg"].map((p) => join(data, p));
 const work = mkdtempSync(join(tmpdir(), "ur2kid-apps-"));
@@ -47,18 +47,12 @@ try {
   install(viteApp, tarball);
   const { build } = await import(tools.resolve("vite"));
   await build({ root: viteApp, logLevel: "warn", build: { outDir: join(viteApp, "dist") } });
-  const port = await new Promise((ok) => { const s = net.createServer().listen(0, "127.0.0.1", () => { const { port } = s.address(); s.close(() => ok(port)); }); });
-  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", join(viteApp, "dist")], { stdio: "ignore" });
+  const server = await startServer(join(viteApp, "dist"));
   const { chromium } = tools("playwright-core");
-  const browser = await chromium.launch({
-    executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
-    args: ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"],
-  });
+  const browser = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS });
   try {
     const page = await browser.newPage();
-    for (let t0 = Date.now(); ; await new Promise((ok) => setTimeout(ok, 200))) {
-      try { await page.goto(`http://127.0.0.1:${port}/`); break; } catch (e) { if (Date.now() - t0 > 15000) throw e; }
-    }
+    await page.goto(server.url);
     await page.waitForFunction(() => document.getElementById("out").dataset.done, null, { timeout: 240_000 });
     const v = JSON.parse(await page.textContent("#out"));
     console.log(`vite app in Chromium: ${v.error ? `error ${v.error}` : `backend ${v.backend}, ${v.inliers} inliers, retrieval ${v.retrieval.toFixed(3)}`}`);

@@ -1,0 +1,37 @@
+// What the browser tests and bench/web.mjs share: a static server on a free localhost port, and
+// Debian's Chromium with the flags this machine's closed network needs.
+import { spawn } from "node:child_process";
+import net from "node:net";
+
+export const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
+export const CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+  "--disable-sync", "--no-first-run", "--enable-unsafe-webgpu"];
+
+export function freePort() {
+  return new Promise((resolve, reject) => {
+    const s = net.createServer().once("error", reject).listen(0, "127.0.0.1", () => {
+      const { port } = s.address();
+      s.close(() => resolve(port));
+    });
+  });
+}
+
+// `python3 -m http.server` on `dir`, once it answers; `server.url`, `server.stopped` (a promise).
+export async function startServer(dir) {
+  const port = await freePort();
+  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", dir],
+    { stdio: ["ignore", "ignore", "pipe"] });
+  let stderr = "";
+  server.stderr.on("data", (d) => { stderr = (stderr + d).slice(-2000); });
+  server.stopped = new Promise((resolve) => server.once("exit", resolve));
+  server.url = `http://127.0.0.1:${port}/`;
+  for (const t0 = Date.now(); Date.now() - t0 < 15_000;) {
+    if (server.exitCode !== null) break;
+    try {
+      if ((await fetch(server.url)).ok) return server;
+    } catch { /* not listening yet */ }
+    await new Promise((r) => setTimeout(r, 200));
+  }
+  server.kill();
+  throw new Error(`python3 -m http.server did not start on port ${port}: ${stderr.trim()}`);
+}
