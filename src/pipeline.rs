@@ -54,10 +54,10 @@ pub struct Features {
     pub global: Vec<f32>,
     #[serde(default)]
     pub timings: ExtractTimings,
-    /// Dense stride-4 features for match-time refinement; not serialised, so features read
-    /// back from JSON match without refinement.
+    /// Dense stride-4 and stride-2 features for match-time refinement (coarse to fine); not
+    /// serialised, so features read back from JSON match without refinement.
     #[serde(skip)]
-    pub fine: Option<FineMap>,
+    pub fine: Vec<FineMap>,
 }
 
 impl Features {
@@ -187,20 +187,19 @@ impl Ur2kid {
 
         let desc_map = Tensor::cat(vec![l2_normalize(stages.c2), l2_normalize(stages.c3)], 1);
         let desc_map = readback::floats(desc_map).await?;
-        let [_, fc, fh, fw] = stages.c1.dims();
-        let fine = FineMap {
-            data: readback::floats(l2_normalize(stages.c1)).await?,
-            channels: fc,
-            height: fh,
-            width: fw,
-            scale: input.scale,
-        };
+        let mut fine = Vec::with_capacity(3);
+        fine.push(FineMap { data: desc_map.clone(), channels: c, height: h, width: w, stride, scale: input.scale });
+        for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
+            let [_, channels, height, width] = map.dims();
+            let data = readback::floats(l2_normalize(map)).await?;
+            fine.push(FineMap { data, channels, height, width, stride, scale: input.scale });
+        }
         let mut features = Features {
             width: input.original[0],
             height: input.original[1],
             descriptor_dim: c,
             global,
-            fine: Some(fine),
+            fine,
             ..Default::default()
         };
         features.descriptors = vec![0f32; grid.len() * c];
@@ -247,9 +246,9 @@ impl Ur2kid {
             .iter()
             .map(|&[i, j]| {
                 let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
-                match (&a.fine, &b.fine, &matching.refine) {
-                    (Some(fa), Some(fb), Some(cfg)) => refine_point(fa, p, fb, q, cfg),
-                    _ => q,
+                match &matching.refine {
+                    Some(cfg) => refine_point(&a.fine, p, &b.fine, q, cfg),
+                    None => q,
                 }
             })
             .collect();

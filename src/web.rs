@@ -3,7 +3,7 @@
 
 use std::rc::Rc;
 
-use js_sys::{Float32Array, Float64Array, Object, Promise, Reflect, Uint8Array, Uint32Array};
+use js_sys::{Array, Float32Array, Float64Array, Object, Promise, Reflect, Uint8Array, Uint32Array};
 use serde::Deserialize;
 use wasm_bindgen::prelude::*;
 use wasm_bindgen::JsCast;
@@ -40,8 +40,8 @@ export interface Features {
   descriptorDim: number;
   global: Float32Array;
   timings: ExtractTimings;
-  /** Dense fine features for match-time refinement; pass back unchanged. */
-  fine?: { data: Float32Array; channels: number; height: number; width: number; scale: Float64Array };
+  /** Dense features for match-time refinement, coarse to fine; pass back unchanged. */
+  fine?: { data: Float32Array; channels: number; height: number; width: number; stride: number; scale: Float64Array }[];
 }
 export interface MatchOptions { model?: "fundamental" | "homography"; ratio?: number; refine?: boolean }
 export interface MatchResult {
@@ -324,15 +324,18 @@ fn features_to_js(f: &Features) -> Object {
     set(&o, "descriptorDim", f.descriptor_dim as u32);
     set(&o, "global", Float32Array::from(&f.global[..]));
     set(&o, "timings", timings_to_js(&f.timings));
-    if let Some(fine) = &f.fine {
+    let levels = Array::new();
+    for fine in &f.fine {
         let m = Object::new();
         set(&m, "data", Float32Array::from(&fine.data[..]));
         set(&m, "channels", fine.channels as u32);
         set(&m, "height", fine.height as u32);
         set(&m, "width", fine.width as u32);
+        set(&m, "stride", fine.stride as u32);
         set(&m, "scale", Float64Array::from(&fine.scale[..]));
-        set(&o, "fine", m);
+        levels.push(&m);
     }
+    set(&o, "fine", levels);
     o
 }
 
@@ -376,24 +379,28 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
     if scores.len() != n {
         return Err(bad(format!("{} scores for {n} keypoints", scores.len())));
     }
-    let fine = match Reflect::get(o, &"fine".into()) {
-        Ok(m) if m.is_object() => {
-            let data = get_f32s(&m, "data")?;
-            let (channels, height, width) =
-                (get_u32(&m, "channels")? as usize, get_u32(&m, "height")? as usize, get_u32(&m, "width")? as usize);
-            let scale = get(&m, "scale")?
-                .dyn_into::<Float64Array>()
-                .map(|a| a.to_vec())
-                .ok()
-                .filter(|s| s.len() == 2)
-                .ok_or_else(|| bad("`fine.scale` must be a Float64Array of 2".into()))?;
-            if data.len() != channels * height * width {
-                return Err(bad("`fine.data` does not match its shape".into()));
+    let mut fine = Vec::new();
+    if let Ok(levels) = Reflect::get(o, &"fine".into()) {
+        if !levels.is_undefined() && !levels.is_null() {
+            let levels = levels.dyn_into::<Array>().map_err(|_| bad("`fine` must be an array".into()))?;
+            for m in levels.iter() {
+                let data = get_f32s(&m, "data")?;
+                let (channels, height, width) =
+                    (get_u32(&m, "channels")? as usize, get_u32(&m, "height")? as usize, get_u32(&m, "width")? as usize);
+                let stride = get_u32(&m, "stride")? as usize;
+                let scale = get(&m, "scale")?
+                    .dyn_into::<Float64Array>()
+                    .map(|a| a.to_vec())
+                    .ok()
+                    .filter(|s| s.len() == 2)
+                    .ok_or_else(|| bad("`fine.scale` must be a Float64Array of 2".into()))?;
+                if data.len() != channels * height * width || !stride.is_power_of_two() {
+                    return Err(bad("`fine.data` does not match its shape".into()));
+                }
+                fine.push(FineMap { data, channels, height, width, stride, scale: [scale[0], scale[1]] });
             }
-            Some(FineMap { data, channels, height, width, scale: [scale[0], scale[1]] })
         }
-        _ => None,
-    };
+    }
     Ok(Features {
         width: get_u32(o, "width")?,
         height: get_u32(o, "height")?,

@@ -45,12 +45,12 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
     let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
     assert_eq!(r.points1.len(), r.matches.len());
     assert_eq!(r.matches, coarse.matches, "refinement moves points, it does not change matches");
-    // Measured: MMA@3 0.30 -> 0.42, inliers 265 -> 341.
-    assert!(within(&r, 3.0) > within(&coarse, 3.0) + 0.05, "refined {} vs {}", within(&r, 3.0), within(&coarse, 3.0));
+    // Measured: MMA@3 0.29 -> 0.60, inliers 247 -> 474.
+    assert!(within(&r, 3.0) > within(&coarse, 3.0) + 0.2, "refined {} vs {}", within(&r, 3.0), within(&coarse, 3.0));
     assert!(r.num_inliers > coarse.num_inliers, "{} vs {}", r.num_inliers, coarse.num_inliers);
     assert!(r.matches.len() > 400, "{} matches", r.matches.len());
-    assert!(within(&r, 3.0) > 0.35, "MMA@3 {}", within(&r, 3.0));
-    assert!(r.num_inliers > 280, "{} inliers", r.num_inliers);
+    assert!(within(&r, 3.0) > 0.5, "MMA@3 {}", within(&r, 3.0));
+    assert!(r.num_inliers > 400, "{} inliers", r.num_inliers);
     let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
     let corner = project(&est, [799.0, 639.0]);
     let truth = project(&h, [799.0, 639.0]);

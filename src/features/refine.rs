@@ -1,38 +1,58 @@
-//! Match-time refinement: a matched point in image B moves to where image A's stride-4
-//! feature fits best nearby (soft-argmax of the correlation), as in coarse-to-fine matchers.
-//! Keypoints come from a stride-8 grid, so this recovers the relative localisation that the
-//! grid loses.
+//! Match-time refinement: a matched point in image B moves to where image A's feature fits
+//! best nearby (soft-argmax of the correlation), coarse to fine over the stride-4 and
+//! stride-2 maps, as in coarse-to-fine matchers (DFM). Keypoints come from a stride-8 grid,
+//! so this recovers the relative localisation that the grid loses.
 
 use serde::{Deserialize, Serialize};
 
 use super::local::{normalize, sample_bilinear};
 
-/// Unit-length stride-4 features of one photo (CHW) and how its cells map to original pixels.
+/// Unit-length features of one photo at one stride (CHW) and how its cells map to original
+/// pixels.
 #[derive(Clone, Debug, Default)]
 pub struct FineMap {
     pub data: Vec<f32>,
     pub channels: usize,
     pub height: usize,
     pub width: usize,
+    /// Network pixels per cell (a power of two).
+    pub stride: usize,
     /// Original pixels per network pixel, per axis.
     pub scale: [f64; 2],
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RefineConfig {
-    /// Search radius in stride-4 cells.
+    /// Search radius in cells of each level.
     pub radius: isize,
-    /// Spacing of the candidate positions in cells, centred on the guess itself: a grid of
-    /// whole cells around the rounded guess would pull every point to a cell centre.
+    /// Spacing of the candidate positions in cells (1/k), centred on the guess itself: a grid
+    /// of whole cells around the rounded guess would pull every point to a cell centre.
     #[serde(default = "default_step")]
     pub step: f32,
-    /// Soft-argmax temperature on cosine similarities.
+    /// Soft-argmax temperature on (patch-averaged) cosine similarities, at the finer levels.
     pub temperature: f32,
+    /// The same at the first level (the teacher descriptor), whose similarities are sharper.
+    #[serde(default = "default_coarse_temperature")]
+    pub coarse_temperature: f32,
+    /// Correlate (2 patch + 1)² cells around each point rather than one: a single fine
+    /// feature is too ambiguous to localise by.
+    #[serde(default = "default_patch")]
+    pub patch: usize,
+    /// How many levels to use, coarse first (teacher at the local stride, stride 4, stride 2).
+    #[serde(default = "default_levels")]
+    pub levels: usize,
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        Self { radius: 1, step: default_step(), temperature: 0.05 }
+        Self {
+            radius: 1,
+            step: default_step(),
+            temperature: 0.05,
+            coarse_temperature: default_coarse_temperature(),
+            patch: default_patch(),
+            levels: default_levels(),
+        }
     }
 }
 
@@ -40,18 +60,30 @@ fn default_step() -> f32 {
     0.5
 }
 
-impl FineMap {
-    pub const STRIDE: f64 = 4.0;
+fn default_coarse_temperature() -> f32 {
+    0.01
+}
 
-    /// Original pixel -> fractional cell (a cell g sits at network pixel 4g + 3).
+fn default_patch() -> usize {
+    2
+}
+
+fn default_levels() -> usize {
+    3
+}
+
+impl FineMap {
+    /// Original pixel -> fractional cell (a stride-s cell g sits at network pixel s*g + s - 1).
     fn to_cell(&self, p: [f32; 2]) -> [f32; 2] {
-        let net = |v: f32, s: f64| (v as f64 + 0.5) / s - 0.5;
-        let cell = |n: f64| ((n - (Self::STRIDE - 1.0)) / Self::STRIDE) as f32;
+        let s = self.stride as f64;
+        let net = |v: f32, k: f64| (v as f64 + 0.5) / k - 0.5;
+        let cell = |n: f64| ((n - (s - 1.0)) / s) as f32;
         [cell(net(p[0], self.scale[0])), cell(net(p[1], self.scale[1]))]
     }
 
     fn to_original(&self, c: [f32; 2]) -> [f32; 2] {
-        let net = |g: f32| Self::STRIDE * g as f64 + Self::STRIDE - 1.0;
+        let s = self.stride as f64;
+        let net = |g: f32| s * g as f64 + s - 1.0;
         let orig = |n: f64, s: f64| ((n + 0.5) * s - 0.5) as f32;
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
@@ -64,33 +96,62 @@ impl FineMap {
     }
 }
 
-/// Moves `q` (in B, original pixels) to where A's feature at `p` correlates best within the
-/// search window. Returns `q` unchanged when the window is off the map.
-pub fn refine_point(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &RefineConfig) -> [f32; 2] {
-    let d = a.descriptor(a.to_cell(p));
+/// Moves `q` (in B, original pixels) level by level, coarse to fine, to where A's features
+/// around `p` correlate best.
+pub fn refine_point(a: &[FineMap], p: [f32; 2], b: &[FineMap], q: [f32; 2], config: &RefineConfig) -> [f32; 2] {
+    a.iter().zip(b).take(config.levels).enumerate().fold(q, |q, (i, (la, lb))| {
+        let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
+        refine_level(la, p, lb, q, config, temperature)
+    })
+}
+
+/// One level: the soft-argmax of the patch correlation within the search window. Returns `q`
+/// unchanged when the window is off the map.
+fn refine_level(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &RefineConfig, temperature: f32) -> [f32; 2] {
+    let per_cell = (1.0 / config.step.max(0.05)).round().max(1.0) as isize;
+    let step = 1.0 / per_cell as f32;
+    let n = config.radius.max(0) * per_cell;
+    let patch = config.patch as isize;
+    let pa = a.to_cell(p);
+    let cells = || (-patch..=patch).flat_map(|y| (-patch..=patch).map(move |x| (x, y)));
+    let da: Vec<Vec<f32>> = cells().map(|(x, y)| a.descriptor([pa[0] + x as f32, pa[1] + y as f32])).collect();
+    // B sampled once on the lattice that the candidates and their patches share.
     let c = b.to_cell(q);
-    let step = config.step.max(0.05);
-    let n = (config.radius as f32 / step).round() as isize;
+    let m = n + patch * per_cell;
+    let side = (2 * m + 1) as usize;
+    let lattice: Vec<Vec<f32>> = (-m..=m)
+        .flat_map(|y| (-m..=m).map(move |x| (x, y)))
+        .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
+        .collect();
+    let at = |x: isize, y: isize| &lattice[(y + m) as usize * side + (x + m) as usize];
     let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
     let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
     for iy in -n..=n {
         for ix in -n..=n {
             let (x, y) = (c[0] + ix as f32 * step, c[1] + iy as f32 * step);
-            if (0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y) {
-                let s: f32 = d.iter().zip(b.descriptor([x, y])).map(|(u, v)| u * v).sum();
-                scores.push((x, y, s));
+            if !((0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y)) {
+                continue;
             }
+            let s: f32 = cells()
+                .zip(&da)
+                .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
+                .sum();
+            scores.push((x, y, s / da.len() as f32));
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
     let (mut sw, mut sx, mut sy) = (0f32, 0f32, 0f32);
     for &(x, y, s) in &scores {
-        let w = ((s - best) / config.temperature).exp();
+        let w = ((s - best) / temperature).exp();
         sw += w;
         sx += w * x;
         sy += w * y;
     }
     b.to_original([sx / sw, sy / sw])
+}
+
+fn dot(u: &[f32], v: &[f32]) -> f32 {
+    u.iter().zip(v).map(|(a, b)| a * b).sum()
 }
 
 #[cfg(test)]
@@ -116,7 +177,7 @@ mod tests {
                 (0..c).for_each(|k| data[k * h * w + y * w + x] /= n);
             }
         }
-        FineMap { data, channels: c, height: h, width: w, scale: [1.0, 1.0] }
+        FineMap { data, channels: c, height: h, width: w, stride: 4, scale: [1.0, 1.0] }
     }
 
     #[test]
@@ -125,11 +186,48 @@ mod tests {
         // A's feature at cell 4 is B's at cell 5: B's guess at cell 6 moves back to about 5.
         let p = a.to_original([4.0, 1.0]);
         let q = b.to_original([6.0, 1.0]);
-        let config = RefineConfig { radius: 2, step: 1.0, temperature: 0.01 };
-        let r = refine_point(&a, p, &b, q, &config);
+        let config = RefineConfig { radius: 2, step: 1.0, patch: 0, levels: 1, ..Default::default() };
+        let r = refine_level(&a, p, &b, q, &config, 0.01);
         let cell = b.to_cell(r);
         assert!((cell[0] - 5.0).abs() < 0.1 && (cell[1] - 1.0).abs() < 0.1, "{cell:?}");
         // Cells map to network pixels 4g + 3.
         assert_eq!(a.to_original([0.0, 0.0]), [3.0, 3.0]);
+    }
+
+    /// A smooth random field sampled on a grid shifted by `shift` cells.
+    fn field(shift: [f32; 2]) -> FineMap {
+        let (c, h, w) = (16, 24, 24);
+        let mut state = 7u64;
+        let mut rand = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as f32 / (1u64 << 31) as f32
+        };
+        let waves: Vec<[f32; 3]> = (0..c).map(|_| [rand() * 1.2 - 0.6, rand() * 1.2 - 0.6, rand() * 6.3]).collect();
+        let mut data = vec![0f32; c * h * w];
+        for (k, [fx, fy, phase]) in waves.iter().enumerate() {
+            for y in 0..h {
+                for x in 0..w {
+                    let (u, v) = (x as f32 + shift[0], y as f32 + shift[1]);
+                    data[k * h * w + y * w + x] = (fx * u + fy * v + phase).sin();
+                }
+            }
+        }
+        FineMap { data, channels: c, height: h, width: w, stride: 4, scale: [1.0, 1.0] }
+    }
+
+    #[test]
+    fn patch_correlation_recovers_a_subcell_shift() {
+        // B's cell g shows A's cell g + shift, so A's point at cell 11 is B's 11 - shift.
+        let shift = [0.6, -0.3];
+        let (a, b) = (field([0.0, 0.0]), field(shift));
+        let p = a.to_original([11.0, 11.0]);
+        let truth = [11.0 - shift[0], 11.0 - shift[1]];
+        let guess = b.to_original([truth[0] + 0.8, truth[1] - 0.7]);
+        for patch in [0, 2] {
+            let config = RefineConfig { patch, temperature: 0.002, ..Default::default() };
+            let cell = b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature));
+            let err = ((cell[0] - truth[0]).powi(2) + (cell[1] - truth[1]).powi(2)).sqrt();
+            assert!(err < 0.3, "patch {patch}: {cell:?} vs {truth:?}");
+        }
     }
 }

@@ -182,6 +182,8 @@ impl MbConv {
 
 /// Stage outputs of the backbone.
 pub struct Stages {
+    /// Stride 2 (end of stage 1), for match-time refinement.
+    pub c0: Tensor<4>,
     /// Stride 4 (end of stage 2).
     pub c1: Tensor<4>,
     /// End of stage 3: stride 8, or the local stride when finer.
@@ -226,7 +228,7 @@ impl Backbone {
         let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
         let mut h = relu6(self.stem.forward(x, 2, 1));
         let (mut stride, mut dilation) = (2, 1);
-        let mut outs = Vec::with_capacity(4);
+        let mut outs = Vec::with_capacity(5);
         for (i, block) in self.blocks.iter().enumerate() {
             if i == e3 + 1 && dilation > 1 {
                 // Trained stride-16 cell j is centred on dense cell d*j + d - 1, as each
@@ -242,12 +244,12 @@ impl Backbone {
                 h = block.forward(h, dilation, false);
                 stride *= block.stride;
             }
-            if [e1, e2, e3, e4].contains(&i) {
+            if i == 0 || [e1, e2, e3, e4].contains(&i) {
                 outs.push(h.clone());
             }
         }
         let mut it = outs.into_iter();
-        Stages { c1: it.next().unwrap(), c2: it.next().unwrap(), c3: it.next().unwrap(), c4: it.next().unwrap() }
+        Stages { c0: it.next().unwrap(), c1: it.next().unwrap(), c2: it.next().unwrap(), c3: it.next().unwrap(), c4: it.next().unwrap() }
     }
 }
 
