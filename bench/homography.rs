@@ -9,7 +9,7 @@
 //! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8|16]
 //!     [--edge-ratio R] [--threshold T]
 //!     [--ablation] [--per-sequence] [--json OUT]
-//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T --refine-levels L]
+//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T --refine-levels L] [--per-pair]
 
 use std::path::{Path, PathBuf};
 
@@ -120,8 +120,12 @@ fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str, matching: &MatchCo
                     *acc += errors.iter().filter(|&&e| e <= (th + 1) as f64).count() as f64 / errors.len() as f64;
                 }
             }
-            if let Some(m) = r.model {
-                let e = corner_error(&Matrix3::from_row_slice(&m), h_gt, a.width, a.height);
+            let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), h_gt, a.width, a.height));
+            if std::env::args().any(|a| a == "--per-pair") {
+                let shown = e.map_or("no model".to_string(), |e| format!("{e:.2} px"));
+                eprintln!("{} 1-{}: {} matches, {} inliers, corner error {shown}", seq.name, k + 2, r.matches.len(), r.num_inliers);
+            }
+            if let Some(e) = e {
                 for (slot, th) in t.ha.iter_mut().zip([1.0, 3.0, 5.0]) {
                     *slot += (e <= th) as usize;
                 }

@@ -185,13 +185,14 @@ impl Ur2kid {
         };
         let t3 = now_ms();
 
-        let desc_map = Tensor::cat(vec![l2_normalize(stages.c2), l2_normalize(stages.c3)], 1);
-        let desc_map = readback::floats(desc_map).await?;
+        // Channels last, so that sampling a point reads contiguous memory.
+        let hwc = |t: Tensor<4>| l2_normalize(t).permute([0, 2, 3, 1]);
+        let desc_map = readback::floats(Tensor::cat(vec![hwc(stages.c2), hwc(stages.c3)], 3)).await?;
         let mut fine = Vec::with_capacity(3);
         fine.push(FineMap { data: desc_map.clone(), channels: c, height: h, width: w, stride, scale: input.scale });
         for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
             let [_, channels, height, width] = map.dims();
-            let data = readback::floats(l2_normalize(map)).await?;
+            let data = readback::floats(hwc(map)).await?;
             fine.push(FineMap { data, channels, height, width, stride, scale: input.scale });
         }
         let mut features = Features {

@@ -16,7 +16,7 @@ pub fn group_responses(features: &Tensor<4>, groups: usize) -> Tensor<3> {
     Tensor::cat(parts, 1).reshape([groups, h, w])
 }
 
-/// Bilinear sample of a CHW map at (x, y) in cell units, clamped to the map.
+/// Bilinear sample of an HWC (channels-last) map at (x, y) in cell units, clamped to the map.
 pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32, out: &mut [f32]) {
     let x = x.clamp(0.0, (w - 1) as f32);
     let y = y.clamp(0.0, (h - 1) as f32);
@@ -24,10 +24,13 @@ pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
     let weights = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
-    let cells = [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1];
-    for (k, o) in out.iter_mut().enumerate().take(c) {
-        let plane = &map[k * h * w..(k + 1) * h * w];
-        *o = cells.iter().zip(weights).map(|(&i, wt)| plane[i] * wt).sum();
+    let cells = [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1].map(|i| &map[i * c..(i + 1) * c]);
+    let out = &mut out[..c];
+    out.fill(0.0);
+    for (cell, wt) in cells.iter().zip(weights) {
+        for (o, v) in out.iter_mut().zip(cell.iter()) {
+            *o += v * wt;
+        }
     }
 }
 
@@ -54,10 +57,9 @@ mod tests {
 
     #[test]
     fn bilinear_interpolates_linearly() {
-        // Two channels over a 3x4 grid: f0 = x + 10 y, f1 = 2.
+        // Two channels (interleaved) over a 3x4 grid: f0 = x + 10 y, f1 = 2.
         let (h, w) = (3, 4);
-        let mut map: Vec<f32> = (0..h * w).map(|i| (i % w) as f32 + 10.0 * (i / w) as f32).collect();
-        map.extend(std::iter::repeat_n(2.0, h * w));
+        let map: Vec<f32> = (0..h * w).flat_map(|i| [(i % w) as f32 + 10.0 * (i / w) as f32, 2.0]).collect();
         let mut out = [0f32; 2];
         sample_bilinear(&map, 2, h, w, 1.25, 0.5, &mut out);
         assert!((out[0] - 6.25).abs() < 1e-5 && (out[1] - 2.0).abs() < 1e-6, "{out:?}");

@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use super::local::{normalize, sample_bilinear};
 
-/// Unit-length features of one photo at one stride (CHW) and how its cells map to original
-/// pixels.
+/// Unit-length features of one photo at one stride (HWC, channels last) and how its cells map
+/// to original pixels.
 #[derive(Clone, Debug, Default)]
 pub struct FineMap {
     pub data: Vec<f32>,
@@ -166,15 +166,15 @@ mod tests {
             for y in 0..h {
                 for x in 0..w {
                     let dist = (x as f32 - (k + shift) as f32).abs();
-                    data[k * h * w + y * w + x] = (-dist * dist).exp();
+                    data[(y * w + x) * c + k] = (-dist * dist).exp();
                 }
             }
         }
         // Unit length per cell, as extraction stores it.
         for y in 0..h {
             for x in 0..w {
-                let n: f32 = (0..c).map(|k| data[k * h * w + y * w + x].powi(2)).sum::<f32>().sqrt();
-                (0..c).for_each(|k| data[k * h * w + y * w + x] /= n);
+                let n: f32 = (0..c).map(|k| data[(y * w + x) * c + k].powi(2)).sum::<f32>().sqrt();
+                (0..c).for_each(|k| data[(y * w + x) * c + k] /= n);
             }
         }
         FineMap { data, channels: c, height: h, width: w, stride: 4, scale: [1.0, 1.0] }
@@ -208,7 +208,7 @@ mod tests {
             for y in 0..h {
                 for x in 0..w {
                     let (u, v) = (x as f32 + shift[0], y as f32 + shift[1]);
-                    data[k * h * w + y * w + x] = (fx * u + fy * v + phase).sin();
+                    data[(y * w + x) * c + k] = (fx * u + fy * v + phase).sin();
                 }
             }
         }

@@ -4,7 +4,12 @@ use super::{Point, apply, normalising_transform, null_vector};
 
 /// Normalised eight-point algorithm with the rank-2 constraint; `x2ᵀ F x1 = 0`.
 pub fn fit_fundamental(src: &[Point], dst: &[Point]) -> Option<Matrix3<f64>> {
-    if src.len() < 8 || src.len() != dst.len() {
+    fit_fundamental_weighted(src, dst, &vec![1.0; src.len()])
+}
+
+/// As [`fit_fundamental`], each correspondence's equation scaled by its weight.
+pub fn fit_fundamental_weighted(src: &[Point], dst: &[Point], weights: &[f64]) -> Option<Matrix3<f64>> {
+    if src.len() < 8 || src.len() != dst.len() || weights.len() != src.len() {
         return None;
     }
     let (ts, td) = (normalising_transform(src), normalising_transform(dst));
@@ -12,7 +17,7 @@ pub fn fit_fundamental(src: &[Point], dst: &[Point]) -> Option<Matrix3<f64>> {
     for (i, (s, d)) in src.iter().zip(dst).enumerate() {
         let [x, y] = apply(&ts, *s);
         let [u, v] = apply(&td, *d);
-        a.row_mut(i).copy_from_slice(&[u * x, u * y, u, v * x, v * y, v, x, y, 1.0]);
+        a.row_mut(i).copy_from_slice(&[u * x, u * y, u, v * x, v * y, v, x, y, 1.0].map(|e| e * weights[i]));
     }
     let f = Matrix3::from_row_slice(null_vector(a)?.as_slice());
     let svd = f.svd(true, true);

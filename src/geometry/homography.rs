@@ -5,7 +5,12 @@ use super::{Point, apply, normalising_transform, null_vector};
 /// Direct linear transform with Hartley normalisation; needs at least 4 correspondences.
 /// Returns H with `dst ~ H src`, scaled so that H[2][2] = 1 where possible.
 pub fn fit_homography(src: &[Point], dst: &[Point]) -> Option<Matrix3<f64>> {
-    if src.len() < 4 || src.len() != dst.len() {
+    fit_homography_weighted(src, dst, &vec![1.0; src.len()])
+}
+
+/// As [`fit_homography`], each correspondence's equations scaled by its weight.
+pub fn fit_homography_weighted(src: &[Point], dst: &[Point], weights: &[f64]) -> Option<Matrix3<f64>> {
+    if src.len() < 4 || src.len() != dst.len() || weights.len() != src.len() {
         return None;
     }
     let (ts, td) = (normalising_transform(src), normalising_transform(dst));
@@ -13,9 +18,9 @@ pub fn fit_homography(src: &[Point], dst: &[Point]) -> Option<Matrix3<f64>> {
     for (i, (s, d)) in src.iter().zip(dst).enumerate() {
         let [x, y] = apply(&ts, *s);
         let [u, v] = apply(&td, *d);
-        let r = 2 * i;
-        a.row_mut(r).copy_from_slice(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u]);
-        a.row_mut(r + 1).copy_from_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v]);
+        let (r, w) = (2 * i, weights[i]);
+        a.row_mut(r).copy_from_slice(&[-x, -y, -1.0, 0.0, 0.0, 0.0, u * x, u * y, u].map(|e| e * w));
+        a.row_mut(r + 1).copy_from_slice(&[0.0, 0.0, 0.0, -x, -y, -1.0, v * x, v * y, v].map(|e| e * w));
     }
     let h = null_vector(a)?;
     let hn = Matrix3::from_row_slice(h.as_slice());

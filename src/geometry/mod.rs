@@ -4,8 +4,8 @@ mod fundamental;
 mod homography;
 mod ransac;
 
-pub use fundamental::{fit_fundamental, sampson_distance};
-pub use homography::{fit_homography, project, transfer_error};
+pub use fundamental::{fit_fundamental, fit_fundamental_weighted, sampson_distance};
+pub use homography::{fit_homography, fit_homography_weighted, project, transfer_error};
 pub use ransac::{GeometryModel, Ransac, RansacResult};
 
 /// A 2-D point in pixels (x right, y down, origin at the centre of the top-left pixel).
