@@ -142,7 +142,8 @@ impl ConvBn {
 }
 
 fn relu6(x: Tensor<4>) -> Tensor<4> {
-    x.clamp(0.0, 6.0)
+    // Two one-sided clamps: flex vectorises these, not the two-sided `clamp` (4x slower).
+    x.clamp_min(0.0).clamp_max(6.0)
 }
 
 /// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
