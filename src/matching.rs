@@ -11,7 +11,7 @@ use crate::readback;
 pub struct MatchConfig {
     /// Lowe's ratio on descriptor distances (best / second best); `None` keeps every mutual match.
     pub ratio: Option<f32>,
-    /// Match-time refinement of the points in B on stride-4 features; `None` keeps keypoints.
+    /// Match-time refinement of the points in B on the dense maps; `None` keeps keypoints.
     pub refine: Option<RefineConfig>,
 }
 

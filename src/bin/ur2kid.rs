@@ -66,7 +66,7 @@ enum Command {
         /// Lowe's ratio test on top of mutual nearest neighbours.
         #[arg(long)]
         ratio: Option<f32>,
-        /// Keep matches at the keypoints (no match-time refinement on stride-4 features).
+        /// Keep matches at the keypoints (no match-time refinement on the dense maps).
         #[arg(long)]
         no_refine: bool,
     },
