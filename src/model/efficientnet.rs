@@ -141,9 +141,27 @@ impl ConvBn {
     }
 }
 
-fn relu6(x: Tensor<4>) -> Tensor<4> {
-    // Two one-sided clamps: flex vectorises these, not the two-sided `clamp` (4x slower).
-    x.clamp_min(0.0).clamp_max(6.0)
+/// ReLU6 in whichever form the backend runs fastest: flex runs the two-sided `clamp` as a
+/// scalar loop but vectorises one-sided clamps (4x faster); wgpu has one `clamp` kernel but
+/// builds each one-sided clamp from a mask and a fill. Decided once per forward pass, as
+/// comparing devices is not free.
+#[derive(Clone, Copy, Debug)]
+pub struct Relu6 {
+    one_sided: bool,
+}
+
+impl Relu6 {
+    pub fn for_device(device: &Device) -> Self {
+        #[cfg(feature = "native")]
+        let one_sided = *device == Device::flex();
+        #[cfg(not(feature = "native"))]
+        let one_sided = { let _ = device; false };
+        Self { one_sided }
+    }
+
+    pub fn apply(self, x: Tensor<4>) -> Tensor<4> {
+        if self.one_sided { x.clamp_min(0.0).clamp_max(6.0) } else { x.clamp(0.0, 6.0) }
+    }
 }
 
 /// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
@@ -169,13 +187,13 @@ impl MbConv {
     }
 
     /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
-    pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool) -> Tensor<4> {
+    pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, relu6: Relu6) -> Tensor<4> {
         let stride = if dilated { 1 } else { self.stride };
         let mut h = x.clone();
         if let Some(expand) = &self.expand {
-            h = relu6(expand.forward(h, 1, 1));
+            h = relu6.apply(expand.forward(h, 1, 1));
         }
-        h = relu6(self.depthwise.forward(h, stride, dilation));
+        h = relu6.apply(self.depthwise.forward(h, stride, dilation));
         h = self.project.forward(h, 1, 1);
         if self.residual { h + x } else { h }
     }
@@ -227,7 +245,8 @@ impl Backbone {
     /// stride-16 lattice.
     pub fn forward(&self, x: Tensor<4>, local_stride: usize) -> Stages {
         let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
-        let mut h = relu6(self.stem.forward(x, 2, 1));
+        let relu6 = Relu6::for_device(&x.device());
+        let mut h = relu6.apply(self.stem.forward(x, 2, 1));
         let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(5);
         for (i, block) in self.blocks.iter().enumerate() {
@@ -239,10 +258,10 @@ impl Backbone {
                 dilation = 1;
             }
             if block.stride == 2 && i <= e3 && stride >= local_stride {
-                h = block.forward(h, dilation, true);
+                h = block.forward(h, dilation, true, relu6);
                 dilation *= 2;
             } else {
-                h = block.forward(h, dilation, false);
+                h = block.forward(h, dilation, false, relu6);
                 stride *= block.stride;
             }
             if i == 0 || [e1, e2, e3, e4].contains(&i) {
