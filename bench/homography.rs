@@ -9,7 +9,7 @@
 //! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8|16]
 //!     [--edge-ratio R] [--threshold T]
 //!     [--ablation] [--per-sequence] [--json OUT]
-//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T --refine-levels L] [--per-pair]
+//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T --refine-levels L --no-guided] [--per-pair]
 
 use std::path::{Path, PathBuf};
 
@@ -186,6 +186,7 @@ fn main() {
         refine.step = arg(&args, "--refine-step").unwrap_or(refine.step);
         refine.temperature = arg(&args, "--refine-temperature").unwrap_or(refine.temperature);
         refine.levels = arg(&args, "--refine-levels").unwrap_or(refine.levels);
+        refine.guided = !args.iter().any(|a| a == "--no-guided");
     }
     if args.iter().any(|a| a == "--no-refine") {
         matching.refine = None;

@@ -9,7 +9,7 @@ use crate::error::Result;
 use crate::features::detect::{self, Detection, DetectorConfig, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, refine_point};
 use crate::features::{global, l2_normalize, local};
-use crate::geometry::{GeometryModel, Ransac};
+use crate::geometry::{GeometryModel, Ransac, local_affine};
 use crate::image::NetInput;
 use crate::matching::{self, MatchConfig};
 use crate::model::{Backbone, Variant};
@@ -114,6 +114,13 @@ pub struct MatchResult {
     pub match_ms: f64,
     pub verify_ms: f64,
 }
+
+/// The guided pass needs enough inliers for their local affine maps to mean anything.
+const GUIDED_MIN_INLIERS: usize = 12;
+const GUIDED_NEIGHBOURS: usize = 10;
+/// Matches this many thresholds off the first model also get the guided pass (Oxford MMA@3:
+/// inliers only 0.534, 2x 0.556, 3x 0.565, 5x 0.570).
+const GUIDED_REACH: f64 = 3.0;
 
 /// The network and its settings.
 pub struct Ur2kid {
@@ -242,21 +249,43 @@ impl Ur2kid {
         }
         let corr = matching::mutual_nearest(&a.descriptors, &b.descriptors, dim, matching, &self.device).await?;
         let t1 = now_ms();
-        let points1: Vec<[f32; 2]> = corr
+        let mut points1: Vec<[f32; 2]> = corr
             .pairs
             .iter()
             .map(|&[i, j]| {
                 let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
                 match &matching.refine {
-                    Some(cfg) => refine_point(&a.fine, p, &b.fine, q, cfg),
+                    Some(cfg) => refine_point(&a.fine, p, &b.fine, q, cfg, None),
                     None => q,
                 }
             })
             .collect();
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(a.keypoints[i as usize])).collect();
-        let dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
-        let fit = Ransac::new(verify.model, verify.threshold_px).fit(&src, &dst);
+        let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
+        let ransac = Ransac::new(verify.model, verify.threshold_px);
+        let mut fit = ransac.fit(&src, &dst);
+        // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
+        // by the local affine map of their inlier neighbours, which lines the patches up under
+        // rotation and zoom; then fit again.
+        if let (Some(cfg), Some(first)) = (&matching.refine, &fit)
+            && cfg.guided
+            && first.num_inliers >= GUIDED_MIN_INLIERS
+        {
+            let (in_src, in_dst): (Vec<_>, Vec<_>) =
+                (0..src.len()).filter(|&k| first.inliers[k]).map(|k| (src[k], dst[k])).unzip();
+            let reach = GUIDED_REACH * verify.threshold_px;
+            for (k, &[i, _]) in corr.pairs.iter().enumerate() {
+                if verify.model.error(&first.model, src[k], dst[k]) > reach {
+                    continue;
+                }
+                if let Some(m) = local_affine(&in_src, &in_dst, src[k], GUIDED_NEIGHBOURS) {
+                    points1[k] = refine_point(&a.fine, a.keypoints[i as usize], &b.fine, points1[k], cfg, Some(m));
+                    dst[k] = to64(points1[k]);
+                }
+            }
+            fit = ransac.fit(&src, &dst);
+        }
         let t2 = now_ms();
         let (inliers, num_inliers, model) = match fit {
             Some(r) => {

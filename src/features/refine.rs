@@ -41,6 +41,10 @@ pub struct RefineConfig {
     /// How many levels to use, coarse first (teacher at the local stride, stride 4, stride 2).
     #[serde(default = "default_levels")]
     pub levels: usize,
+    /// After a first model, refine its inliers again with A's patches mapped through the local
+    /// affine map of their neighbours (`pipeline::Ur2kid::match_features`).
+    #[serde(default = "default_guided")]
+    pub guided: bool,
 }
 
 impl Default for RefineConfig {
@@ -52,6 +56,7 @@ impl Default for RefineConfig {
             coarse_temperature: default_coarse_temperature(),
             patch: default_patch(),
             levels: default_levels(),
+            guided: default_guided(),
         }
     }
 }
@@ -72,6 +77,10 @@ fn default_levels() -> usize {
     3
 }
 
+fn default_guided() -> bool {
+    true
+}
+
 impl FineMap {
     /// Original pixel -> fractional cell (a stride-s cell g sits at network pixel s*g + s - 1).
     fn to_cell(&self, p: [f32; 2]) -> [f32; 2] {
@@ -88,6 +97,37 @@ impl FineMap {
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
 
+    /// Cosine of unit-length `d` with the bilinear sample at `cell`, in one pass.
+    fn cosine<'a>(&'a self, cell: [f32; 2], d: &'a [f32]) -> f32 {
+        let (c, h, w) = (self.channels, self.height, self.width);
+        let x = cell[0].clamp(0.0, (w - 1) as f32);
+        let y = cell[1].clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let [w00, w01, w10, w11] = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
+        let at = |i: usize| &self.data[i * c..(i + 1) * c];
+        let (c00, c01, c10, c11) = (at(y0 * w + x0), at(y0 * w + x1), at(y1 * w + x0), at(y1 * w + x1));
+        // Eight partial sums: float addition does not reassociate, so one sum stays scalar.
+        const LANES: usize = 8;
+        let (mut dot, mut norm) = ([0f32; LANES], [0f32; LANES]);
+        let chunks = |s: &'a [f32]| s[..c].chunks_exact(LANES);
+        for ((((q00, q01), q10), q11), dd) in chunks(c00).zip(chunks(c01)).zip(chunks(c10)).zip(chunks(c11)).zip(chunks(d)) {
+            for j in 0..LANES {
+                let v = w00 * q00[j] + w01 * q01[j] + w10 * q10[j] + w11 * q11[j];
+                dot[j] += dd[j] * v;
+                norm[j] += v * v;
+            }
+        }
+        let (mut dot, mut norm) = (dot.iter().sum::<f32>(), norm.iter().sum::<f32>());
+        for k in c / LANES * LANES..c {
+            let v = w00 * c00[k] + w01 * c01[k] + w10 * c10[k] + w11 * c11[k];
+            dot += d[k] * v;
+            norm += v * v;
+        }
+        dot / norm.sqrt().max(1e-12)
+    }
+
     fn descriptor(&self, cell: [f32; 2]) -> Vec<f32> {
         let mut d = vec![0f32; self.channels];
         sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], &mut d);
@@ -97,17 +137,42 @@ impl FineMap {
 }
 
 /// Moves `q` (in B, original pixels) level by level, coarse to fine, to where A's features
-/// around `p` correlate best.
-pub fn refine_point(a: &[FineMap], p: [f32; 2], b: &[FineMap], q: [f32; 2], config: &RefineConfig) -> [f32; 2] {
+/// around `p` correlate best. `affine` (A pixels -> B pixels, row-major 2x2), when known, maps
+/// A's patch onto B, so that rotated or rescaled patches still line up.
+pub fn refine_point(
+    a: &[FineMap],
+    p: [f32; 2],
+    b: &[FineMap],
+    q: [f32; 2],
+    config: &RefineConfig,
+    affine: Option<[f64; 4]>,
+) -> [f32; 2] {
     a.iter().zip(b).take(config.levels).enumerate().fold(q, |q, (i, (la, lb))| {
         let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
-        refine_level(la, p, lb, q, config, temperature)
+        let warp = affine.map(|m| cell_warp(la, lb, m));
+        refine_level(la, p, lb, q, config, temperature, warp)
     })
+}
+
+/// A pixel map between the photos as a map from A's cell offsets to B's, at one level.
+fn cell_warp(a: &FineMap, b: &FineMap, m: [f64; 4]) -> [f32; 4] {
+    let (sa, sb) = (a.stride as f64, b.stride as f64);
+    let (ax, ay) = (sa * a.scale[0], sa * a.scale[1]);
+    let (bx, by) = (sb * b.scale[0], sb * b.scale[1]);
+    [m[0] * ax / bx, m[1] * ay / bx, m[2] * ax / by, m[3] * ay / by].map(|v| v as f32)
 }
 
 /// One level: the soft-argmax of the patch correlation within the search window. Returns `q`
 /// unchanged when the window is off the map.
-fn refine_level(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &RefineConfig, temperature: f32) -> [f32; 2] {
+fn refine_level(
+    a: &FineMap,
+    p: [f32; 2],
+    b: &FineMap,
+    q: [f32; 2],
+    config: &RefineConfig,
+    temperature: f32,
+    warp: Option<[f32; 4]>,
+) -> [f32; 2] {
     let per_cell = (1.0 / config.step.max(0.05)).round().max(1.0) as isize;
     let step = 1.0 / per_cell as f32;
     let n = config.radius.max(0) * per_cell;
@@ -115,15 +180,30 @@ fn refine_level(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &Ref
     let pa = a.to_cell(p);
     let cells = || (-patch..=patch).flat_map(|y| (-patch..=patch).map(move |x| (x, y)));
     let da: Vec<Vec<f32>> = cells().map(|(x, y)| a.descriptor([pa[0] + x as f32, pa[1] + y as f32])).collect();
-    // B sampled once on the lattice that the candidates and their patches share.
     let c = b.to_cell(q);
+    // Unwarped, B is sampled once on the lattice that the candidates and their patches share.
     let m = n + patch * per_cell;
     let side = (2 * m + 1) as usize;
-    let lattice: Vec<Vec<f32>> = (-m..=m)
-        .flat_map(|y| (-m..=m).map(move |x| (x, y)))
-        .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
-        .collect();
+    let lattice: Vec<Vec<f32>> = match warp {
+        Some(_) => Vec::new(),
+        None => (-m..=m)
+            .flat_map(|y| (-m..=m).map(move |x| (x, y)))
+            .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
+            .collect(),
+    };
     let at = |x: isize, y: isize| &lattice[(y + m) as usize * side + (x + m) as usize];
+    let patch_score = |ix: isize, iy: isize, x: f32, y: f32| -> f32 {
+        match warp {
+            None => cells().zip(&da).map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell))).sum(),
+            Some(w) => cells()
+                .zip(&da)
+                .map(|((ox, oy), d)| {
+                    let (ox, oy) = (ox as f32, oy as f32);
+                    b.cosine([x + w[0] * ox + w[1] * oy, y + w[2] * ox + w[3] * oy], d)
+                })
+                .sum(),
+        }
+    };
     let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
     let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
     for iy in -n..=n {
@@ -132,11 +212,7 @@ fn refine_level(a: &FineMap, p: [f32; 2], b: &FineMap, q: [f32; 2], config: &Ref
             if !((0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y)) {
                 continue;
             }
-            let s: f32 = cells()
-                .zip(&da)
-                .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
-                .sum();
-            scores.push((x, y, s / da.len() as f32));
+            scores.push((x, y, patch_score(ix, iy, x, y) / da.len() as f32));
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
@@ -187,7 +263,7 @@ mod tests {
         let p = a.to_original([4.0, 1.0]);
         let q = b.to_original([6.0, 1.0]);
         let config = RefineConfig { radius: 2, step: 1.0, patch: 0, levels: 1, ..Default::default() };
-        let r = refine_level(&a, p, &b, q, &config, 0.01);
+        let r = refine_level(&a, p, &b, q, &config, 0.01, None);
         let cell = b.to_cell(r);
         assert!((cell[0] - 5.0).abs() < 0.1 && (cell[1] - 1.0).abs() < 0.1, "{cell:?}");
         // Cells map to network pixels 4g + 3.
@@ -225,7 +301,7 @@ mod tests {
         let guess = b.to_original([truth[0] + 0.8, truth[1] - 0.7]);
         for patch in [0, 2] {
             let config = RefineConfig { patch, temperature: 0.002, ..Default::default() };
-            let cell = b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature));
+            let cell = b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature, None));
             let err = ((cell[0] - truth[0]).powi(2) + (cell[1] - truth[1]).powi(2)).sqrt();
             assert!(err < 0.3, "patch {patch}: {cell:?} vs {truth:?}");
         }

@@ -1,9 +1,11 @@
 //! Two-view geometry: models fitted to point correspondences, kept apart from learning.
 
+mod affine;
 mod fundamental;
 mod homography;
 mod ransac;
 
+pub use affine::{Linear2, local_affine};
 pub use fundamental::{fit_fundamental, fit_fundamental_weighted, sampson_distance};
 pub use homography::{fit_homography, fit_homography_weighted, project, transfer_error};
 pub use ransac::{GeometryModel, Ransac, RansacResult};

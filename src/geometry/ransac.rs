@@ -45,7 +45,8 @@ impl GeometryModel {
         }
     }
 
-    fn error(self, m: &Matrix3<f64>, src: Point, dst: Point) -> f64 {
+    /// Transfer error in B (homography) or Sampson distance (fundamental), in pixels.
+    pub fn error(self, m: &Matrix3<f64>, src: Point, dst: Point) -> f64 {
         match self {
             Self::Homography => transfer_error(m, src, dst),
             Self::Fundamental => sampson_distance(m, src, dst),
