@@ -15,6 +15,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    ur2kid::backend::retain_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let data = std::env::var_os("UR2KID_DATA").map(PathBuf::from).unwrap_or_else(|| root.join("../shared/data"));

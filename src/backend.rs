@@ -133,3 +133,20 @@ fn navigator_has_gpu() -> bool {
 async fn wgpu() -> Result<Backend> {
     Err(Error::Backend("this build has no wgpu backend (enable the `wgpu` feature)".into()))
 }
+
+/// Keeps freed memory in the process instead of handing it back to the kernel (glibc only;
+/// elsewhere a no-op). The CPU backend frees and allocates buffers of tens of MB per layer;
+/// returning each one costs page faults and, with two threads, TLB shootdowns: extraction of
+/// an 800x640 photo took 0.43 s without this and 0.35-0.38 s with it. The price is that the
+/// process keeps its peak memory until it exits, so this is for programs that extract
+/// repeatedly (the CLI and the benchmarks call it).
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; it is safe to call at any time.
+    unsafe {
+        // 32 MB is glibc's largest mmap threshold; bigger blocks are still mapped per call.
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+    }
+}

@@ -22,7 +22,7 @@ struct Cli {
     max_size: Option<u32>,
     #[arg(long, global = true)]
     max_keypoints: Option<usize>,
-    /// Local features: 8 (default, dilated), 4 (better localised, slower), 16 (undilated, faster).
+    /// Local features: 16 (default, undilated), 8 (dilated as in the paper, 1.5x slower), 4 (slower again).
     #[arg(long, global = true)]
     local_stride: Option<usize>,
     /// Detection: "gc-dad" (with --groups) or "dad".
@@ -83,6 +83,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    ur2kid::backend::retain_freed_memory();
     std::panic::set_hook(Box::new(|info| {
         eprintln!("ur2kid: internal error: {info}");
     }));
