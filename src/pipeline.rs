@@ -20,17 +20,17 @@ use crate::{readback, weights};
 pub struct ExtractConfig {
     /// Longer side of the network input; larger photos are downscaled.
     pub max_size: u32,
-    /// Grid of the local features. 8 (default): stage 5 dilated to stride 8, as in the paper.
-    /// 4 (or less): stages 3-5 dilated to stride 4, better localised, about 4x slower.
-    /// 16 (or more): no dilation, stage 5 upsampled onto stage 3's stride-8 grid, about a
-    /// third faster and a little less accurate (see the README).
+    /// Grid of the local features. 16 (or more, the default): no dilation, stage 5 at its
+    /// trained stride 16, upsampled onto stage 3's stride-8 grid. 8: stage 5 dilated to stride
+    /// 8, as in the paper, 1.5x slower for the same Oxford HA@3 (see the README). 4 (or less):
+    /// stages 3-5 dilated to stride 4, 4x slower again.
     #[serde(default = "default_local_stride")]
     pub local_stride: usize,
     pub detector: DetectorConfig,
 }
 
 fn default_local_stride() -> usize {
-    8
+    16
 }
 
 impl Default for ExtractConfig {

@@ -25,7 +25,7 @@ export interface CreateOptions {
   /** Longer side of the network input (default 1024). */
   maxSize?: number;
   maxKeypoints?: number;
-  /** 8 (default, dilated); 16: undilated, about a third faster, a little less accurate; 4: finer, 4x slower. */
+  /** 16 (default, undilated); 8: dilated as in the paper, about 1.8x slower here, a little better localised; 4: finer, slower again. */
   localStride?: number;
 }
 export interface ExtractTimings { preprocessMs: number; networkMs: number; detectMs: number; describeMs: number; totalMs: number }

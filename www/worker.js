@@ -9,8 +9,9 @@
 import init, { Matcher } from "./pkg/ur2kid.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
-// "fast": a smaller network input and the undilated backbone (see the README's benchmarks).
-const DETAIL = { accurate: {}, fast: { maxSize: 640, localStride: 16 } };
+// "accurate": the paper's dilated backbone; "fast": the default undilated backbone on a
+// smaller network input (see the README's benchmarks).
+const DETAIL = { accurate: { localStride: 8 }, fast: { maxSize: 640 } };
 
 let weights = null;   // kept so that switching backends does not download them again
 let matcher = null;

@@ -137,7 +137,7 @@ async function run() {
     const again = await figures(page);
     check(Number(again.inliers) >= minInliers, `after the error: inliers ${again.inliers} < ${minInliers}`);
 
-    // The "fast" detail setting re-extracts both photos with a smaller, undilated network.
+    // The "fast" detail setting re-extracts both photos with a smaller network input.
     const tFast = Date.now();
     await page.selectOption("#detail-select", "fast");
     await waitState(page, "done", MATCH_TIMEOUT);
