@@ -29,9 +29,9 @@ impl Classifier {
 
     /// ImageNet logits [N, 1000] from the backbone's undilated stride-32 output.
     pub fn forward(&self, c4: Tensor<4>) -> Tensor<2> {
-        let relu6 = super::efficientnet::Relu6::for_device(&c4.device());
-        let h = self.last_block.forward(c4, 1, false, relu6);
-        let h = relu6.apply(self.head.forward(h, 1, 1));
+        let ops = super::efficientnet::Ops::for_device(&c4.device());
+        let h = self.last_block.forward(c4, 1, false, ops);
+        let h = ops.relu6(self.head.forward(h, 1, 1, ops));
         let pooled: Tensor<2> = h.mean_dims(&[2, 3]).flatten(1, 3);
         pooled.matmul(self.fc_weight.val().transpose()) + self.fc_bias.val().unsqueeze()
     }

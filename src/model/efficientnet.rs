@@ -124,8 +124,13 @@ impl ConvBn {
     }
 
     /// Stride 1 pads symmetrically; stride 2 pads as TensorFlow's "same" (extra on the right).
-    pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize) -> Tensor<4> {
-        let [_, _, h, w] = x.dims();
+    pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
+        let [n, cin, h, w] = x.dims();
+        if ops.pointwise_matmul && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
+            let cout = self.weight.dims()[0];
+            let y = self.weight.val().reshape([cout, cin]).matmul(x.reshape([cin, h * w]));
+            return (y + self.bias.val().reshape([cout, 1])).reshape([1, cout, h, w]);
+        }
         let span = (self.kernel() - 1) * dilation + 1;
         let pad = |n: usize| -> (usize, usize) {
             let total = ((n.div_ceil(stride) - 1) * stride + span).saturating_sub(n);
@@ -141,26 +146,30 @@ impl ConvBn {
     }
 }
 
-/// ReLU6 in whichever form the backend runs fastest: flex runs the two-sided `clamp` as a
-/// scalar loop but vectorises one-sided clamps (4x faster); wgpu has one `clamp` kernel but
-/// builds each one-sided clamp from a mask and a fill. Decided once per forward pass, as
-/// comparing devices is not free.
+/// The forms of a few ops that each backend runs fastest, decided once per forward pass (comparing
+/// devices is not free). `relu6`: flex runs the two-sided `clamp` as a scalar loop but vectorises
+/// one-sided clamps (4x faster); wgpu has one `clamp` kernel but builds each one-sided clamp
+/// from a mask and a fill. `pointwise`: ndarray's convolution is a direct loop outside its SIMD
+/// path, and as a `matmul` its 1x1 convolutions run 3x faster in wasm (the browser's CPU pair
+/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul.
 #[derive(Clone, Copy, Debug)]
-pub struct Relu6 {
-    one_sided: bool,
+pub struct Ops {
+    one_sided_relu6: bool,
+    pointwise_matmul: bool,
 }
 
-impl Relu6 {
+impl Ops {
+    #[allow(deprecated)] // Device::ndarray names the wasm CPU backend
     pub fn for_device(device: &Device) -> Self {
         #[cfg(feature = "native")]
-        let one_sided = *device == Device::flex();
+        let one_sided_relu6 = *device == Device::flex();
         #[cfg(not(feature = "native"))]
-        let one_sided = { let _ = device; false };
-        Self { one_sided }
+        let one_sided_relu6 = false;
+        Self { one_sided_relu6, pointwise_matmul: *device == Device::ndarray() }
     }
 
-    pub fn apply(self, x: Tensor<4>) -> Tensor<4> {
-        if self.one_sided { x.clamp_min(0.0).clamp_max(6.0) } else { x.clamp(0.0, 6.0) }
+    pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
+        if self.one_sided_relu6 { x.clamp_min(0.0).clamp_max(6.0) } else { x.clamp(0.0, 6.0) }
     }
 }
 
@@ -187,14 +196,14 @@ impl MbConv {
     }
 
     /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
-    pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, relu6: Relu6) -> Tensor<4> {
+    pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, ops: Ops) -> Tensor<4> {
         let stride = if dilated { 1 } else { self.stride };
         let mut h = x.clone();
         if let Some(expand) = &self.expand {
-            h = relu6.apply(expand.forward(h, 1, 1));
+            h = ops.relu6(expand.forward(h, 1, 1, ops));
         }
-        h = relu6.apply(self.depthwise.forward(h, stride, dilation));
-        h = self.project.forward(h, 1, 1);
+        h = ops.relu6(self.depthwise.forward(h, stride, dilation, ops));
+        h = self.project.forward(h, 1, 1, ops);
         if self.residual { h + x } else { h }
     }
 }
@@ -245,8 +254,8 @@ impl Backbone {
     /// stride-16 lattice.
     pub fn forward(&self, x: Tensor<4>, local_stride: usize) -> Stages {
         let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
-        let relu6 = Relu6::for_device(&x.device());
-        let mut h = relu6.apply(self.stem.forward(x, 2, 1));
+        let ops = Ops::for_device(&x.device());
+        let mut h = ops.relu6(self.stem.forward(x, 2, 1, ops));
         let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(5);
         for (i, block) in self.blocks.iter().enumerate() {
@@ -258,10 +267,10 @@ impl Backbone {
                 dilation = 1;
             }
             if block.stride == 2 && i <= e3 && stride >= local_stride {
-                h = block.forward(h, dilation, true, relu6);
+                h = block.forward(h, dilation, true, ops);
                 dilation *= 2;
             } else {
-                h = block.forward(h, dilation, false, relu6);
+                h = block.forward(h, dilation, false, ops);
                 stride *= block.stride;
             }
             if i == 0 || [e1, e2, e3, e4].contains(&i) {
