@@ -31,8 +31,8 @@ try {
   const page = await browser.newPage();
   await page.goto(`${server.url}index.html`);
   console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
-  console.log("| backend | adapter | end to end (ms) | network A + B (ms) | match + verify (ms) | inliers | retrieval |");
-  console.log("|---|---|---:|---:|---:|---:|---:|");
+  console.log("| backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
+  console.log("|---|---|---:|---:|---:|---:|---:|---:|");
   for (const backend of backends) {
     const r = await page.evaluate(async ({ backend, runs, width, height, options }) => {
       const source = `
@@ -51,7 +51,7 @@ try {
               const r = await matcher.match(a, b);
               const ms = performance.now() - t0;
               if (i > 0) out.push({ ms, network: r.timings.extract0.networkMs + r.timings.extract1.networkMs,
-                match: r.timings.matchMs + r.timings.verifyMs, inliers: r.numInliers, retrieval: r.retrievalScore });
+                match: r.timings.matchMs, verify: r.timings.verifyMs, inliers: r.numInliers, retrieval: r.retrievalScore });
             }
             postMessage({ adapter: matcher.adapter, out });
           } catch (e) { postMessage({ error: String(e.message || e) }); }
@@ -61,9 +61,9 @@ try {
       worker.terminate();
       return reply;
     }, { backend, runs, width, height, options });
-    if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | |`); continue; }
+    if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | | |`); continue; }
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
-    console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
+    console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
   }
 } finally {
   await browser.close();

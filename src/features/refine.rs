@@ -108,7 +108,7 @@ impl FineMap {
         let [w00, w01, w10, w11] = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
         let at = |i: usize| &self.data[i * c..(i + 1) * c];
         let (c00, c01, c10, c11) = (at(y0 * w + x0), at(y0 * w + x1), at(y1 * w + x0), at(y1 * w + x1));
-        // Eight partial sums: float addition does not reassociate, so one sum stays scalar.
+        // Eight partial sums, as in `dot`.
         const LANES: usize = 8;
         let (mut dot, mut norm) = ([0f32; LANES], [0f32; LANES]);
         let chunks = |s: &'a [f32]| s[..c].chunks_exact(LANES);
@@ -226,8 +226,17 @@ fn refine_level(
     b.to_original([sx / sw, sy / sw])
 }
 
+/// Eight partial sums, as float addition does not reassociate and one sum stays scalar.
 fn dot(u: &[f32], v: &[f32]) -> f32 {
-    u.iter().zip(v).map(|(a, b)| a * b).sum()
+    let n = u.len().min(v.len());
+    let mut acc = [0f32; 8];
+    for (a, b) in u[..n].chunks_exact(8).zip(v[..n].chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += a[j] * b[j];
+        }
+    }
+    let tail: f32 = (n / 8 * 8..n).map(|k| u[k] * v[k]).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]
