@@ -1,7 +1,8 @@
 // Browser benchmark: two photos resized to 640x480 matched end to end (extract both + match +
 // RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend.
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
-//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480] [--options '{"localStride":16}']
+//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480] [--options '{"localStride":8}']
+// TIMINGS=1 also prints one more run's timings per stage.
 import os from "node:os";
 import fs from "node:fs";
 import path from "node:path";
@@ -53,7 +54,7 @@ try {
               if (i > 0) out.push({ ms, network: r.timings.extract0.networkMs + r.timings.extract1.networkMs,
                 match: r.timings.matchMs, verify: r.timings.verifyMs, inliers: r.numInliers, retrieval: r.retrievalScore });
             }
-            postMessage({ adapter: matcher.adapter, out });
+            postMessage({ adapter: matcher.adapter, out, last: (await matcher.match(a, b)).timings });
           } catch (e) { postMessage({ error: String(e.message || e) }); }
         };`;
       const worker = new Worker(URL.createObjectURL(new Blob([source], { type: "text/javascript" })), { type: "module" });
@@ -62,6 +63,7 @@ try {
       return reply;
     }, { backend, runs, width, height, options });
     if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | | |`); continue; }
+    if (process.env.TIMINGS) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
     console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
   }
