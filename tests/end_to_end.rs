@@ -46,7 +46,7 @@ fn graf_pair_matches_under_the_ground_truth_homography() {
     assert_eq!(r.points1.len(), r.matches.len());
     assert_eq!(r.matches, coarse.matches, "refinement moves points, it does not change matches");
     eprintln!("graf 1-2: MMA@3 {:.3} -> {:.3}, inliers {} -> {}", within(&coarse, 3.0), within(&r, 3.0), coarse.num_inliers, r.num_inliers);
-    // Measured: MMA@3 0.22 -> 0.78, inliers 201 -> 677.
+    // Measured: MMA@3 0.22 -> 0.79, inliers 201 -> 685.
     assert!(within(&r, 3.0) > within(&coarse, 3.0) + 0.2, "refined {} vs {}", within(&r, 3.0), within(&coarse, 3.0));
     assert!(r.num_inliers > coarse.num_inliers, "{} vs {}", r.num_inliers, coarse.num_inliers);
     assert!(r.matches.len() > 400, "{} matches", r.matches.len());
@@ -102,7 +102,7 @@ fn guided_refinement_fixes_a_rotated_and_zoomed_pair() {
     let guided = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
     let (e0, e1) = (corner_error(&unguided), corner_error(&guided));
     eprintln!("boat 1-3: corner error {e0:.2} -> {e1:.2} px, inliers {} -> {}", unguided.num_inliers, guided.num_inliers);
-    // Measured: 4.9 -> 1.2 px, 77 -> 168 inliers.
+    // Measured: 4.9 -> 1.1 px, 77 -> 174 inliers.
     assert_eq!(guided.matches, unguided.matches);
     assert!(e1 < 2.0 && e1 < e0 - 1.5, "corner error {e0} -> {e1}");
     assert!(2 * guided.num_inliers > 3 * unguided.num_inliers, "{} -> {}", unguided.num_inliers, guided.num_inliers);

@@ -97,37 +97,6 @@ impl FineMap {
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
 
-    /// Cosine of unit-length `d` with the bilinear sample at `cell`, in one pass.
-    fn cosine<'a>(&'a self, cell: [f32; 2], d: &'a [f32]) -> f32 {
-        let (c, h, w) = (self.channels, self.height, self.width);
-        let x = cell[0].clamp(0.0, (w - 1) as f32);
-        let y = cell[1].clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let [w00, w01, w10, w11] = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
-        let at = |i: usize| &self.data[i * c..(i + 1) * c];
-        let (c00, c01, c10, c11) = (at(y0 * w + x0), at(y0 * w + x1), at(y1 * w + x0), at(y1 * w + x1));
-        // Eight partial sums, as in `dot`.
-        const LANES: usize = 8;
-        let (mut dot, mut norm) = ([0f32; LANES], [0f32; LANES]);
-        let chunks = |s: &'a [f32]| s[..c].chunks_exact(LANES);
-        for ((((q00, q01), q10), q11), dd) in chunks(c00).zip(chunks(c01)).zip(chunks(c10)).zip(chunks(c11)).zip(chunks(d)) {
-            for j in 0..LANES {
-                let v = w00 * q00[j] + w01 * q01[j] + w10 * q10[j] + w11 * q11[j];
-                dot[j] += dd[j] * v;
-                norm[j] += v * v;
-            }
-        }
-        let (mut dot, mut norm) = (dot.iter().sum::<f32>(), norm.iter().sum::<f32>());
-        for k in c / LANES * LANES..c {
-            let v = w00 * c00[k] + w01 * c01[k] + w10 * c10[k] + w11 * c11[k];
-            dot += d[k] * v;
-            norm += v * v;
-        }
-        dot / norm.sqrt().max(1e-12)
-    }
-
     fn descriptor(&self, cell: [f32; 2]) -> Vec<f32> {
         let mut d = vec![0f32; self.channels];
         sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], &mut d);
@@ -149,21 +118,30 @@ pub fn refine_point(
 ) -> [f32; 2] {
     a.iter().zip(b).take(config.levels).enumerate().fold(q, |q, (i, (la, lb))| {
         let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
-        let warp = affine.map(|m| cell_warp(la, lb, m));
+        let warp = affine.and_then(|m| inverse_cell_warp(la, lb, m));
         refine_level(la, p, lb, q, config, temperature, warp)
     })
 }
 
-/// A pixel map between the photos as a map from A's cell offsets to B's, at one level.
-fn cell_warp(a: &FineMap, b: &FineMap, m: [f64; 4]) -> [f32; 4] {
+/// The inverse of a pixel map from A to B, as a map from B's cell offsets to A's at one level;
+/// `None` where the map is degenerate.
+fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: [f64; 4]) -> Option<[f32; 4]> {
+    let det = m[0] * m[3] - m[1] * m[2];
+    if det.abs() < 1e-9 {
+        return None;
+    }
+    let inv = [m[3] / det, -m[1] / det, -m[2] / det, m[0] / det];
     let (sa, sb) = (a.stride as f64, b.stride as f64);
     let (ax, ay) = (sa * a.scale[0], sa * a.scale[1]);
     let (bx, by) = (sb * b.scale[0], sb * b.scale[1]);
-    [m[0] * ax / bx, m[1] * ay / bx, m[2] * ax / by, m[3] * ay / by].map(|v| v as f32)
+    let w = [inv[0] * bx / ax, inv[1] * by / ax, inv[2] * bx / ay, inv[3] * by / ay].map(|v| v as f32);
+    w.iter().all(|v| v.is_finite()).then_some(w)
 }
 
-/// One level: the soft-argmax of the patch correlation within the search window. Returns `q`
-/// unchanged when the window is off the map.
+/// One level: the soft-argmax of the patch correlation within the search window. A's patch is
+/// sampled where `warp` (B cell offsets -> A cell offsets) puts each of B's patch cells, so B
+/// keeps one lattice for every candidate and its patch. Returns `q` unchanged when the window
+/// is off the map.
 fn refine_level(
     a: &FineMap,
     p: [f32; 2],
@@ -179,31 +157,21 @@ fn refine_level(
     let patch = config.patch as isize;
     let pa = a.to_cell(p);
     let cells = || (-patch..=patch).flat_map(|y| (-patch..=patch).map(move |x| (x, y)));
-    let da: Vec<Vec<f32>> = cells().map(|(x, y)| a.descriptor([pa[0] + x as f32, pa[1] + y as f32])).collect();
+    let [w0, w1, w2, w3] = warp.unwrap_or([1.0, 0.0, 0.0, 1.0]);
+    let da: Vec<Vec<f32>> = cells()
+        .map(|(x, y)| {
+            let (x, y) = (x as f32, y as f32);
+            a.descriptor([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y])
+        })
+        .collect();
     let c = b.to_cell(q);
-    // Unwarped, B is sampled once on the lattice that the candidates and their patches share.
     let m = n + patch * per_cell;
     let side = (2 * m + 1) as usize;
-    let lattice: Vec<Vec<f32>> = match warp {
-        Some(_) => Vec::new(),
-        None => (-m..=m)
-            .flat_map(|y| (-m..=m).map(move |x| (x, y)))
-            .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
-            .collect(),
-    };
+    let lattice: Vec<Vec<f32>> = (-m..=m)
+        .flat_map(|y| (-m..=m).map(move |x| (x, y)))
+        .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
+        .collect();
     let at = |x: isize, y: isize| &lattice[(y + m) as usize * side + (x + m) as usize];
-    let patch_score = |ix: isize, iy: isize, x: f32, y: f32| -> f32 {
-        match warp {
-            None => cells().zip(&da).map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell))).sum(),
-            Some(w) => cells()
-                .zip(&da)
-                .map(|((ox, oy), d)| {
-                    let (ox, oy) = (ox as f32, oy as f32);
-                    b.cosine([x + w[0] * ox + w[1] * oy, y + w[2] * ox + w[3] * oy], d)
-                })
-                .sum(),
-        }
-    };
     let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
     let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
     for iy in -n..=n {
@@ -212,7 +180,11 @@ fn refine_level(
             if !((0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y)) {
                 continue;
             }
-            scores.push((x, y, patch_score(ix, iy, x, y) / da.len() as f32));
+            let s: f32 = cells()
+                .zip(&da)
+                .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
+                .sum();
+            scores.push((x, y, s / da.len() as f32));
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
