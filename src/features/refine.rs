@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::local::{normalize, sample_bilinear};
+use super::local::sample_bilinear;
 
 /// Unit-length features of one photo at one stride (HWC, channels last) and how its cells map
 /// to original pixels.
@@ -97,11 +97,11 @@ impl FineMap {
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
 
-    fn descriptor(&self, cell: [f32; 2]) -> Vec<f32> {
-        let mut d = vec![0f32; self.channels];
-        sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], &mut d);
-        normalize(&mut d);
-        d
+    /// The unit-length bilinear sample at `cell`, written into `out` (`channels` long).
+    fn sample_into(&self, cell: [f32; 2], out: &mut [f32]) {
+        sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], out);
+        let norm = dot(out, out).sqrt().max(1e-12);
+        out.iter_mut().for_each(|v| *v /= norm);
     }
 }
 
@@ -158,20 +158,25 @@ fn refine_level(
     let pa = a.to_cell(p);
     let cells = || (-patch..=patch).flat_map(|y| (-patch..=patch).map(move |x| (x, y)));
     let [w0, w1, w2, w3] = warp.unwrap_or([1.0, 0.0, 0.0, 1.0]);
-    let da: Vec<Vec<f32>> = cells()
-        .map(|(x, y)| {
-            let (x, y) = (x as f32, y as f32);
-            a.descriptor([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y])
-        })
-        .collect();
+    // Flat buffers: one allocation per level and point rather than one per sample.
+    let (ca, cb) = (a.channels, b.channels);
+    let mut da = vec![0f32; cells().count() * ca];
+    for ((x, y), out) in cells().zip(da.chunks_exact_mut(ca)) {
+        let (x, y) = (x as f32, y as f32);
+        a.sample_into([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], out);
+    }
     let c = b.to_cell(q);
     let m = n + patch * per_cell;
     let side = (2 * m + 1) as usize;
-    let lattice: Vec<Vec<f32>> = (-m..=m)
-        .flat_map(|y| (-m..=m).map(move |x| (x, y)))
-        .map(|(x, y)| b.descriptor([c[0] + x as f32 * step, c[1] + y as f32 * step]))
-        .collect();
-    let at = |x: isize, y: isize| &lattice[(y + m) as usize * side + (x + m) as usize];
+    let mut lattice = vec![0f32; side * side * cb];
+    let offsets = (-m..=m).flat_map(|y| (-m..=m).map(move |x| (x, y)));
+    for ((x, y), out) in offsets.zip(lattice.chunks_exact_mut(cb)) {
+        b.sample_into([c[0] + x as f32 * step, c[1] + y as f32 * step], out);
+    }
+    let at = |x: isize, y: isize| {
+        let i = (y + m) as usize * side + (x + m) as usize;
+        &lattice[i * cb..(i + 1) * cb]
+    };
     let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
     let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
     for iy in -n..=n {
@@ -181,10 +186,10 @@ fn refine_level(
                 continue;
             }
             let s: f32 = cells()
-                .zip(&da)
+                .zip(da.chunks_exact(ca))
                 .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
                 .sum();
-            scores.push((x, y, s / da.len() as f32));
+            scores.push((x, y, s / (da.len() / ca) as f32));
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
