@@ -136,10 +136,10 @@ async fn wgpu() -> Result<Backend> {
 
 /// Keeps freed memory in the process instead of handing it back to the kernel (glibc only;
 /// elsewhere a no-op). The CPU backend frees and allocates buffers of tens of MB per layer;
-/// returning each one costs page faults and, with two threads, TLB shootdowns: extraction of
-/// an 800x640 photo took 0.43 s without this and 0.35-0.38 s with it. The price is that the
-/// process keeps its peak memory until it exits, so this is for programs that extract
-/// repeatedly (the CLI and the benchmarks call it).
+/// returning each one costs page faults and, with two threads, TLB shootdowns: the dilated
+/// extraction of an 800x640 photo took 0.42-0.47 s without this, 0.34-0.38 s with it. The
+/// price is that the process keeps its peak memory until it exits, so this is for programs
+/// that extract repeatedly (the CLI and the benchmarks call it).
 pub fn retain_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator thresholds; it is safe to call at any time.
