@@ -292,4 +292,18 @@ mod tests {
             assert!(err < 0.3, "patch {patch}: {cell:?} vs {truth:?}");
         }
     }
+
+    #[test]
+    fn the_warp_maps_b_cells_to_a_cells_through_the_inverse_pixel_map() {
+        let map = |stride, scale| FineMap { stride, scale, ..Default::default() };
+        // A: 4 px cells; B: 4 px wide and 2 px tall cells (stride 2, x scale 2).
+        let (a, b) = (map(4, [1.0, 1.0]), map(2, [2.0, 1.0]));
+        // A -> B turns by 90°: B's cell (1, 0), 4 px right, is 4 px up in A, A's cell (0, -1);
+        // B's cell (0, 1), 2 px down, is 2 px right in A, half of A's cell.
+        let w = inverse_cell_warp(&a, &b, [0.0, -1.0, 1.0, 0.0]).unwrap();
+        let apply = |x: f32, y: f32| [w[0] * x + w[1] * y, w[2] * x + w[3] * y];
+        assert_eq!(apply(1.0, 0.0), [0.0, -1.0]);
+        assert_eq!(apply(0.0, 1.0), [0.5, 0.0]);
+        assert!(inverse_cell_warp(&a, &b, [1.0, 2.0, 2.0, 4.0]).is_none(), "a singular map has no inverse");
+    }
 }
