@@ -35,10 +35,10 @@ try {
   console.log("| backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
   console.log("|---|---|---:|---:|---:|---:|---:|---:|");
   for (const backend of backends) {
-    const r = await page.evaluate(async ({ backend, runs, width, height, options }) => {
+    const r = await page.evaluate(async ({ backend, runs, width, height, options, timings }) => {
       const source = `
         import init, { Matcher } from "${location.origin}/pkg/ur2kid.js";
-        onmessage = async ({ data: { backend, runs, width, height, options } }) => {
+        onmessage = async ({ data: { backend, runs, width, height, options, timings } }) => {
           try {
             await init();
             const weights = new Uint8Array(await (await fetch("${location.origin}/weights/ur2kid-lite0.bpk")).arrayBuffer());
@@ -54,16 +54,17 @@ try {
               if (i > 0) out.push({ ms, network: r.timings.extract0.networkMs + r.timings.extract1.networkMs,
                 match: r.timings.matchMs, verify: r.timings.verifyMs, inliers: r.numInliers, retrieval: r.retrievalScore });
             }
-            postMessage({ adapter: matcher.adapter, out, last: (await matcher.match(a, b)).timings });
+            const last = timings ? (await matcher.match(a, b)).timings : null;
+            postMessage({ adapter: matcher.adapter, out, last });
           } catch (e) { postMessage({ error: String(e.message || e) }); }
         };`;
       const worker = new Worker(URL.createObjectURL(new Blob([source], { type: "text/javascript" })), { type: "module" });
-      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options }); });
+      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options, timings }); });
       worker.terminate();
       return reply;
-    }, { backend, runs, width, height, options });
+    }, { backend, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
     if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | | |`); continue; }
-    if (process.env.TIMINGS) console.log(JSON.stringify(r.last));
+    if (r.last) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
     console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
   }

@@ -35,8 +35,21 @@ pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32
 }
 
 pub fn normalize(v: &mut [f32]) {
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+    let n = dot(v, v).sqrt().max(1e-12);
     v.iter_mut().for_each(|x| *x /= n);
+}
+
+/// Eight partial sums, as float addition does not reassociate and one sum stays scalar.
+pub fn dot(u: &[f32], v: &[f32]) -> f32 {
+    let n = u.len().min(v.len());
+    let mut acc = [0f32; 8];
+    for (a, b) in u[..n].chunks_exact(8).zip(v[..n].chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += a[j] * b[j];
+        }
+    }
+    let tail: f32 = (n / 8 * 8..n).map(|k| u[k] * v[k]).sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]

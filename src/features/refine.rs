@@ -5,7 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::local::sample_bilinear;
+use super::local::{dot, normalize, sample_bilinear};
+use crate::geometry::Linear2;
 
 /// Unit-length features of one photo at one stride (HWC, channels last) and how its cells map
 /// to original pixels.
@@ -100,8 +101,7 @@ impl FineMap {
     /// The unit-length bilinear sample at `cell`, written into `out` (`channels` long).
     fn sample_into(&self, cell: [f32; 2], out: &mut [f32]) {
         sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], out);
-        let norm = dot(out, out).sqrt().max(1e-12);
-        out.iter_mut().for_each(|v| *v /= norm);
+        normalize(out);
     }
 }
 
@@ -114,7 +114,7 @@ pub fn refine_point(
     b: &[FineMap],
     q: [f32; 2],
     config: &RefineConfig,
-    affine: Option<[f64; 4]>,
+    affine: Option<Linear2>,
 ) -> [f32; 2] {
     a.iter().zip(b).take(config.levels).enumerate().fold(q, |q, (i, (la, lb))| {
         let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
@@ -125,7 +125,7 @@ pub fn refine_point(
 
 /// The inverse of a pixel map from A to B, as a map from B's cell offsets to A's at one level;
 /// `None` where the map is degenerate.
-fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: [f64; 4]) -> Option<[f32; 4]> {
+fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: Linear2) -> Option<[f32; 4]> {
     let det = m[0] * m[3] - m[1] * m[2];
     if det.abs() < 1e-9 {
         return None;
@@ -160,7 +160,8 @@ fn refine_level(
     let [w0, w1, w2, w3] = warp.unwrap_or([1.0, 0.0, 0.0, 1.0]);
     // Flat buffers: one allocation per level and point rather than one per sample.
     let (ca, cb) = (a.channels, b.channels);
-    let mut da = vec![0f32; cells().count() * ca];
+    let patch_cells = cells().count();
+    let mut da = vec![0f32; patch_cells * ca];
     for ((x, y), out) in cells().zip(da.chunks_exact_mut(ca)) {
         let (x, y) = (x as f32, y as f32);
         a.sample_into([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], out);
@@ -189,7 +190,7 @@ fn refine_level(
                 .zip(da.chunks_exact(ca))
                 .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
                 .sum();
-            scores.push((x, y, s / (da.len() / ca) as f32));
+            scores.push((x, y, s / patch_cells as f32));
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
@@ -201,19 +202,6 @@ fn refine_level(
         sy += w * y;
     }
     b.to_original([sx / sw, sy / sw])
-}
-
-/// Eight partial sums, as float addition does not reassociate and one sum stays scalar.
-fn dot(u: &[f32], v: &[f32]) -> f32 {
-    let n = u.len().min(v.len());
-    let mut acc = [0f32; 8];
-    for (a, b) in u[..n].chunks_exact(8).zip(v[..n].chunks_exact(8)) {
-        for j in 0..8 {
-            acc[j] += a[j] * b[j];
-        }
-    }
-    let tail: f32 = (n / 8 * 8..n).map(|k| u[k] * v[k]).sum();
-    acc.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]
