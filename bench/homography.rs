@@ -1,24 +1,25 @@
 //! Homography benchmark: Oxford affine (8 sequences, pairs 1-N) and HPatches v_dogman.
+//! MMA@t and HA@t as defined in `ur2kid::metrics` (HA from the RANSAC homography at 3 px);
+//! the same protocol as bench/opencv_baseline.py.
 //!
-//! MMA@t: share of mutual-NN matches whose image-1 keypoint, mapped by the ground-truth H,
-//! lies within t px of its match (a pair with no match scores 0), averaged over pairs.
-//! HA@t: share of pairs whose RANSAC (3 px) homography moves the four image-1 corners by a
-//! mean of at most t px from where the ground truth puts them.
-//! Same protocol as bench/opencv_baseline.py.
-//!
-//! cargo bench --bench homography -- [--max-size S] [--max-keypoints N] [--local-stride 4|8|16]
-//!     [--edge-ratio R] [--threshold T]
-//!     [--ablation] [--per-sequence] [--json OUT]
-//!     [--no-refine | --refine-radius R --refine-step S --refine-temperature T --refine-levels L --no-guided] [--per-pair]
+//! cargo bench --bench homography -- [OPTIONS] [--ablation] [--heads] [--half] [--per-sequence]
+//!     [--per-pair] [--json OUT]
+//! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--max-size 640`,
+//! `--descriptor teacher`, `--refine false`), applied to every row.
+//! --ablation: detection rows (GC-DAD G=6, 3, 1, DAD). --heads: the paper's rows TT, TS, SS
+//! (detection on the teacher or the student map, teacher or student descriptor).
+//! --half: the scale-change variant, the second photo of each pair at half size.
 
 use std::path::{Path, PathBuf};
 
+#[path = "common.rs"]
+mod common;
+
+use image::RgbImage;
 use nalgebra::Matrix3;
-use serde_json::json;
-use ur2kid::features::Detection;
-use ur2kid::geometry::{GeometryModel, project};
-use ur2kid::matching::MatchConfig;
-use ur2kid::{Features, Ur2kid, VerifyConfig};
+use serde_json::{Value, json};
+use ur2kid::metrics::{HomographyScores, corner_error, reprojection_errors};
+use ur2kid::{Features, Ur2kid};
 
 const OXFORD: [&str; 8] = ["bark", "bikes", "boat", "graf", "leuven", "trees", "ubc", "wall"];
 
@@ -57,189 +58,175 @@ fn sequences(data: &Path) -> Vec<Sequence> {
     out
 }
 
+/// Half-size copy and the map from full-size to half-size pixels (pixel centres at integers).
+fn halve(img: &RgbImage) -> (RgbImage, Matrix3<f64>) {
+    let (w, h) = ((img.width() / 2).max(1), (img.height() / 2).max(1));
+    let small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+    let sx = w as f64 / img.width() as f64;
+    let sy = h as f64 / img.height() as f64;
+    let s = Matrix3::new(sx, 0.0, 0.5 * sx - 0.5, 0.0, sy, 0.5 * sy - 0.5, 0.0, 0.0, 1.0);
+    (small, s)
+}
+
 #[derive(Default)]
 struct Tally {
-    pairs: usize,
-    mma: [f64; 10],
-    ha: [usize; 3],
+    scores: HomographyScores,
     keypoints: usize,
     images: usize,
     matches: usize,
     seconds: f64,
 }
 
-fn corner_error(h_est: &Matrix3<f64>, h_gt: &Matrix3<f64>, w: u32, h: u32) -> f64 {
-    let (w, h) = (w as f64 - 1.0, h as f64 - 1.0);
-    let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
-    corners
-        .iter()
-        .map(|&c| {
-            let (a, b) = (project(h_est, c), project(h_gt, c));
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / 4.0
+impl Tally {
+    fn merge(&mut self, o: &Tally) {
+        self.scores.merge(&o.scores);
+        self.keypoints += o.keypoints;
+        self.images += o.images;
+        self.matches += o.matches;
+        self.seconds += o.seconds;
+    }
 }
 
 /// Tallies of each sequence of `dataset`, in order.
-fn evaluate(model: &Ur2kid, seqs: &[Sequence], dataset: &str, matching: &MatchConfig) -> Vec<(&'static str, Tally)> {
-    let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
+fn evaluate(
+    model: &Ur2kid,
+    seqs: &[Sequence],
+    dataset: &str,
+    half: bool,
+    per_pair: bool,
+) -> Vec<(&'static str, Tally)> {
     let mut out = Vec::new();
     for seq in seqs.iter().filter(|s| s.dataset == dataset) {
         let mut t = Tally::default();
+        let mut scale = Vec::new();
         let feats: Vec<Features> = seq
             .images
             .iter()
-            .map(|p| {
-                let img = ur2kid::image::open(p).unwrap_or_else(|e| panic!("{e}"));
+            .enumerate()
+            .map(|(k, p)| {
+                let mut img = ur2kid::image::open(p).unwrap_or_else(|e| panic!("{e}"));
+                if half && k > 0 {
+                    let (small, s) = halve(&img);
+                    img = small;
+                    scale.push(s);
+                } else {
+                    scale.push(Matrix3::identity());
+                }
                 let start = std::time::Instant::now();
                 let f = pollster::block_on(model.extract(&img)).expect("extract");
                 t.seconds += start.elapsed().as_secs_f64();
-                t.keypoints += f.len();
+                t.keypoints += f.sparse.len();
                 t.images += 1;
                 f
             })
             .collect();
-        for (k, h_gt) in seq.homographies.iter().enumerate() {
+        for (k, h) in seq.homographies.iter().enumerate() {
+            let h_gt = scale[k + 1] * h;
             let (a, b) = (&feats[0], &feats[k + 1]);
-            let r = pollster::block_on(model.match_features(a, b, &matching, &verify)).expect("match");
-            t.pairs += 1;
+            let r = pollster::block_on(model.match_features(a, b)).expect("match");
             t.matches += r.matches.len();
-            if !r.matches.is_empty() {
-                let errors: Vec<f64> = r
-                    .matches
-                    .iter()
-                    .zip(&r.points1)
-                    .map(|(&[i, _], &q)| {
-                        let p = a.keypoints[i as usize];
-                        let m = project(h_gt, [p[0] as f64, p[1] as f64]);
-                        ((m[0] - q[0] as f64).powi(2) + (m[1] - q[1] as f64).powi(2)).sqrt()
-                    })
-                    .collect();
-                for (th, acc) in t.mma.iter_mut().enumerate() {
-                    *acc += errors.iter().filter(|&&e| e <= (th + 1) as f64).count() as f64 / errors.len() as f64;
-                }
-            }
-            let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), h_gt, a.width, a.height));
-            if std::env::args().any(|a| a == "--per-pair") {
+            let errors = reprojection_errors(
+                &h_gt,
+                r.matches.iter().zip(&r.points1).map(|(&[i, _], &q)| (a.sparse.keypoints[i as usize], q)),
+            );
+            let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), &h_gt, a.sparse.width, a.sparse.height));
+            if per_pair {
                 let shown = e.map_or("no model".to_string(), |e| format!("{e:.2} px"));
-                eprintln!("{} 1-{}: {} matches, {} inliers, corner error {shown}", seq.name, k + 2, r.matches.len(), r.num_inliers);
+                eprintln!(
+                    "{} 1-{}: {} matches, {} inliers, corner error {shown}",
+                    seq.name,
+                    k + 2,
+                    r.matches.len(),
+                    r.num_inliers
+                );
             }
-            if let Some(e) = e {
-                for (slot, th) in t.ha.iter_mut().zip([1.0, 3.0, 5.0]) {
-                    *slot += (e <= th) as usize;
-                }
-            }
+            t.scores.add(&errors, e);
         }
         out.push((seq.name, t));
     }
     out
 }
 
-fn total(parts: &[(&str, Tally)]) -> Tally {
-    let mut t = Tally::default();
-    for (_, p) in parts {
-        t.pairs += p.pairs;
-        t.keypoints += p.keypoints;
-        t.images += p.images;
-        t.matches += p.matches;
-        t.seconds += p.seconds;
-        t.mma.iter_mut().zip(p.mma).for_each(|(a, b)| *a += b);
-        t.ha.iter_mut().zip(p.ha).for_each(|(a, b)| *a += b);
-    }
-    t
-}
-
-fn arg<T: std::str::FromStr>(args: &[String], name: &str) -> Option<T> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok())
-}
-
 fn main() {
-    ur2kid::backend::retain_freed_memory();
-    let args: Vec<String> = std::env::args().collect();
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let data = std::env::var_os("UR2KID_DATA").map(PathBuf::from).unwrap_or_else(|| root.join("../shared/data"));
-    let weights = std::env::var_os("UR2KID_WEIGHTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root.join("weights/ur2kid-lite0.bpk"));
-    let bytes = std::fs::read(&weights).unwrap_or_else(|e| panic!("{}: {e} (run scripts/fetch-weights)", weights.display()));
-    let mut model = Ur2kid::from_bytes(&bytes, pollster::block_on(ur2kid::Backend::from_env()).expect("backend").device).expect("weights");
-    if let Some(s) = arg(&args, "--max-size") {
-        model.config.max_size = s;
+    // Planar scenes: verified by a homography unless `--model` says otherwise.
+    let mut args = vec!["--model".to_string(), "homography".to_string()];
+    args.extend(common::args());
+    let (base, rest) = common::config(&args);
+    let flag = |name: &str| rest.iter().any(|a| a == name);
+    let json_out: Option<String> = common::value(&rest, "--json");
+    let (mut model, adapter) = common::model(base.clone());
+    let seqs = sequences(&common::data_dir());
+    type Row = (&'static str, Vec<(&'static str, &'static str)>);
+    let mut rows: Vec<Row> = vec![("default", vec![])];
+    if flag("--heads") {
+        rows = vec![
+            ("TT", vec![("detectOn", "teacher"), ("descriptor", "teacher")]),
+            ("TS", vec![("detectOn", "teacher"), ("descriptor", "student")]),
+            ("SS", vec![("detectOn", "student"), ("descriptor", "student")]),
+        ];
     }
-    if let Some(s) = arg(&args, "--local-stride") {
-        model.config.local_stride = s;
-    }
-    if let Some(r) = arg(&args, "--edge-ratio") {
-        model.config.detector.edge_ratio = r;
-    }
-    if let Some(t) = arg(&args, "--threshold") {
-        model.config.detector.threshold = t;
-    }
-    if let Some(k) = arg(&args, "--max-keypoints") {
-        model.config.detector.max_keypoints = k;
-    }
-    let seqs = sequences(&data);
-    let per_sequence = args.iter().any(|a| a == "--per-sequence");
-    let mut matching = MatchConfig::default();
-    if let Some(refine) = &mut matching.refine {
-        refine.radius = arg(&args, "--refine-radius").unwrap_or(refine.radius);
-        refine.step = arg(&args, "--refine-step").unwrap_or(refine.step);
-        refine.temperature = arg(&args, "--refine-temperature").unwrap_or(refine.temperature);
-        refine.levels = arg(&args, "--refine-levels").unwrap_or(refine.levels);
-        refine.guided = !args.iter().any(|a| a == "--no-guided");
-    }
-    if args.iter().any(|a| a == "--no-refine") {
-        matching.refine = None;
-    }
-    let mut detections = vec![("GC-DAD G=6", Detection::GcDad { groups: 6 })];
-    if args.iter().any(|a| a == "--ablation") {
-        detections.extend([
-            ("GC-DAD G=3", Detection::GcDad { groups: 3 }),
-            ("GC-DAD G=1", Detection::GcDad { groups: 1 }),
-            ("DAD", Detection::Dad),
+    if flag("--ablation") {
+        rows.extend([
+            ("GC-DAD G=3", vec![("groups", "3")]),
+            ("GC-DAD G=1", vec![("groups", "1")]),
+            ("DAD", vec![("detection", "dad")]),
         ]);
     }
+    let half = flag("--half");
     println!(
-        "ur2kid {} (teacher descriptor, mutual NN, refinement {}), max size {}, local stride {}, max keypoints {}, {} CPU threads",
+        "ur2kid {} on {}, {}{}, {} CPU threads",
         model.variant().name(),
-        if matching.refine.is_some() { "on" } else { "off" },
-        model.config.max_size,
-        model.config.local_stride,
-        model.config.detector.max_keypoints,
+        adapter,
+        base.summary(),
+        if half { ", second photo at half size" } else { "" },
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
-    println!("\n| detection | dataset | MMA@1 | MMA@3 | MMA@5 | MMA@10 | HA@1 | HA@3 | HA@5 | keypoints | matches | s/image |");
+    println!(
+        "\n| row | dataset | MMA@1 | MMA@3 | MMA@5 | MMA@10 | HA@1 | HA@3 | HA@5 | keypoints | matches | s/image |"
+    );
     println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-    let mut rows = Vec::new();
-    for (name, detection) in detections {
-        model.config.detector.detection = detection;
+    let mut out = Vec::new();
+    for (name, overrides) in rows {
+        let mut config = base.clone();
+        config
+            .apply(overrides.iter().map(|(k, v)| (*k, ur2kid::config::parse_value(v))))
+            .unwrap_or_else(|e| panic!("{e}"));
+        model.set_config(config).unwrap_or_else(|e| panic!("{name}: {e}"));
         for dataset in ["oxford", "v_dogman"] {
-            let parts = evaluate(&model, &seqs, dataset, &matching);
-            if per_sequence && dataset == "oxford" {
+            let parts = evaluate(&model, &seqs, dataset, half, flag("--per-pair"));
+            let row = |label: &str, set: &str, t: &Tally| {
+                let s = &t.scores;
+                format!(
+                    "| {label} | {set} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.3} |",
+                    s.mma(1),
+                    s.mma(3),
+                    s.mma(5),
+                    s.mma(10),
+                    s.ha(1),
+                    s.ha(3),
+                    s.ha(5),
+                    t.keypoints as f64 / t.images.max(1) as f64,
+                    t.matches as f64 / s.pairs.max(1) as f64,
+                    t.seconds / t.images.max(1) as f64
+                )
+            };
+            if flag("--per-sequence") && dataset == "oxford" {
                 for (seq, p) in &parts {
-                    let n = p.pairs as f64;
-                    println!("|   {seq} | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | | | |",
-                        p.mma[0] / n, p.mma[2] / n, p.mma[4] / n, p.mma[9] / n,
-                        p.ha[0] as f64 / n, p.ha[1] as f64 / n, p.ha[2] as f64 / n);
+                    println!("{}", row(&format!("  {seq}"), "", p));
                 }
             }
-            let t = total(&parts);
-            let n = t.pairs as f64;
-            let mma: Vec<f64> = t.mma.iter().map(|v| v / n).collect();
-            let ha: Vec<f64> = t.ha.iter().map(|&v| v as f64 / n).collect();
-            println!(
-                "| {name} | {dataset} ({} pairs) | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.3} |",
-                t.pairs, mma[0], mma[2], mma[4], mma[9], ha[0], ha[1], ha[2],
-                t.keypoints as f64 / t.images as f64, t.matches as f64 / n, t.seconds / t.images as f64
-            );
-            rows.push(json!({"detection": name, "dataset": dataset, "pairs": t.pairs, "mma": mma, "ha": ha,
-                "keypoints": t.keypoints as f64 / t.images as f64, "matches": t.matches as f64 / n,
-                "seconds_per_image": t.seconds / t.images as f64}));
+            let mut total = Tally::default();
+            parts.iter().for_each(|(_, p)| total.merge(p));
+            println!("{}", row(name, &format!("{dataset} ({} pairs)", total.scores.pairs), &total));
+            let s = &total.scores;
+            out.push(json!({"row": name, "dataset": dataset, "pairs": s.pairs, "half": half,
+                "mma": (1..=10).map(|t| s.mma(t)).collect::<Vec<_>>(), "ha": [s.ha(1), s.ha(3), s.ha(5)],
+                "keypoints": total.keypoints as f64 / total.images.max(1) as f64,
+                "matches": total.matches as f64 / s.pairs.max(1) as f64,
+                "seconds_per_image": total.seconds / total.images.max(1) as f64}));
         }
     }
-    if let Some(out) = arg::<String>(&args, "--json") {
-        std::fs::write(&out, serde_json::to_string_pretty(&rows).unwrap()).expect("write json");
+    if let Some(path) = json_out {
+        std::fs::write(&path, serde_json::to_string_pretty(&Value::Array(out)).unwrap()).expect("write json");
     }
 }
-

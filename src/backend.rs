@@ -1,7 +1,7 @@
 //! Which device runs the pipeline, chosen at run time. The pipeline itself never asks.
 
-use burn::tensor::Device;
 use crate::error::{Error, Result};
+use burn::tensor::Device;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BackendChoice {
@@ -25,9 +25,9 @@ impl std::str::FromStr for BackendChoice {
             "cpu" | "flex" => Ok(Self::Cpu),
             "ndarray" => Ok(Self::Ndarray),
             "wgpu" | "webgpu" | "gpu" => Ok(Self::Wgpu),
-            other => Err(Error::InvalidArgument(format!(
-                "unknown backend {other:?}; expected auto, cpu, ndarray or webgpu"
-            ))),
+            other => {
+                Err(Error::InvalidArgument(format!("unknown backend {other:?}; expected auto, cpu, ndarray or webgpu")))
+            }
         }
     }
 }

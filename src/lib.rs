@@ -3,20 +3,26 @@
 
 pub mod backend;
 pub mod classify;
+pub mod config;
 pub mod error;
 pub mod features;
 pub mod geometry;
+pub mod heads;
 pub mod image;
 pub mod matching;
+pub mod metrics;
 pub mod model;
 pub mod pipeline;
 mod readback;
 pub mod timing;
+#[cfg(feature = "native")]
+pub mod train;
 pub mod viz;
 #[cfg(target_arch = "wasm32")]
 pub mod web;
 pub mod weights;
 
 pub use backend::{Backend, BackendChoice};
+pub use config::Config;
 pub use error::{Error, Result};
-pub use pipeline::{ExtractConfig, Features, MatchResult, Ur2kid, VerifyConfig};
+pub use pipeline::{Features, MatchResult, SparseFeatures, Ur2kid, VerifyConfig};

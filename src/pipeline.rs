@@ -1,48 +1,27 @@
 //! The one pipeline: photo -> keypoints, local and global descriptors -> matches and
-//! verified geometry. The CLI, the benchmark and the wasm bindings all call this.
+//! verified geometry. The CLI, the benchmarks, training and the wasm bindings all call this.
 
-use burn::tensor::{Device, Tensor, TensorData};
 use ::image::RgbImage;
+use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
-use crate::error::Result;
-use crate::features::detect::{self, Detection, DetectorConfig, GridKeypoint, Planes};
+use crate::config::{Config, GlobalHead, LocalHead};
+use crate::error::{Error, Result};
+use crate::features::detect::{self, Detection, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, refine_point};
 use crate::features::{global, l2_normalize, local};
-use crate::geometry::{GeometryModel, Ransac, local_affine};
+use crate::geometry::{Ransac, local_affine};
+use crate::heads::{Heads, HeadsInfo};
 use crate::image::NetInput;
-use crate::matching::{self, MatchConfig};
-use crate::model::{Backbone, Variant};
+use crate::matching;
+use crate::model::{Backbone, Stages, Variant};
 use crate::timing::now_ms;
 use crate::{readback, weights};
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ExtractConfig {
-    /// Longer side of the network input; larger photos are downscaled.
-    pub max_size: u32,
-    /// Grid of the local features. 16 (or more, the default): no dilation, stage 5 at its
-    /// trained stride 16, upsampled onto stage 3's stride-8 grid. 8: stage 5 dilated to stride
-    /// 8, as in the paper, 1.5x slower for the same Oxford HA@3 (see the README). 4 (or less):
-    /// stages 3-5 dilated to stride 4, 4x slower again.
-    #[serde(default = "default_local_stride")]
-    pub local_stride: usize,
-    pub detector: DetectorConfig,
-}
-
-fn default_local_stride() -> usize {
-    16
-}
-
-impl Default for ExtractConfig {
-    fn default() -> Self {
-        Self { max_size: 1024, local_stride: default_local_stride(), detector: DetectorConfig::default() }
-    }
-}
-
-/// Features of one photo; keypoints in original pixels (x right, y down, origin at the centre
-/// of the top-left pixel).
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-pub struct Features {
+/// What is kept and sent of a photo: keypoints in original pixels (x right, y down, origin
+/// at the centre of the top-left pixel), their descriptors and the global descriptor.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SparseFeatures {
     pub width: u32,
     pub height: u32,
     pub keypoints: Vec<[f32; 2]>,
@@ -52,15 +31,9 @@ pub struct Features {
     pub descriptor_dim: usize,
     /// L2-normalised global descriptor for retrieval.
     pub global: Vec<f32>,
-    #[serde(default)]
-    pub timings: ExtractTimings,
-    /// Dense stride-4 and stride-2 features for match-time refinement (coarse to fine); not
-    /// serialised, so features read back from JSON match without refinement.
-    #[serde(skip)]
-    pub fine: Vec<FineMap>,
 }
 
-impl Features {
+impl SparseFeatures {
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }
@@ -71,6 +44,22 @@ impl Features {
 
     pub fn descriptor(&self, i: usize) -> &[f32] {
         &self.descriptors[i * self.descriptor_dim..(i + 1) * self.descriptor_dim]
+    }
+}
+
+/// A photo's features: the sparse part, and the dense maps for match-time refinement (the
+/// teacher map, stride 4 and stride 2, coarse to fine; empty for features read back from a
+/// file, which then match without refinement).
+#[derive(Clone, Debug, Default)]
+pub struct Features {
+    pub sparse: SparseFeatures,
+    pub dense: Vec<FineMap>,
+    pub timings: ExtractTimings,
+}
+
+impl From<SparseFeatures> for Features {
+    fn from(sparse: SparseFeatures) -> Self {
+        Self { sparse, ..Default::default() }
     }
 }
 
@@ -85,13 +74,13 @@ pub struct ExtractTimings {
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct VerifyConfig {
-    pub model: GeometryModel,
+    pub model: crate::geometry::GeometryModel,
     pub threshold_px: f64,
 }
 
 impl Default for VerifyConfig {
     fn default() -> Self {
-        Self { model: GeometryModel::Fundamental, threshold_px: 3.0 }
+        Config::default().verify()
     }
 }
 
@@ -106,11 +95,14 @@ pub struct MatchResult {
     pub similarity: Vec<f32>,
     pub inliers: Vec<bool>,
     pub num_inliers: usize,
-    pub model_kind: GeometryModel,
+    pub model_kind: crate::geometry::GeometryModel,
     /// Row-major 3x3 homography (A -> B) or fundamental matrix (x_Bᵀ F x_A = 0).
     pub model: Option<[f64; 9]>,
     /// Cosine similarity of the global descriptors.
     pub retrieval_score: f32,
+    /// The verdict from the retrieval score and the inliers together, by the rule calibrated
+    /// for the global head in use (`heads::SamePlaceRule`).
+    pub same_place: bool,
     pub match_ms: f64,
     pub verify_ms: f64,
 }
@@ -121,20 +113,94 @@ const GUIDED_NEIGHBOURS: usize = 10;
 /// Matches this many thresholds off the first model also get the guided pass (Oxford MMA@3:
 /// inliers only 0.534, 2x 0.556, 3x 0.565, 5x 0.570).
 const GUIDED_REACH: f64 = 3.0;
+/// Without a calibrated rule (no heads for this backbone): same place when this many matches
+/// agree with the geometry.
+const FALLBACK_SAME_PLACE_INLIERS: usize = 60;
 
-/// The network and its settings.
+/// A photo as the training code reads it: the teacher-descriptor features and, per keypoint,
+/// D2-Net's soft detection score on the teacher map.
+pub struct TeacherSample {
+    pub features: Features,
+    pub soft_scores: Vec<f32>,
+}
+
+/// The network, its heads and its settings.
 pub struct Ur2kid {
     backbone: Backbone,
     variant: Variant,
+    heads: Option<(Heads, HeadsInfo)>,
     device: Device,
-    pub config: ExtractConfig,
+    config: Config,
 }
 
 impl Ur2kid {
-    /// From the bytes of a backbone weights file (see `scripts/fetch-weights`).
+    /// From the bytes of a backbone weights file (see `scripts/fetch-weights`), with the heads
+    /// shipped for that backbone when there are any. Without heads the defaults fall back to
+    /// the teacher descriptor and GeM.
     pub fn from_bytes(bytes: &[u8], device: Device) -> Result<Self> {
         let (backbone, variant) = weights::load_backbone(bytes, &device)?;
-        Ok(Self { backbone, variant, device, config: ExtractConfig::default() })
+        let mut model = Self { backbone, variant, heads: None, device, config: Config::default() };
+        match crate::heads::shipped(variant) {
+            Some(heads) => model.set_heads(heads)?,
+            None => {
+                model.config.descriptor = LocalHead::Teacher;
+                model.config.detect_on = LocalHead::Teacher;
+                model.config.global = GlobalHead::Gem;
+            }
+        }
+        Ok(model)
+    }
+
+    /// Replaces the heads with those of a heads file (from `ur2kid train`).
+    pub fn set_heads(&mut self, bytes: &[u8]) -> Result<()> {
+        let (heads, info) = Heads::from_bytes(bytes, &self.device)?;
+        if info.config.variant != self.variant {
+            return Err(Error::Weights(format!(
+                "heads file was trained on {}, the backbone is {}",
+                info.config.variant.name(),
+                self.variant.name()
+            )));
+        }
+        self.heads = Some((heads, info));
+        Ok(())
+    }
+
+    pub fn heads_info(&self) -> Option<&HeadsInfo> {
+        self.heads.as_ref().map(|h| &h.1)
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Checks `config` (and that the heads it asks for are loaded) before taking it.
+    pub fn set_config(&mut self, config: Config) -> Result<()> {
+        self.check(&config)?;
+        self.config = config;
+        Ok(())
+    }
+
+    /// A valid configuration whose heads are loaded.
+    fn check(&self, config: &Config) -> Result<()> {
+        config.validate()?;
+        let uses_heads = config.descriptor == LocalHead::Student
+            || config.detect_on == LocalHead::Student
+            || config.global == GlobalHead::Fpn;
+        if uses_heads && self.heads.is_none() {
+            return Err(Error::InvalidArgument(format!(
+                "the student descriptor and the FPN global head need trained heads, and there are none for {}; \
+                 use `descriptor: teacher`, `detect-on: teacher` and `global: gem`, or load a heads file",
+                self.variant.name()
+            )));
+        }
+        Ok(())
+    }
+
+    /// [`Config::apply`] on a copy of the current settings, then [`Ur2kid::set_config`].
+    pub fn configure<'a>(&mut self, pairs: impl IntoIterator<Item = (&'a str, serde_json::Value)>) -> Result<()> {
+        let mut config = self.config.clone();
+        config.apply(pairs)?;
+        self.set_config(config)
     }
 
     pub fn variant(&self) -> Variant {
@@ -149,126 +215,214 @@ impl Ur2kid {
         &self.backbone
     }
 
+    fn heads(&self) -> Result<&Heads> {
+        self.heads.as_ref().map(|h| &h.0).ok_or_else(|| Error::InvalidArgument("no trained heads loaded".into()))
+    }
+
     /// Network input tensor [1,3,H,W].
     pub fn input_tensor(&self, input: &NetInput) -> Tensor<4> {
         let data = TensorData::new(input.chw.clone(), [1, 3, input.height, input.width]);
         Tensor::from_data(data, &self.device)
     }
 
+    /// The backbone at `local_stride`; returns the stages and the teacher map's stride.
+    fn stages(&self, input: &NetInput, local_stride: usize) -> (Stages, usize) {
+        let stride = if local_stride <= 4 { 4 } else { 8 };
+        let run_at = if local_stride >= 16 { 16 } else { stride };
+        (self.backbone.forward(self.input_tensor(input), run_at), stride)
+    }
+
+    /// The four stages on the lattices the trained network computes (strides 4, 8, 16, 32),
+    /// whatever the local stride: the pyramid's input.
+    fn pyramid_input(stages: &Stages) -> Vec<Tensor<4>> {
+        let lattice = |t: Tensor<4>, trained: usize| {
+            let [_, _, h, _] = t.dims();
+            let [_, _, h4, _] = stages.c1.dims();
+            let factor = (trained / 4) * h / h4; // dense cells per trained cell
+            if factor <= 1 { t } else { t.slice(s![.., .., (factor - 1)..;factor, (factor - 1)..;factor]) }
+        };
+        vec![stages.c1.clone(), lattice(stages.c2.clone(), 8), lattice(stages.c3.clone(), 16), stages.c4.clone()]
+    }
+
+    /// The global descriptor's levels of a photo: the trained pyramid's input, at `max_size`
+    /// and with no dilation (what training caches).
+    pub fn pyramid_levels(&self, img: &RgbImage, max_size: u32) -> Vec<Tensor<4>> {
+        let input = NetInput::new(img, max_size);
+        let stages = self.backbone.forward(self.input_tensor(&input), 16);
+        Self::pyramid_input(&stages)
+    }
+
     /// Keypoints, descriptors and the global descriptor of one photo.
     pub async fn extract(&self, img: &RgbImage) -> Result<Features> {
+        Ok(self.extract_inner(img, &self.config, false).await?.0)
+    }
+
+    /// [`Ur2kid::extract`] with other settings for this one call.
+    pub async fn extract_with(&self, img: &RgbImage, config: &Config) -> Result<Features> {
+        self.check(config)?;
+        Ok(self.extract_inner(img, config, false).await?.0)
+    }
+
+    /// The teacher's features of a photo and D2-Net's soft detection scores at its keypoints,
+    /// for training: the settings of `config` but teacher detection and description.
+    pub async fn extract_teacher(&self, img: &RgbImage, config: &Config) -> Result<TeacherSample> {
+        let config = Config { descriptor: LocalHead::Teacher, detect_on: LocalHead::Teacher, ..config.clone() };
+        let (features, soft) = self.extract_inner(img, &config, true).await?;
+        Ok(TeacherSample { features, soft_scores: soft.unwrap_or_default() })
+    }
+
+    async fn extract_inner(
+        &self,
+        img: &RgbImage,
+        config: &Config,
+        soft_scores: bool,
+    ) -> Result<(Features, Option<Vec<f32>>)> {
         let t0 = now_ms();
-        let input = NetInput::new(img, self.config.max_size);
-        let x = self.input_tensor(&input);
+        let input = NetInput::new(img, config.max_size);
         let t1 = now_ms();
-        let stride = if self.config.local_stride <= 4 { 4 } else { 8 };
-        let undilated = self.config.local_stride >= 16;
-        let mut stages = self.backbone.forward(x, if undilated { 16 } else { stride });
-        if undilated {
-            stages.c3 = local::upsample2_aligned(stages.c3);
-        }
-        let global = readback::floats(global::global_descriptor(&[
-            stages.c1.clone(),
-            stages.c2.clone(),
-            stages.c3.clone(),
-            stages.c4,
-        ]))
-        .await?;
+        let (stages, stride) = self.stages(&input, config.local_stride);
+        let undilated = config.local_stride >= 16;
+        let global = match config.global {
+            GlobalHead::Fpn => self.heads()?.fpn.global(&Self::pyramid_input(&stages)),
+            GlobalHead::Gem => {
+                let c3 = if undilated { local::upsample2_aligned(stages.c3.clone()) } else { stages.c3.clone() };
+                global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3, stages.c4.clone()])
+            }
+        };
+        let global = readback::floats(global).await?;
         let t2 = now_ms();
 
-        let teacher = Tensor::cat(vec![stages.c2.clone(), stages.c3.clone()], 1);
+        let c3 = if undilated { local::upsample2_aligned(stages.c3) } else { stages.c3 };
+        let c2 = stages.c2;
+        // The teacher map: each block unit length. Detection reads the raw blocks.
+        let teacher = Tensor::cat(vec![l2_normalize(c2.clone()), l2_normalize(c3.clone())], 1);
         let [_, c, h, w] = teacher.dims();
-        let det = &self.config.detector;
+        let detect_map = match config.detect_on {
+            LocalHead::Teacher => Tensor::cat(vec![c2, c3], 1),
+            LocalHead::Student => self.heads()?.student.dense(teacher.clone()),
+        };
+        let det = config.detector();
+        let mut raw = None;
         let grid = match det.detection {
             Detection::GcDad { groups } => {
-                let responses = readback::floats(local::group_responses(&teacher, groups)).await?;
+                let responses = readback::floats(local::group_responses(&detect_map, groups)).await?;
                 let n = responses.len() / (h * w);
-                detect::detect_peaks(&Planes { data: &responses, n, h, w }, det)
+                detect::detect_peaks(&Planes { data: &responses, n, h, w }, &det)
             }
             Detection::Dad => {
-                let raw = readback::floats(teacher).await?;
-                detect::detect_dad(&Planes { data: &raw, n: c, h, w }, det)
+                let n = detect_map.dims()[1];
+                let data = readback::floats(detect_map.clone()).await?;
+                let grid = detect::detect_dad(&Planes { data: &data, n, h, w }, &det);
+                raw = Some(data);
+                grid
+            }
+        };
+        let soft = match soft_scores {
+            false => None,
+            true => {
+                let data = match raw {
+                    Some(data) => data,
+                    None => readback::floats(detect_map).await?,
+                };
+                let n = data.len() / (h * w);
+                let cells: Vec<[f32; 2]> = grid.iter().map(|k| [k.x, k.y]).collect();
+                Some(detect::soft_detection_scores(&Planes { data: &data, n, h, w }, &cells))
             }
         };
         let t3 = now_ms();
 
         // Channels last, so that sampling a point reads contiguous memory.
-        let hwc = |t: Tensor<4>| l2_normalize(t).permute([0, 2, 3, 1]);
-        let desc_map = readback::floats(Tensor::cat(vec![hwc(stages.c2), hwc(stages.c3)], 3)).await?;
-        let mut fine = Vec::with_capacity(3);
-        fine.push(FineMap { data: desc_map.clone(), channels: c, height: h, width: w, stride, scale: input.scale });
-        for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
-            let [_, channels, height, width] = map.dims();
-            let data = readback::floats(hwc(map)).await?;
-            fine.push(FineMap { data, channels, height, width, stride, scale: input.scale });
-        }
-        let mut features = Features {
-            width: input.original[0],
-            height: input.original[1],
-            descriptor_dim: c,
-            global,
-            fine,
-            ..Default::default()
-        };
-        features.descriptors = vec![0f32; grid.len() * c];
-        for (kp, row) in grid.iter().zip(features.descriptors.chunks_exact_mut(c)) {
+        let hwc = |t: Tensor<4>| t.permute([0, 2, 3, 1]);
+        let desc_map = readback::floats(hwc(teacher)).await?;
+        let mut samples = vec![0f32; grid.len() * c];
+        for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
             local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
             local::normalize(row);
         }
-        for kp in &grid {
-            let [x, y] = grid_to_original(&input, kp, stride);
-            features.keypoints.push([x as f32, y as f32]);
-            features.scores.push(kp.score);
+        let (descriptors, descriptor_dim) = match config.descriptor {
+            LocalHead::Teacher => (samples, c),
+            LocalHead::Student => {
+                let student = &self.heads()?.student;
+                let out = match grid.len() {
+                    0 => Vec::new(),
+                    n => {
+                        let rows = Tensor::<2>::from_data(TensorData::new(samples, [n, c]), &self.device);
+                        readback::floats(student.describe(rows)).await?
+                    }
+                };
+                (out, student.dim())
+            }
+        };
+        let mut dense = Vec::with_capacity(3);
+        dense.push(FineMap { data: desc_map, channels: c, height: h, width: w, stride, scale: input.scale });
+        for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
+            let [_, channels, height, width] = map.dims();
+            let data = readback::floats(hwc(l2_normalize(map))).await?;
+            dense.push(FineMap { data, channels, height, width, stride, scale: input.scale });
         }
+        let sparse = SparseFeatures {
+            width: input.original[0],
+            height: input.original[1],
+            keypoints: grid.iter().map(|kp| grid_to_original(&input, kp, stride).map(|v| v as f32)).collect(),
+            scores: grid.iter().map(|kp| kp.score).collect(),
+            descriptors,
+            descriptor_dim,
+            global,
+        };
         let t4 = now_ms();
-        features.timings = ExtractTimings {
+        let timings = ExtractTimings {
             preprocess_ms: t1 - t0,
             network_ms: t2 - t1,
             detect_ms: t3 - t2,
             describe_ms: t4 - t3,
             total_ms: t4 - t0,
         };
-        Ok(features)
+        Ok((Features { sparse, dense, timings }, soft))
     }
 
-    /// Mutual-nearest-neighbour matches of `a` and `b`, verified with RANSAC.
-    pub async fn match_features(
-        &self,
-        a: &Features,
-        b: &Features,
-        matching: &MatchConfig,
-        verify: &VerifyConfig,
-    ) -> Result<MatchResult> {
+    /// Mutual-nearest-neighbour matches of `a` and `b`, refined on their dense maps when both
+    /// have them, verified with RANSAC, with the same-place verdict.
+    pub async fn match_features(&self, a: &Features, b: &Features) -> Result<MatchResult> {
+        self.match_with(a, b, &self.config).await
+    }
+
+    /// [`Ur2kid::match_features`] with other settings for this one call.
+    pub async fn match_with(&self, a: &Features, b: &Features, config: &Config) -> Result<MatchResult> {
+        self.check(config)?;
         let t0 = now_ms();
-        let dim = a.descriptor_dim;
-        if dim != b.descriptor_dim && !(a.is_empty() || b.is_empty()) {
-            return Err(crate::Error::InvalidArgument(format!(
-                "descriptor sizes differ: {} and {}",
-                a.descriptor_dim, b.descriptor_dim
+        let (sa, sb) = (&a.sparse, &b.sparse);
+        let dim = sa.descriptor_dim;
+        if dim != sb.descriptor_dim && !(sa.is_empty() || sb.is_empty()) {
+            return Err(Error::InvalidArgument(format!(
+                "descriptor sizes differ: {} and {} (teacher and student features do not match)",
+                sa.descriptor_dim, sb.descriptor_dim
             )));
         }
-        let corr = matching::mutual_nearest(&a.descriptors, &b.descriptors, dim, matching, &self.device).await?;
+        let matching = config.matching();
+        let verify = config.verify();
+        let corr = matching::mutual_nearest(&sa.descriptors, &sb.descriptors, dim, &matching, &self.device).await?;
         let t1 = now_ms();
+        let refine = matching.refine.as_ref().filter(|_| !a.dense.is_empty() && !b.dense.is_empty());
         let mut points1: Vec<[f32; 2]> = corr
             .pairs
             .iter()
             .map(|&[i, j]| {
-                let (p, q) = (a.keypoints[i as usize], b.keypoints[j as usize]);
-                match &matching.refine {
-                    Some(cfg) => refine_point(&a.fine, p, &b.fine, q, cfg, None),
+                let (p, q) = (sa.keypoints[i as usize], sb.keypoints[j as usize]);
+                match refine {
+                    Some(cfg) => refine_point(&a.dense, p, &b.dense, q, cfg, None),
                     None => q,
                 }
             })
             .collect();
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
-        let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(a.keypoints[i as usize])).collect();
+        let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(sa.keypoints[i as usize])).collect();
         let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
         let ransac = Ransac::new(verify.model, verify.threshold_px);
         let mut fit = ransac.fit(&src, &dst);
         // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
         // by the local affine map of their inlier neighbours, which lines the patches up under
         // rotation and zoom; then fit again.
-        if let (Some(cfg), Some(first)) = (&matching.refine, &fit)
+        if let (Some(cfg), Some(first)) = (refine, &fit)
             && cfg.guided
             && first.num_inliers >= GUIDED_MIN_INLIERS
         {
@@ -280,7 +434,7 @@ impl Ur2kid {
                     continue;
                 }
                 if let Some(m) = local_affine(&in_src, &in_dst, src[k], GUIDED_NEIGHBOURS) {
-                    points1[k] = refine_point(&a.fine, a.keypoints[i as usize], &b.fine, points1[k], cfg, Some(m));
+                    points1[k] = refine_point(&a.dense, sa.keypoints[i as usize], &b.dense, points1[k], cfg, Some(m));
                     dst[k] = to64(points1[k]);
                 }
             }
@@ -294,6 +448,7 @@ impl Ur2kid {
             }
             None => (vec![false; corr.pairs.len()], 0, None),
         };
+        let retrieval_score = global::cosine(&sa.global, &sb.global);
         Ok(MatchResult {
             matches: corr.pairs,
             points1,
@@ -302,10 +457,19 @@ impl Ur2kid {
             num_inliers,
             model_kind: verify.model,
             model,
-            retrieval_score: global::cosine(&a.global, &b.global),
+            retrieval_score,
+            same_place: self.same_place(config.global, retrieval_score, num_inliers),
             match_ms: t1 - t0,
             verify_ms: t2 - t1,
         })
+    }
+
+    /// The same-place verdict for a retrieval score under `global` and a count of inliers.
+    pub fn same_place(&self, global: GlobalHead, score: f32, inliers: usize) -> bool {
+        match self.heads_info().and_then(|info| info.same_place(global)) {
+            Some(rule) => rule.judge(score, inliers),
+            None => inliers >= FALLBACK_SAME_PLACE_INLIERS,
+        }
     }
 }
 

@@ -4,29 +4,53 @@
 use std::rc::Rc;
 
 use js_sys::{Array, Float32Array, Float64Array, Object, Promise, Reflect, Uint8Array, Uint32Array};
-use serde::Deserialize;
-use wasm_bindgen::prelude::*;
 use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
 use wasm_bindgen_futures::{JsFuture, future_to_promise};
 
 use crate::backend::{Backend, BackendChoice};
 use crate::features::refine::FineMap;
-use crate::matching::MatchConfig;
-use crate::pipeline::{ExtractTimings, Features, MatchResult, Ur2kid, VerifyConfig};
-use crate::{Error, Result};
+use crate::pipeline::{ExtractTimings, Features, MatchResult, SparseFeatures, Ur2kid};
+use crate::{Config, Error, Result};
 
 #[wasm_bindgen(typescript_custom_section)]
 const TYPES: &str = r#"
 export type ImageInput = Uint8Array | ArrayBuffer | Blob | ImageData | ImageBitmap;
-export interface CreateOptions {
+/** The options of `ur2kid::Config` (README: Options); each is checked as the CLI checks it. */
+export interface Options {
+  /** Longer side of the network input, 32..=8192 (default 1024). */
+  maxSize?: number;
+  /** Keypoints kept per photo, 1..=65536 (default 2048). */
+  maxKeypoints?: number;
+  /** 16 (default, undilated); 8: dilated as in the paper, slower, a little better localised; 4: finer, slower again. */
+  localStride?: 4 | 8 | 16;
+  detection?: "gc-dad" | "dad";
+  groups?: number;
+  responseThreshold?: number;
+  edgeRatio?: number;
+  /** The map keypoints are detected on (default "teacher"). */
+  detectOn?: "teacher" | "student";
+  /** "student" (default: trained, 96-d) or "teacher" (the backbone's 152-d). */
+  descriptor?: "teacher" | "student";
+  /** "fpn" (default: trained) or "gem" (the backbone's stages as they are). */
+  global?: "gem" | "fpn";
+  ratio?: number | null;
+  refine?: boolean;
+  guided?: boolean;
+  refineRadius?: number;
+  refineStep?: number;
+  refineTemperature?: number;
+  refineLevels?: number;
+  model?: "fundamental" | "homography";
+  /** RANSAC inlier threshold in pixels (default 3). */
+  threshold?: number;
+}
+export interface CreateOptions extends Options {
   /** The weights file: bytes or a URL. */
   weights: Uint8Array | ArrayBuffer | string;
+  /** A heads file from `ur2kid train` (default: the heads built in). */
+  heads?: Uint8Array | ArrayBuffer | string;
   backend?: "auto" | "webgpu" | "cpu";
-  /** Longer side of the network input (default 1024). */
-  maxSize?: number;
-  maxKeypoints?: number;
-  /** 16 (default, undilated); 8: dilated as in the paper, about 1.8x slower here, a little better localised; 4: finer, slower again. */
-  localStride?: number;
 }
 export interface ExtractTimings { preprocessMs: number; networkMs: number; detectMs: number; describeMs: number; totalMs: number }
 export interface Features {
@@ -40,10 +64,11 @@ export interface Features {
   descriptorDim: number;
   global: Float32Array;
   timings: ExtractTimings;
-  /** Dense features for match-time refinement, coarse to fine; pass back unchanged. */
-  fine?: { data: Float32Array; channels: number; height: number; width: number; stride: number; scale: Float64Array }[];
+  /** Dense maps for match-time refinement, coarse to fine; pass back unchanged (or drop them to match without refinement). */
+  dense?: { data: Float32Array; channels: number; height: number; width: number; stride: number; scale: Float64Array }[];
 }
-export interface MatchOptions { model?: "fundamental" | "homography"; ratio?: number; refine?: boolean }
+/** Options for this call on top of the matcher's (those of extraction apply to images passed here). */
+export type MatchOptions = Options;
 export interface MatchResult {
   width0: number; height0: number; width1: number; height1: number;
   keypoints0: Float32Array;
@@ -59,6 +84,8 @@ export interface MatchResult {
   model: { kind: "fundamental" | "homography"; matrix: Float64Array } | null;
   /** Cosine similarity of the global descriptors. */
   retrievalScore: number;
+  /** Same place or not, from the retrieval score and the inliers together (calibrated with the heads). */
+  samePlace: boolean;
   timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number };
 }
 "#;
@@ -67,14 +94,6 @@ export interface MatchResult {
 fn start() {
     // Only diagnostics: every expected failure is returned as an Error, not a panic.
     console_error_panic_hook::set_once();
-}
-
-#[derive(Deserialize, Default)]
-#[serde(rename_all = "camelCase", default)]
-struct MatchOptions {
-    model: Option<String>,
-    ratio: Option<f32>,
-    refine: Option<bool>,
 }
 
 /// Extracts features from photos and matches them, on WebGPU or the CPU.
@@ -94,8 +113,8 @@ fn js_error(e: Error) -> JsValue {
 
 #[wasm_bindgen]
 impl Matcher {
-    /// `await Matcher.create({ weights, backend = "auto", maxSize, maxKeypoints, localStride })`;
-    /// `weights` is a `Uint8Array`, an `ArrayBuffer` or a URL.
+    /// `await Matcher.create({ weights, heads, backend = "auto", ...options })`; `weights` and
+    /// `heads` are a `Uint8Array`, an `ArrayBuffer` or a URL.
     pub async fn create(
         #[wasm_bindgen(unchecked_param_type = "CreateOptions")] options: JsValue,
     ) -> std::result::Result<Matcher, JsValue> {
@@ -106,16 +125,21 @@ impl Matcher {
         let weights = Reflect::get(&options, &"weights".into()).unwrap_or(JsValue::UNDEFINED);
         let backend = Reflect::get(&options, &"backend".into()).ok().and_then(|v| v.as_string());
         let choice: BackendChoice = backend.as_deref().unwrap_or("auto").parse().map_err(js_error)?;
-        let max_size = positive(&options, "maxSize").map_err(js_error)?;
-        let max_keypoints = positive(&options, "maxKeypoints").map_err(js_error)?;
-        let local_stride = positive(&options, "localStride").map_err(js_error)?;
-        let bytes = weight_bytes(weights).await.map_err(js_error)?;
+        let pairs = option_pairs(&options, &["weights", "heads", "backend"]).map_err(js_error)?;
+        // Options first: a bad value is reported before anything is downloaded.
+        crate::Config::default().apply(pairs.iter().map(|(k, v)| (k.as_str(), v.clone()))).map_err(js_error)?;
+        let bytes = weight_bytes(weights, "weights").await.map_err(js_error)?;
+        let heads = Reflect::get(&options, &"heads".into()).unwrap_or(JsValue::UNDEFINED);
+        let heads = match heads.is_undefined() || heads.is_null() {
+            true => None,
+            false => Some(weight_bytes(heads, "heads").await.map_err(js_error)?),
+        };
         let backend = Backend::new(choice).await.map_err(js_error)?;
         let mut engine = Ur2kid::from_bytes(&bytes, backend.device.clone()).map_err(js_error)?;
-        let config = &mut engine.config;
-        config.max_size = max_size.map_or(config.max_size, |v| v as u32);
-        config.detector.max_keypoints = max_keypoints.map_or(config.detector.max_keypoints, |v| v as usize);
-        config.local_stride = local_stride.map_or(config.local_stride, |v| v as usize);
+        if let Some(heads) = heads {
+            engine.set_heads(&heads).map_err(js_error)?;
+        }
+        engine.configure(pairs.iter().map(|(k, v)| (k.as_str(), v.clone()))).map_err(js_error)?;
         Ok(Matcher { inner: Rc::new(Inner { engine, backend }) })
     }
 
@@ -138,13 +162,13 @@ impl Matcher {
     pub fn extract(&self, #[wasm_bindgen(unchecked_param_type = "ImageInput")] image: JsValue) -> Promise {
         let inner = self.inner.clone();
         future_to_promise(async move {
-            let features = inner.extract(&image).await.map_err(js_error)?;
+            let features = inner.extract(&image, inner.engine.config()).await.map_err(js_error)?;
             Ok(features_to_js(&features).into())
         })
     }
 
     /// Matches two images or two feature objects from `extract`, and verifies them with RANSAC.
-    /// `options`: `{ model: "fundamental" | "homography", ratio, refine }`.
+    /// `options`: any of the create options but `weights`, `heads` and `backend`, for this call.
     #[wasm_bindgen(js_name = "match", unchecked_return_type = "Promise<MatchResult>")]
     pub fn match_(
         &self,
@@ -158,66 +182,68 @@ impl Matcher {
 }
 
 impl Inner {
-    async fn extract(&self, image: &JsValue) -> Result<Features> {
+    async fn extract(&self, image: &JsValue, config: &Config) -> Result<Features> {
         let img = decode(image).await?;
-        self.engine.extract(&img).await
+        self.engine.extract_with(&img, config).await
     }
 
     /// Features given as a plain object, or extracted here from an image.
-    async fn features(&self, value: &JsValue) -> Result<(Features, bool)> {
+    async fn features(&self, value: &JsValue, config: &Config) -> Result<(Features, bool)> {
         if value.is_object() && Reflect::has(value, &"descriptors".into()).unwrap_or(false) {
             Ok((features_from_js(value)?, false))
         } else {
-            Ok((self.extract(value).await?, true))
+            Ok((self.extract(value, config).await?, true))
         }
     }
 
     async fn match_pair(&self, a: &JsValue, b: &JsValue, options: &JsValue) -> Result<JsValue> {
-        let opts: MatchOptions = if options.is_undefined() || options.is_null() {
-            MatchOptions::default()
-        } else {
-            serde_wasm_bindgen::from_value(options.clone())
-                .map_err(|e| Error::InvalidArgument(format!("match options: {e}")))?
-        };
-        let mut verify = VerifyConfig::default();
-        if let Some(model) = &opts.model {
-            verify.model = model.parse()?;
+        let mut config = self.engine.config().clone();
+        if !(options.is_undefined() || options.is_null()) {
+            let pairs = option_pairs(options, &[])?;
+            config.apply(pairs.iter().map(|(k, v)| (k.as_str(), v.clone())))?;
         }
-        let mut matching = MatchConfig { ratio: opts.ratio, ..MatchConfig::default() };
-        if opts.refine == Some(false) {
-            matching.refine = None;
-        }
-        let (fa, extracted_a) = self.features(a).await?;
-        let (fb, extracted_b) = self.features(b).await?;
-        let result = self.engine.match_features(&fa, &fb, &matching, &verify).await?;
+        let (fa, extracted_a) = self.features(a, &config).await?;
+        let (fb, extracted_b) = self.features(b, &config).await?;
+        let result = self.engine.match_with(&fa, &fb, &config).await?;
         Ok(match_to_js(&fa, &fb, &result, extracted_a, extracted_b).into())
     }
 }
 
-fn positive(options: &JsValue, key: &str) -> Result<Option<f64>> {
-    match Reflect::get(options, &key.into()).ok().filter(|v| !v.is_undefined() && !v.is_null()) {
-        None => Ok(None),
-        Some(v) => match v.as_f64() {
-            Some(x) if x >= 1.0 && x.fract() == 0.0 && x <= 1e9 => Ok(Some(x)),
-            _ => Err(Error::InvalidArgument(format!("{key} must be a positive integer"))),
-        },
+/// The options of an options object as `(key, JSON value)` pairs for `Config::apply`, but
+/// those in `skip` (read by hand: serde would walk the large weights array too).
+fn option_pairs(options: &JsValue, skip: &[&str]) -> Result<Vec<(String, serde_json::Value)>> {
+    if !options.is_object() {
+        return Err(Error::InvalidArgument("options must be an object".into()));
     }
+    let mut pairs = Vec::new();
+    for key in Object::keys(options.unchecked_ref::<Object>()).iter() {
+        let key = key.as_string().unwrap_or_default();
+        if skip.contains(&key.as_str()) {
+            continue;
+        }
+        let value = Reflect::get(options, &key.as_str().into()).unwrap_or(JsValue::UNDEFINED);
+        if value.is_undefined() {
+            continue;
+        }
+        let value: serde_json::Value =
+            serde_wasm_bindgen::from_value(value).map_err(|e| Error::InvalidArgument(format!("`{key}`: {e}")))?;
+        pairs.push((key, value));
+    }
+    Ok(pairs)
 }
 
-async fn weight_bytes(weights: JsValue) -> Result<Vec<u8>> {
+async fn weight_bytes(weights: JsValue, what: &str) -> Result<Vec<u8>> {
     if let Some(url) = weights.as_string() {
         let resp = fetch(&url).await?;
-        let buf = JsFuture::from(
-            resp.array_buffer().map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?,
-        )
-        .await
-        .map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
+        let buf = JsFuture::from(resp.array_buffer().map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?)
+            .await
+            .map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
         return Ok(Uint8Array::new(&buf).to_vec());
     }
     if let Some(bytes) = bytes_of(&weights) {
         return Ok(bytes);
     }
-    Err(Error::InvalidArgument("weights: expected a Uint8Array, an ArrayBuffer or a URL".into()))
+    Err(Error::InvalidArgument(format!("{what}: expected a Uint8Array, an ArrayBuffer or a URL")))
 }
 
 /// `fetch` from a window, a worker or node alike.
@@ -227,9 +253,7 @@ async fn fetch(url: &str) -> Result<web_sys::Response> {
         .ok()
         .and_then(|f| f.dyn_into::<js_sys::Function>().ok())
         .ok_or_else(|| Error::Weights("this environment has no fetch; pass the weights as bytes".into()))?;
-    let promise = fetch
-        .call1(&global, &url.into())
-        .map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
+    let promise = fetch.call1(&global, &url.into()).map_err(|e| Error::Weights(format!("{url}: {}", describe(&e))))?;
     let resp: web_sys::Response = JsFuture::from(Promise::from(promise))
         .await
         .map_err(|e| Error::Weights(format!("cannot download {url}: {}", describe(&e))))?
@@ -316,16 +340,17 @@ fn timings_to_js(t: &ExtractTimings) -> Object {
 
 fn features_to_js(f: &Features) -> Object {
     let o = Object::new();
-    set(&o, "width", f.width);
-    set(&o, "height", f.height);
-    set(&o, "keypoints", flat_points(&f.keypoints));
-    set(&o, "scores", Float32Array::from(&f.scores[..]));
-    set(&o, "descriptors", Float32Array::from(&f.descriptors[..]));
-    set(&o, "descriptorDim", f.descriptor_dim as u32);
-    set(&o, "global", Float32Array::from(&f.global[..]));
+    let s = &f.sparse;
+    set(&o, "width", s.width);
+    set(&o, "height", s.height);
+    set(&o, "keypoints", flat_points(&s.keypoints));
+    set(&o, "scores", Float32Array::from(&s.scores[..]));
+    set(&o, "descriptors", Float32Array::from(&s.descriptors[..]));
+    set(&o, "descriptorDim", s.descriptor_dim as u32);
+    set(&o, "global", Float32Array::from(&s.global[..]));
     set(&o, "timings", timings_to_js(&f.timings));
     let levels = Array::new();
-    for fine in &f.fine {
+    for fine in &f.dense {
         let m = Object::new();
         set(&m, "data", Float32Array::from(&fine.data[..]));
         set(&m, "channels", fine.channels as u32);
@@ -335,7 +360,7 @@ fn features_to_js(f: &Features) -> Object {
         set(&m, "scale", Float64Array::from(&fine.scale[..]));
         levels.push(&m);
     }
-    set(&o, "fine", levels);
+    set(&o, "dense", levels);
     o
 }
 
@@ -373,35 +398,41 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
     let descriptor_dim = get_u32(o, "descriptorDim")? as usize;
     let descriptors = get_f32s(o, "descriptors")?;
     if descriptors.len() != n * descriptor_dim || (n > 0 && descriptor_dim == 0) {
-        return Err(bad(format!("{} descriptor values for {n} keypoints of dimension {descriptor_dim}", descriptors.len())));
+        return Err(bad(format!(
+            "{} descriptor values for {n} keypoints of dimension {descriptor_dim}",
+            descriptors.len()
+        )));
     }
     let scores = get_f32s(o, "scores").unwrap_or_else(|_| vec![0.0; n]);
     if scores.len() != n {
         return Err(bad(format!("{} scores for {n} keypoints", scores.len())));
     }
-    let mut fine = Vec::new();
-    if let Ok(levels) = Reflect::get(o, &"fine".into()) {
+    let mut dense = Vec::new();
+    if let Ok(levels) = Reflect::get(o, &"dense".into()) {
         if !levels.is_undefined() && !levels.is_null() {
-            let levels = levels.dyn_into::<Array>().map_err(|_| bad("`fine` must be an array".into()))?;
+            let levels = levels.dyn_into::<Array>().map_err(|_| bad("`dense` must be an array".into()))?;
             for m in levels.iter() {
                 let data = get_f32s(&m, "data")?;
-                let (channels, height, width) =
-                    (get_u32(&m, "channels")? as usize, get_u32(&m, "height")? as usize, get_u32(&m, "width")? as usize);
+                let (channels, height, width) = (
+                    get_u32(&m, "channels")? as usize,
+                    get_u32(&m, "height")? as usize,
+                    get_u32(&m, "width")? as usize,
+                );
                 let stride = get_u32(&m, "stride")? as usize;
                 let scale = get(&m, "scale")?
                     .dyn_into::<Float64Array>()
                     .map(|a| a.to_vec())
                     .ok()
                     .filter(|s| s.len() == 2)
-                    .ok_or_else(|| bad("`fine.scale` must be a Float64Array of 2".into()))?;
+                    .ok_or_else(|| bad("`dense.scale` must be a Float64Array of 2".into()))?;
                 if data.len() != channels * height * width || !stride.is_power_of_two() {
-                    return Err(bad("`fine.data` does not match its shape".into()));
+                    return Err(bad("`dense.data` does not match its shape".into()));
                 }
-                fine.push(FineMap { data, channels, height, width, stride, scale: [scale[0], scale[1]] });
+                dense.push(FineMap { data, channels, height, width, stride, scale: [scale[0], scale[1]] });
             }
         }
     }
-    Ok(Features {
+    let sparse = SparseFeatures {
         width: get_u32(o, "width")?,
         height: get_u32(o, "height")?,
         keypoints,
@@ -409,19 +440,18 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
         descriptors,
         descriptor_dim,
         global: get_f32s(o, "global")?,
-        timings: ExtractTimings::default(),
-        fine,
-    })
+    };
+    Ok(Features { sparse, dense, timings: ExtractTimings::default() })
 }
 
 fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, extracted_b: bool) -> Object {
     let o = Object::new();
-    set(&o, "width0", a.width);
-    set(&o, "height0", a.height);
-    set(&o, "width1", b.width);
-    set(&o, "height1", b.height);
-    set(&o, "keypoints0", flat_points(&a.keypoints));
-    set(&o, "keypoints1", flat_points(&b.keypoints));
+    set(&o, "width0", a.sparse.width);
+    set(&o, "height0", a.sparse.height);
+    set(&o, "width1", b.sparse.width);
+    set(&o, "height1", b.sparse.height);
+    set(&o, "keypoints0", flat_points(&a.sparse.keypoints));
+    set(&o, "keypoints1", flat_points(&b.sparse.keypoints));
     set(&o, "matches", Uint32Array::from(r.matches.as_flattened()));
     set(&o, "points1", flat_points(&r.points1));
     set(&o, "similarity", Float32Array::from(&r.similarity[..]));
@@ -439,6 +469,7 @@ fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, e
     };
     set(&o, "model", model);
     set(&o, "retrievalScore", r.retrieval_score);
+    set(&o, "samePlace", r.same_place);
     let timings = Object::new();
     let extract_timings = |f: &Features, extracted: bool| -> JsValue {
         if extracted { timings_to_js(&f.timings).into() } else { JsValue::NULL }

@@ -2,8 +2,8 @@
 //! fp16) and loading from bytes, natively and in wasm.
 
 use burn::module::Module;
-use burn::tensor::Device;
 use burn::tensor::DType;
+use burn::tensor::Device;
 use burn_store::{BurnpackStore, FloatCastAdapter, ModuleSnapshot};
 
 use crate::error::{Error, Result};
@@ -18,10 +18,9 @@ pub fn classifier_file(variant: Variant) -> String {
     format!("ur2kid-{}-classifier.bpk", variant.name())
 }
 
-
 fn load_into<M: Module>(mut module: M, bytes: &[u8]) -> Result<M> {
-    let mut store =
-        BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes.to_vec()))).with_from_adapter(FloatCastAdapter::to(DType::F32));
+    let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes.to_vec())))
+        .with_from_adapter(FloatCastAdapter::to(DType::F32));
     let result = module.load_from(&mut store).map_err(|e| Error::Weights(format!("{e}")))?;
     if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
         return Err(Error::Weights(format!(
@@ -79,8 +78,7 @@ mod convert {
 
     impl Checkpoint {
         fn read(path: &Path) -> Result<Self> {
-            let reader = PytorchReader::new(path)
-                .map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
+            let reader = PytorchReader::new(path).map_err(|e| Error::Weights(format!("{}: {e}", path.display())))?;
             let mut map = HashMap::new();
             for (key, t) in reader.into_tensors() {
                 if key.ends_with("num_batches_tracked") {
@@ -159,10 +157,16 @@ mod convert {
             last_block,
             head,
             fc_weight: burn::module::Param::from_tensor(burn::tensor::Tensor::from_data(fc(fw, fs), device)),
-            fc_bias: burn::module::Param::from_tensor(burn::tensor::Tensor::from_data(fc(fb, vec![Classifier::CLASSES]), device)),
+            fc_bias: burn::module::Param::from_tensor(burn::tensor::Tensor::from_data(
+                fc(fb, vec![Classifier::CLASSES]),
+                device,
+            )),
         };
         if let Some(left) = ckpt.0.keys().next() {
-            return Err(Error::Weights(format!("checkpoint has tensors this {} network lacks, e.g. {left}", variant.name())));
+            return Err(Error::Weights(format!(
+                "checkpoint has tensors this {} network lacks, e.g. {left}",
+                variant.name()
+            )));
         }
         Ok((backbone, classifier))
     }

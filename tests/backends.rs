@@ -1,22 +1,30 @@
 //! The backends agree: burn-flex (native default), burn-ndarray (the wasm fallback) and burn's
 //! wgpu (the GPU path; Vulkan here, on Mesa's lavapipe when there is no GPU) give the same
-//! features for the same photo.
+//! features for the same photo, through the trained heads (student detection and description,
+//! the FPN) as through the teacher.
 
 mod common;
 
 use burn::tensor::Device;
+use ur2kid::config::parse_value;
 use ur2kid::{Features, Ur2kid};
 
-fn extract(device: Device) -> Features {
+fn extract(device: Device, heads: &str) -> Features {
     let bytes = std::fs::read(common::weights_dir().join("ur2kid-lite0.bpk")).unwrap();
     let mut model = Ur2kid::from_bytes(&bytes, device).unwrap();
-    model.config.max_size = 512;
+    let (detect_on, descriptor, global) = match heads {
+        "teacher" => ("teacher", "teacher", "gem"),
+        _ => ("student", "student", "fpn"),
+    };
+    let pairs = [("maxSize", "512"), ("detectOn", detect_on), ("descriptor", descriptor), ("global", global)];
+    model.configure(pairs.map(|(k, v)| (k, parse_value(v)))).unwrap();
     pollster::block_on(model.extract(&common::open("homography/oxford-affine/boat/img1.png"))).unwrap()
 }
 
 /// Same global descriptor, and the keypoints away from the score cut-off coincide with
 /// the same descriptors.
 fn assert_agree(a: &Features, b: &Features, name: &str) {
+    let (a, b) = (&a.sparse, &b.sparse);
     let g: f32 = a.global.iter().zip(&b.global).map(|(x, y)| x * y).sum();
     assert!(g > 0.9999, "{name}: global cosine {g}");
     let mut same = 0;
@@ -33,8 +41,10 @@ fn assert_agree(a: &Features, b: &Features, name: &str) {
 
 #[test]
 fn flex_and_ndarray_agree() {
-    #[allow(deprecated)]
-    assert_agree(&extract(Device::flex()), &extract(Device::ndarray()), "ndarray");
+    for heads in ["teacher", "trained"] {
+        #[allow(deprecated)]
+        assert_agree(&extract(Device::flex(), heads), &extract(Device::ndarray(), heads), &format!("ndarray, {heads}"));
+    }
 }
 
 #[test]
@@ -42,5 +52,11 @@ fn wgpu_agrees_with_the_cpu() {
     let backend = pollster::block_on(ur2kid::Backend::new(ur2kid::BackendChoice::Wgpu))
         .unwrap_or_else(|e| panic!("{e} (no GPU: install Mesa's Vulkan drivers, Debian package mesa-vulkan-drivers)"));
     eprintln!("wgpu adapter: {}", backend.adapter);
-    assert_agree(&extract(Device::flex()), &extract(backend.device), "wgpu");
+    for heads in ["teacher", "trained"] {
+        assert_agree(
+            &extract(Device::flex(), heads),
+            &extract(backend.device.clone(), heads),
+            &format!("wgpu, {heads}"),
+        );
+    }
 }

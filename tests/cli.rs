@@ -31,7 +31,15 @@ fn assert_clean_failure(out: &Output, what: &str) {
 fn extract_writes_the_documented_json() {
     let img = common::data("homography/oxford-affine/ubc/img1.png");
     let out = tmp("ubc1.json");
-    let run = ur2kid(&["extract", img.to_str().unwrap(), out.to_str().unwrap(), "--max-keypoints", "300", "--max-size", "512"]);
+    let run = ur2kid(&[
+        "extract",
+        img.to_str().unwrap(),
+        out.to_str().unwrap(),
+        "--max-keypoints",
+        "300",
+        "--max-size",
+        "512",
+    ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!((v["width"].as_u64(), v["height"].as_u64()), (Some(800), Some(640)));
@@ -52,14 +60,29 @@ fn extract_many_into_a_folder_and_match_with_json_and_viz() {
     let a = common::data("homography/oxford-affine/graf/img1.png");
     let b = common::data("homography/oxford-affine/graf/img2.png");
     let dir = tmp("many");
-    let run = ur2kid(&["extract", "--out-dir", dir.to_str().unwrap(), a.to_str().unwrap(), b.to_str().unwrap(), "--max-size", "512"]);
+    let run = ur2kid(&[
+        "extract",
+        "--out-dir",
+        dir.to_str().unwrap(),
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--max-size",
+        "512",
+    ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     assert!(dir.join("img1.json").exists() && dir.join("img2.json").exists());
 
     let (json, viz) = (tmp("match.json"), tmp("match.png"));
     let run = ur2kid(&[
-        "match", a.to_str().unwrap(), b.to_str().unwrap(), "--model", "homography",
-        "--json", json.to_str().unwrap(), "--viz", viz.to_str().unwrap(),
+        "match",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+        "--model",
+        "homography",
+        "--json",
+        json.to_str().unwrap(),
+        "--viz",
+        viz.to_str().unwrap(),
     ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -68,6 +91,7 @@ fn extract_many_into_a_folder_and_match_with_json_and_viz() {
     assert!(v["num_inliers"].as_u64().unwrap() > 100);
     assert_eq!(v["model"].as_array().unwrap().len(), 9);
     assert!(v["retrieval_score"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["same_place"].as_bool(), Some(true), "graf 1 and 2 are one wall");
     assert!(v["keypoints0"].as_array().unwrap().len() > 100);
     let drawn = image::open(&viz).unwrap();
     assert!(drawn.width() > drawn.height(), "side by side");
@@ -106,8 +130,22 @@ fn bad_input_exits_2_with_one_line() {
         assert_clean_failure(&ur2kid(&["extract", path.to_str().unwrap(), out]), what);
         assert_clean_failure(&ur2kid(&["match", good, path.to_str().unwrap()]), what);
     }
-    assert_clean_failure(&ur2kid(&["extract", good, out, "--local-stride", "5"]), "bad local stride");
-    assert_clean_failure(&ur2kid(&["match", good, good, "--model", "affine"]), "unknown model");
+    for (flag, value) in [
+        ("--local-stride", "5"),
+        ("--model", "affine"),
+        ("--max-keypoints", "0"),
+        ("--max-size", "20000"),
+        ("--threshold", "NaN"),
+        ("--threshold", "-1"),
+        ("--ratio", "2"),
+        ("--ratio", "NaN"),
+        ("--descriptor", "sift"),
+        ("--groups", "0"),
+    ] {
+        let run = ur2kid(&["match", good, good, flag, value]);
+        assert_clean_failure(&run, &format!("{flag} {value}"));
+        assert!(String::from_utf8_lossy(&run.stderr).contains(&flag[2..]), "{flag}: the message names the option");
+    }
     let missing_weights = Command::new(env!("CARGO_BIN_EXE_ur2kid"))
         .args(["extract", good, out, "--weights", "/nonexistent/weights.bpk"])
         .output()

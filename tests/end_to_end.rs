@@ -1,61 +1,65 @@
-//! Real pairs from the shared data through the whole pipeline. Floors are below what was
-//! measured (see README) so that they catch regressions, not noise.
+//! Real pairs from the shared data through the whole pipeline, with the default settings
+//! (the trained heads). Floors are below what was measured (see README) so that they catch
+//! regressions, not noise.
 
 mod common;
 
 use nalgebra::Matrix3;
-use ur2kid::geometry::{GeometryModel, project};
-use ur2kid::matching::MatchConfig;
-use ur2kid::{Features, VerifyConfig};
+use ur2kid::config::parse_value;
+use ur2kid::metrics::{corner_error, reprojection_errors, share_within};
+use ur2kid::{Features, MatchResult, Ur2kid};
 
-fn extract(model: &ur2kid::Ur2kid, rel: &str) -> Features {
+fn extract(model: &Ur2kid, rel: &str) -> Features {
     pollster::block_on(model.extract(&common::open(rel))).unwrap()
+}
+
+fn homography(rel: &str) -> Matrix3<f64> {
+    let text = std::fs::read_to_string(common::data(rel)).unwrap();
+    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
+    Matrix3::from_row_slice(&v)
+}
+
+fn errors(a: &Features, r: &MatchResult, h: &Matrix3<f64>) -> Vec<f64> {
+    reprojection_errors(h, r.matches.iter().zip(&r.points1).map(|(&[i, _], &q)| (a.sparse.keypoints[i as usize], q)))
+}
+
+fn with(model: &Ur2kid, pairs: &[(&str, &str)]) -> ur2kid::Config {
+    let mut config = model.config().clone();
+    config.apply(pairs.iter().map(|(k, v)| (*k, parse_value(v)))).unwrap();
+    config
 }
 
 #[test]
 fn graf_pair_matches_under_the_ground_truth_homography() {
-    let model = common::model();
+    let mut model = common::model();
+    model.configure([("model", parse_value("homography"))]).unwrap();
     let a = extract(&model, "homography/oxford-affine/graf/img1.png");
     let b = extract(&model, "homography/oxford-affine/graf/img2.png");
-    assert_eq!((a.width, a.height), (800, 640));
-    assert!(a.len() > 1000 && a.len() <= 2048, "{} keypoints", a.len());
-    assert_eq!(a.descriptors.len(), a.len() * a.descriptor_dim);
-    for kp in &a.keypoints {
+    let s = &a.sparse;
+    assert_eq!((s.width, s.height), (800, 640));
+    assert!(s.len() > 1000 && s.len() <= 2048, "{} keypoints", s.len());
+    assert_eq!(s.descriptors.len(), s.len() * s.descriptor_dim);
+    for kp in &s.keypoints {
         assert!(kp[0] >= -0.5 && kp[0] <= 799.5 && kp[1] >= -0.5 && kp[1] <= 639.5, "{kp:?}");
     }
-    let text = std::fs::read_to_string(common::data("homography/oxford-affine/graf/H1to2p")).unwrap();
-    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
-    let h = Matrix3::from_row_slice(&v);
-    let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
-    // Share of matches within t px of where the ground truth puts them.
-    let within = |r: &ur2kid::MatchResult, t: f64| {
-        r.matches
-            .iter()
-            .zip(&r.points1)
-            .filter(|&(&[i, _], &q)| {
-                let p = a.keypoints[i as usize];
-                let m = project(&h, [p[0] as f64, p[1] as f64]);
-                (m[0] - q[0] as f64).hypot(m[1] - q[1] as f64) <= t
-            })
-            .count() as f64
-            / r.matches.len() as f64
-    };
-    let unrefined = MatchConfig { refine: None, ..Default::default() };
-    let coarse = pollster::block_on(model.match_features(&a, &b, &unrefined, &verify)).unwrap();
-    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
+    let h = homography("homography/oxford-affine/graf/H1to2p");
+    let coarse = pollster::block_on(model.match_with(&a, &b, &with(&model, &[("refine", "false")]))).unwrap();
+    let r = pollster::block_on(model.match_features(&a, &b)).unwrap();
     assert_eq!(r.points1.len(), r.matches.len());
     assert_eq!(r.matches, coarse.matches, "refinement moves points, it does not change matches");
-    eprintln!("graf 1-2: MMA@3 {:.3} -> {:.3}, inliers {} -> {}", within(&coarse, 3.0), within(&r, 3.0), coarse.num_inliers, r.num_inliers);
-    // Measured: MMA@3 0.22 -> 0.79, inliers 201 -> 685.
-    assert!(within(&r, 3.0) > within(&coarse, 3.0) + 0.2, "refined {} vs {}", within(&r, 3.0), within(&coarse, 3.0));
+    let (m0, m1) = (share_within(&errors(&a, &coarse, &h), 3.0), share_within(&errors(&a, &r, &h), 3.0));
+    eprintln!("graf 1-2: MMA@3 {m0:.3} -> {m1:.3}, inliers {} -> {}", coarse.num_inliers, r.num_inliers);
+    // Measured (teacher): MMA@3 0.22 -> 0.79, inliers 201 -> 685.
+    assert!(m1 > m0 + 0.2, "refined {m1} vs {m0}");
     assert!(r.num_inliers > coarse.num_inliers, "{} vs {}", r.num_inliers, coarse.num_inliers);
     assert!(r.matches.len() > 400, "{} matches", r.matches.len());
-    assert!(within(&r, 3.0) > 0.7, "MMA@3 {}", within(&r, 3.0));
+    assert!(m1 > 0.7, "MMA@3 {m1}");
     assert!(r.num_inliers > 550, "{} inliers", r.num_inliers);
     let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
-    let corner = project(&est, [799.0, 639.0]);
-    let truth = project(&h, [799.0, 639.0]);
-    assert!((corner[0] - truth[0]).hypot(corner[1] - truth[1]) < 10.0, "{corner:?} vs {truth:?}");
+    assert!(corner_error(&est, &h, s.width, s.height) < 10.0);
+    // Features without their dense maps match unrefined, as features read from a file do.
+    let sparse = pollster::block_on(model.match_features(&Features::from(a.sparse.clone()), &b)).unwrap();
+    assert_eq!(sparse.points1, coarse.points1);
 }
 
 #[test]
@@ -64,13 +68,19 @@ fn landmark_pair_verifies_and_outscores_an_unrelated_photo() {
     let a = extract(&model, "pairs/dsc_0410.jpg");
     let b = extract(&model, "pairs/dsc_0411.jpg");
     let other = extract(&model, "homography/oxford-affine/boat/img1.png");
-    let r = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
-    eprintln!("landmark pair: {} inliers of {} matches", r.num_inliers, r.matches.len());
+    let r = pollster::block_on(model.match_features(&a, &b)).unwrap();
+    eprintln!(
+        "landmark pair: {} inliers of {} matches, score {:.3}",
+        r.num_inliers,
+        r.matches.len(),
+        r.retrieval_score
+    );
     assert!(r.num_inliers >= 300, "{} inliers of {} matches", r.num_inliers, r.matches.len());
     assert_eq!(r.inliers.len(), r.matches.len());
-    let unrelated = pollster::block_on(model.match_features(&a, &other, &MatchConfig::default(), &VerifyConfig::default())).unwrap();
+    let unrelated = pollster::block_on(model.match_features(&a, &other)).unwrap();
     assert!(r.num_inliers > 5 * unrelated.num_inliers, "{} vs {}", r.num_inliers, unrelated.num_inliers);
     assert!(r.retrieval_score > unrelated.retrieval_score, "{} vs {}", r.retrieval_score, unrelated.retrieval_score);
+    assert!(r.same_place && !unrelated.same_place);
 }
 
 /// Boat 1-3: the camera turned 40° and zoomed out to 0.74, so unwarped patches no longer line
@@ -80,29 +90,20 @@ fn guided_refinement_fixes_a_rotated_and_zoomed_pair() {
     let model = common::model();
     let a = extract(&model, "homography/oxford-affine/boat/img1.png");
     let b = extract(&model, "homography/oxford-affine/boat/img3.png");
-    let text = std::fs::read_to_string(common::data("homography/oxford-affine/boat/H1to3p")).unwrap();
-    let v: Vec<f64> = text.split_whitespace().map(|t| t.parse().unwrap()).collect();
-    let h = Matrix3::from_row_slice(&v);
-    let verify = VerifyConfig { model: GeometryModel::Homography, threshold_px: 3.0 };
-    let corner_error = |r: &ur2kid::MatchResult| {
-        let est = Matrix3::from_row_slice(&r.model.expect("a homography"));
-        let (w, hh) = (a.width as f64 - 1.0, a.height as f64 - 1.0);
-        [[0.0, 0.0], [w, 0.0], [0.0, hh], [w, hh]]
-            .iter()
-            .map(|&c| {
-                let (p, q) = (project(&est, c), project(&h, c));
-                (p[0] - q[0]).hypot(p[1] - q[1])
-            })
-            .sum::<f64>()
-            / 4.0
+    let h = homography("homography/oxford-affine/boat/H1to3p");
+    let corner = |r: &MatchResult| {
+        corner_error(&Matrix3::from_row_slice(&r.model.expect("a homography")), &h, a.sparse.width, a.sparse.height)
     };
-    let mut plain = MatchConfig::default();
-    plain.refine.as_mut().unwrap().guided = false;
-    let unguided = pollster::block_on(model.match_features(&a, &b, &plain, &verify)).unwrap();
-    let guided = pollster::block_on(model.match_features(&a, &b, &MatchConfig::default(), &verify)).unwrap();
-    let (e0, e1) = (corner_error(&unguided), corner_error(&guided));
-    eprintln!("boat 1-3: corner error {e0:.2} -> {e1:.2} px, inliers {} -> {}", unguided.num_inliers, guided.num_inliers);
-    // Measured: 4.9 -> 1.1 px, 77 -> 174 inliers.
+    let unguided =
+        pollster::block_on(model.match_with(&a, &b, &with(&model, &[("model", "homography"), ("guided", "false")])))
+            .unwrap();
+    let guided = pollster::block_on(model.match_with(&a, &b, &with(&model, &[("model", "homography")]))).unwrap();
+    let (e0, e1) = (corner(&unguided), corner(&guided));
+    eprintln!(
+        "boat 1-3: corner error {e0:.2} -> {e1:.2} px, inliers {} -> {}",
+        unguided.num_inliers, guided.num_inliers
+    );
+    // Measured (teacher): 4.9 -> 1.1 px, 77 -> 174 inliers.
     assert_eq!(guided.matches, unguided.matches);
     assert!(e1 < 2.0 && e1 < e0 - 1.5, "corner error {e0} -> {e1}");
     assert!(2 * guided.num_inliers > 3 * unguided.num_inliers, "{} -> {}", unguided.num_inliers, guided.num_inliers);

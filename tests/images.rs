@@ -27,7 +27,9 @@ fn encode(img: &RgbImage, format: ImageFormat) -> Vec<u8> {
 #[test]
 fn decodes_every_supported_format() {
     let img = gradient(80, 48);
-    for format in [ImageFormat::Png, ImageFormat::Jpeg, ImageFormat::WebP, ImageFormat::Gif, ImageFormat::Bmp, ImageFormat::Pnm] {
+    for format in
+        [ImageFormat::Png, ImageFormat::Jpeg, ImageFormat::WebP, ImageFormat::Gif, ImageFormat::Bmp, ImageFormat::Pnm]
+    {
         let decoded = decode(&encode(&img, format)).unwrap_or_else(|e| panic!("{format:?}: {e}"));
         assert_eq!(decoded.dimensions(), (80, 48), "{format:?}");
         let p = decoded.get_pixel(60, 40);

@@ -49,11 +49,8 @@ async fn rejection(what: &str, p: js_sys::Promise) -> String {
 }
 
 async fn matcher(backend: &str) -> Result<Matcher, JsValue> {
-    let opts = options(&[
-        ("weights", fixture(fixtures::WEIGHTS)),
-        ("backend", backend.into()),
-        ("maxSize", 640.into()),
-    ]);
+    let opts =
+        options(&[("weights", fixture(fixtures::WEIGHTS)), ("backend", backend.into()), ("maxSize", 640.into())]);
     Matcher::create(opts).await
 }
 
@@ -92,6 +89,46 @@ async fn cpu_matcher_matches_the_pair() {
         .expect("match unrelated");
     assert!(num(&u, "retrievalScore") < score);
     assert!((num(&u, "numInliers") as u32) < inliers / 3);
+    assert_eq!(field(&r, "samePlace").as_bool(), Some(true));
+    assert_eq!(field(&u, "samePlace").as_bool(), Some(false));
+}
+
+#[wasm_bindgen_test]
+async fn trained_heads_are_built_in_and_options_are_checked() {
+    let m = matcher("cpu").await.expect("create");
+    let a = JsFuture::from(m.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
+    let teacher = options(&[
+        ("weights", fixture(fixtures::WEIGHTS)),
+        ("backend", "cpu".into()),
+        ("maxSize", 640.into()),
+        ("descriptor", "teacher".into()),
+        ("global", "gem".into()),
+    ]);
+    let t = Matcher::create(teacher).await.expect("create with the teacher");
+    let b = JsFuture::from(t.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
+    let (student_dim, teacher_dim) = (num(&a, "descriptorDim"), num(&b, "descriptorDim"));
+    web_sys::console::log_1(&format!("student {student_dim}-d, teacher {teacher_dim}-d").into());
+    assert_eq!(teacher_dim, 152.0, "stage 3 + stage 5 of Lite0");
+    assert!(student_dim < teacher_dim, "the shipped heads' student is smaller: {student_dim}");
+    // Teacher features cannot be matched against student ones; per-call options apply.
+    let e = rejection("teacher against student", m.match_(a.clone(), b.clone(), JsValue::UNDEFINED)).await;
+    assert!(e.contains("descriptor sizes differ"), "{e}");
+    let as_teacher = options(&[("descriptor", "teacher".into())]);
+    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_B), b, as_teacher)).await.expect("per-call teacher");
+    assert!(num(&r, "numInliers") as u32 >= MIN_INLIERS);
+    for (key, value, named) in [
+        ("maxKeypoints", JsValue::from(0), "max-keypoints"),
+        ("localStride", JsValue::from(3), "local-stride"),
+        ("ratio", JsValue::from(2.0), "ratio"),
+        ("descriptor", JsValue::from("sift"), "descriptor"),
+        ("colour", JsValue::from("red"), "colour"),
+    ] {
+        let e = rejection(key, m.match_(a.clone(), a.clone(), options(&[(key, value.clone())]))).await;
+        assert!(e.contains(named), "{key}: {e}");
+        let create = options(&[("weights", fixture(fixtures::WEIGHTS)), (key, value)]);
+        let e = error_message(Matcher::create(create).await.err().expect("a bad option must fail"));
+        assert!(e.contains(named), "{key}: {e}");
+    }
 }
 
 #[wasm_bindgen_test]
@@ -194,7 +231,11 @@ async fn blob_image_bitmap_and_image_data_work_like_bytes() {
     let count = |f: &JsValue| field(f, "keypoints").dyn_into::<Float32Array>().unwrap().length() as f64 / 2.0;
     for (name, input) in ["Blob", "ImageBitmap", "ImageData"].into_iter().zip(js_sys::Array::from(&inputs).iter()) {
         let f = JsFuture::from(m.extract(input)).await.unwrap_or_else(|e| panic!("{name}: {}", error_message(e)));
-        assert_eq!((num(&f, "width"), num(&f, "height")), (num(&reference, "width"), num(&reference, "height")), "{name}");
+        assert_eq!(
+            (num(&f, "width"), num(&f, "height")),
+            (num(&reference, "width"), num(&reference, "height")),
+            "{name}"
+        );
         // The browser's JPEG decoder differs from the image crate's by a grey level here and there.
         let cos: f32 = global(&f).iter().zip(global(&reference)).map(|(x, y)| x * y).sum();
         assert!(cos > 0.99, "{name}: global cosine {cos}");

@@ -32,7 +32,10 @@ function startMatcher() {
   initId = ++seq;
   ready = false; initError = null; progress = null; engine = null; match = null;
   for (const p of Object.values(photos)) if (p) Object.assign(p, { id: 0, numKeypoints: null, timings: null, error: null });
-  worker.postMessage({ type: "init", id: initId, backend: $("backend-select").value, detail: $("detail-select").value });
+  worker.postMessage({
+    type: "init", id: initId, backend: $("backend-select").value, detail: $("detail-select").value,
+    descriptor: $("descriptor-select").value,
+  });
   render(); draw();
 }
 
@@ -156,6 +159,10 @@ function render() {
   $("inliers").textContent = r ? r.numInliers : "–";
   $("model").textContent = r ? (r.model ? `(${r.model.kind})` : "(no model)") : "";
   $("retrieval").textContent = r ? r.retrievalScore.toFixed(3) : "–";
+  $("verdict").textContent = r
+    ? (r.samePlace ? "Yes: the same place" : "No: not the same place, as far as these photos show")
+    : "–";
+  $("verdict").dataset.samePlace = r ? String(r.samePlace) : "";
 
   const [ta, tb] = [photos.a?.timings, photos.b?.timings];
   const rows = ["preprocess", "network", "detect", "describe", "total"]
@@ -249,6 +256,7 @@ for (const type of ["dragover", "drop"]) window.addEventListener(type, (e) => e.
 $("sample").addEventListener("click", loadSamples);
 $("backend-select").addEventListener("change", startMatcher);
 $("detail-select").addEventListener("change", startMatcher);
+$("descriptor-select").addEventListener("change", startMatcher);
 $("show-outliers").addEventListener("change", draw);
 let drawnWidth = 0;
 new ResizeObserver(() => {

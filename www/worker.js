@@ -1,6 +1,6 @@
 // Runs the matcher off the main thread so the page never freezes.
 // Protocol (page -> worker, answers worker -> page):
-//   { type: "init", id, backend, detail }     -> { type: "progress", loaded, total }*,
+//   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
 //   { type: "match", id }                     -> { type: "result", id, result } | { type: "error", op: "match", id, message }
@@ -40,13 +40,13 @@ async function downloadWeights() {
 }
 
 const handlers = {
-  async init({ id, backend, detail }) {
+  async init({ id, backend, detail, descriptor }) {
     matcher?.free?.();
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
     await init();
     weights ??= await downloadWeights();
-    matcher = await Matcher.create({ ...DETAIL[detail], weights, backend });
+    matcher = await Matcher.create({ ...DETAIL[detail], descriptor, weights, backend });
     postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter });
   },
   async extract({ id, slot, bytes }) {

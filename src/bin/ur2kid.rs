@@ -5,11 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use serde::Serialize;
-use ur2kid::features::Detection;
-use ur2kid::geometry::GeometryModel;
-use ur2kid::matching::MatchConfig;
 use ur2kid::model::Variant;
-use ur2kid::{Error, Features, Result, Ur2kid, VerifyConfig, weights};
+use ur2kid::{Error, Features, Result, Ur2kid, weights};
 
 #[derive(Parser)]
 #[command(name = "ur2kid", version, about = "UR2KiD image matching and retrieval")]
@@ -17,24 +14,40 @@ struct Cli {
     /// Backbone weights file (default: $UR2KID_WEIGHTS, else weights/ur2kid-lite0.bpk).
     #[arg(long, global = true)]
     weights: Option<PathBuf>,
-    /// Longer side the photo is downscaled to before the network.
+    /// Heads file from `ur2kid train` (default: the heads shipped for the backbone).
     #[arg(long, global = true)]
-    max_size: Option<u32>,
-    #[arg(long, global = true)]
-    max_keypoints: Option<usize>,
-    /// Local features: 16 (default, undilated), 8 (dilated as in the paper, 1.5x slower), 4 (slower again).
-    #[arg(long, global = true)]
-    local_stride: Option<usize>,
-    /// Detection: "gc-dad" (with --groups) or "dad".
-    #[arg(long, global = true, default_value = "gc-dad")]
-    detection: String,
-    #[arg(long, global = true)]
-    groups: Option<usize>,
+    heads: Option<PathBuf>,
     /// Backend: "cpu" (burn-flex, default), "ndarray", "wgpu" or "auto" (default: $UR2KID_BACKEND).
     #[arg(long, global = true)]
     backend: Option<String>,
     #[command(subcommand)]
     command: Command,
+}
+
+/// The options of `ur2kid::Config`, one flag each, all parsed by `Config::set`.
+fn with_config_flags(mut command: clap::Command) -> clap::Command {
+    for (name, help) in ur2kid::config::OPTIONS {
+        // Built once per run, so leaking the few names is fine (clap keeps `&'static str`s).
+        let flag: &'static str = Box::leak(ur2kid::config::kebab_case(name).into_boxed_str());
+        command = command
+            .arg(
+                clap::Arg::new(*name)
+                    .long(flag)
+                    .global(true)
+                    .allow_hyphen_values(true)
+                    .value_name("VALUE")
+                    .help(*help)
+                    .help_heading("Options"),
+            );
+    }
+    command
+}
+
+fn config_pairs(matches: &clap::ArgMatches) -> Vec<(&'static str, serde_json::Value)> {
+    ur2kid::config::OPTIONS
+        .iter()
+        .filter_map(|(name, _)| matches.get_one::<String>(name).map(|v| (*name, ur2kid::config::parse_value(v))))
+        .collect()
 }
 
 #[derive(Subcommand)]
@@ -57,21 +70,12 @@ enum Command {
         /// Draw both photos side by side with the inlier matches.
         #[arg(long)]
         viz: Option<PathBuf>,
-        /// "fundamental" (general scenes) or "homography" (planes).
-        #[arg(long, default_value = "fundamental")]
-        model: String,
-        /// RANSAC inlier threshold in pixels.
-        #[arg(long, default_value_t = 3.0)]
-        threshold: f64,
-        /// Lowe's ratio test on top of mutual nearest neighbours.
-        #[arg(long)]
-        ratio: Option<f32>,
-        /// Keep matches at the keypoints (no match-time refinement on the dense maps).
-        #[arg(long)]
-        no_refine: bool,
     },
     /// Top-5 ImageNet classes of a photo (checks the converted weights).
     Classify { image: PathBuf },
+    /// Train the student descriptor and the FPN global head on a photo collection
+    /// (`places/<place>/*.jpg`, optionally `sf-streets/` with `gps.tsv`) and write a heads file.
+    Train(ur2kid::train::TrainConfig),
     /// Convert an efficientnet-liteN PyTorch checkpoint into weights/ files.
     Convert {
         checkpoint: PathBuf,
@@ -87,8 +91,13 @@ fn main() -> ExitCode {
     std::panic::set_hook(Box::new(|info| {
         eprintln!("ur2kid: internal error: {info}");
     }));
-    let cli = Cli::parse();
-    match std::panic::catch_unwind(|| run(cli)) {
+    let matches = with_config_flags(<Cli as clap::CommandFactory>::command()).get_matches();
+    let cli = match <Cli as clap::FromArgMatches>::from_arg_matches(&matches) {
+        Ok(cli) => cli,
+        Err(e) => e.exit(),
+    };
+    let pairs = config_pairs(&matches);
+    match std::panic::catch_unwind(|| run(cli, pairs)) {
         Ok(Ok(())) => ExitCode::SUCCESS,
         Ok(Err(e)) => {
             eprintln!("ur2kid: {e}");
@@ -124,32 +133,21 @@ fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
-fn load(cli: &Cli) -> Result<Ur2kid> {
+fn load(cli: &Cli, pairs: &[(&str, serde_json::Value)]) -> Result<Ur2kid> {
+    // Options first: a bad value is reported before the weights are read.
+    let mut config = ur2kid::Config::default();
+    config.apply(pairs.iter().cloned())?;
     let path = weights_path(cli, &weights::backbone_file(Variant::Lite0));
     let bytes = read(&path).map_err(|e| match e {
         Error::Io { path, message } => Error::Weights(format!("{path}: {message} (run scripts/fetch-weights)")),
         other => other,
     })?;
     let mut model = Ur2kid::from_bytes(&bytes, device(cli)?)?;
-    if let Some(s) = cli.max_size {
-        if !(32..=8192).contains(&s) {
-            return Err(Error::InvalidArgument(format!("--max-size {s} is outside 32..=8192")));
-        }
-        model.config.max_size = s;
+    if let Some(heads) = &cli.heads {
+        model.set_heads(&read(heads)?)?;
     }
-    match cli.local_stride {
-        None => {}
-        Some(s @ (4 | 8 | 16)) => model.config.local_stride = s,
-        Some(s) => return Err(Error::InvalidArgument(format!("--local-stride {s} is not 4, 8 or 16"))),
-    }
-    if let Some(k) = cli.max_keypoints {
-        model.config.detector.max_keypoints = k;
-    }
-    model.config.detector.detection = match cli.detection.as_str() {
-        "dad" => Detection::Dad,
-        "gc-dad" => Detection::GcDad { groups: cli.groups.unwrap_or(6).max(1) },
-        other => return Err(Error::InvalidArgument(format!("unknown detection {other:?}"))),
-    };
+    // The options given on top of the model's defaults (which lack the heads it has none for).
+    model.configure(pairs.iter().cloned())?;
     Ok(model)
 }
 
@@ -165,13 +163,14 @@ struct ExtractJson<'a> {
 }
 
 fn extract_json(f: &Features) -> ExtractJson<'_> {
+    let s = &f.sparse;
     ExtractJson {
-        width: f.width,
-        height: f.height,
-        keypoints: &f.keypoints,
-        scores: &f.scores,
-        descriptors: (0..f.len()).map(|i| f.descriptor(i)).collect(),
-        global: &f.global,
+        width: s.width,
+        height: s.height,
+        keypoints: &s.keypoints,
+        scores: &s.scores,
+        descriptors: (0..s.len()).map(|i| s.descriptor(i)).collect(),
+        global: &s.global,
         timings: &f.timings,
     }
 }
@@ -198,10 +197,10 @@ struct MatchJson<'a> {
     extract_ms: [f64; 2],
 }
 
-fn run(cli: Cli) -> Result<()> {
+fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
     match &cli.command {
         Command::Extract { paths, out_dir } => {
-            let model = load(&cli)?;
+            let model = load(&cli, &pairs)?;
             match out_dir {
                 Some(dir) => {
                     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -220,26 +219,28 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
-        Command::Match { a, b, json, viz, model: kind, threshold, ratio, no_refine } => {
-            let model_kind: GeometryModel = kind.parse()?;
-            let model = load(&cli)?;
+        Command::Match { a, b, json, viz } => {
+            let model = load(&cli, &pairs)?;
             let (fa, ia) = extract(&model, a)?;
             let (fb, ib) = extract(&model, b)?;
-            let verify = VerifyConfig { model: model_kind, threshold_px: *threshold };
-            let mut matching = MatchConfig { ratio: *ratio, ..Default::default() };
-            if *no_refine {
-                matching.refine = None;
-            }
-            let r = pollster::block_on(model.match_features(&fa, &fb, &matching, &verify))?;
+            let r = pollster::block_on(model.match_features(&fa, &fb))?;
             println!(
-                "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}, extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
-                fa.len(), fb.len(), r.matches.len(), r.num_inliers, r.retrieval_score,
-                fa.timings.total_ms, fb.timings.total_ms, r.match_ms, r.verify_ms
+                "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
+                fa.sparse.len(),
+                fb.sparse.len(),
+                r.matches.len(),
+                r.num_inliers,
+                r.retrieval_score,
+                if r.same_place { "same place" } else { "not the same place" },
+                fa.timings.total_ms,
+                fb.timings.total_ms,
+                r.match_ms,
+                r.verify_ms
             );
             if let Some(path) = json {
                 let out = MatchJson {
-                    keypoints0: &fa.keypoints,
-                    keypoints1: &fb.keypoints,
+                    keypoints0: &fa.sparse.keypoints,
+                    keypoints1: &fb.sparse.keypoints,
                     result: &r,
                     extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
                 };
@@ -251,14 +252,14 @@ fn run(cli: Cli) -> Result<()> {
                     .iter()
                     .zip(&r.points1)
                     .zip(&r.inliers)
-                    .map(|((&[i, _], &q), &inl)| (fa.keypoints[i as usize], q, inl))
+                    .map(|((&[i, _], &q), &inl)| (fa.sparse.keypoints[i as usize], q, inl))
                     .collect();
                 let canvas = ur2kid::viz::draw_matches(&ia, &ib, &lines, ia.height().max(ib.height()).min(800), false);
                 canvas.save(path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
             }
         }
         Command::Classify { image } => {
-            let model = load(&cli)?;
+            let model = load(&cli, &pairs)?;
             let head_path = weights_path(&cli, &weights::classifier_file(model.variant()))
                 .with_file_name(weights::classifier_file(model.variant()));
             let head = weights::load_classifier(&read(&head_path)?, model.variant(), model.device())?;
@@ -267,6 +268,14 @@ fn run(cli: Cli) -> Result<()> {
             for (class, p) in top {
                 println!("{class}\t{p:.3}");
             }
+        }
+        Command::Train(config) => {
+            let report = ur2kid::train::run(
+                config,
+                &device(&cli)?,
+                weights_path(&cli, &weights::backbone_file(Variant::Lite0)),
+            )?;
+            println!("{report}");
         }
         Command::Convert { checkpoint, variant, out_dir } => {
             let variant = Variant::parse(variant)

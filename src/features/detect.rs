@@ -106,6 +106,41 @@ pub fn detect_dad(maps: &Planes, config: &DetectorConfig) -> Vec<GridKeypoint> {
     top_k(out, config.max_keypoints)
 }
 
+/// D2-Net's soft detection score at each of `cells` (rounded to the grid), scaled so that the
+/// largest is 1: per channel, the local softmax of the map (divided by its maximum) over the
+/// 3x3 neighbourhood times the channel's share of the cell's strongest channel, maximised over
+/// channels. `maps` holds every feature channel (ReLU'd here).
+pub fn soft_detection_scores(maps: &Planes, cells: &[[f32; 2]]) -> Vec<f32> {
+    let (h, w) = (maps.h, maps.w);
+    let max_all = maps.data.iter().fold(1e-12f32, |m, &v| m.max(v));
+    let at = |k: usize, y: usize, x: usize| maps.plane(k)[y * w + x].max(0.0);
+    let scores: Vec<f32> = cells
+        .iter()
+        .map(|c| {
+            let x = (c[0].round().max(0.0) as usize).min(w - 1);
+            let y = (c[1].round().max(0.0) as usize).min(h - 1);
+            let depth_max = (0..maps.n).map(|k| at(k, y, x)).fold(1e-12f32, f32::max);
+            (0..maps.n)
+                .map(|k| {
+                    let v = at(k, y, x);
+                    let mut sum = 0.0;
+                    for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                        for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                            sum += (at(k, yy, xx) / max_all).exp();
+                        }
+                    }
+                    // Zero padding outside the map, as D2-Net pads the sum with exp(0) = 1.
+                    let outside = 9 - ((y + 2).min(h) - y.saturating_sub(1)) * ((x + 2).min(w) - x.saturating_sub(1));
+                    sum += outside as f32;
+                    (v / max_all).exp() / sum * v / depth_max
+                })
+                .fold(0.0, f32::max)
+        })
+        .collect();
+    let top = scores.iter().fold(1e-12f32, |m, &v| m.max(v));
+    scores.into_iter().map(|s| s / top).collect()
+}
+
 fn top_k(mut kps: Vec<GridKeypoint>, k: usize) -> Vec<GridKeypoint> {
     kps.sort_by(|a, b| b.score.total_cmp(&a.score));
     kps.truncate(k);
@@ -232,5 +267,26 @@ mod tests {
         let kps = detect_dad(&Planes { data: &data, n: 2, h: 16, w: 16 }, &config());
         assert_eq!(kps.len(), 1);
         assert!((kps[0].x - 5.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn soft_detection_favours_sharp_peaks_of_the_strongest_channel() {
+        // Channel 0: a sharp blob at (5, 5); channel 1: a flat plateau of the same height.
+        let mut data: Vec<f32> = blob(12, 12, 5.0, 5.0, 0.8, 0.8).iter().map(|v| v - 1.0).collect();
+        data.extend(vec![10.0; 144]);
+        let maps = Planes { data: &data, n: 2, h: 12, w: 12 };
+        let s = soft_detection_scores(&maps, &[[5.0, 5.0], [9.0, 9.0], [5.2, 4.9]]);
+        assert_eq!(s[0], 1.0, "{s:?}");
+        assert!(s[1] < s[0], "a plateau is less of a peak: {s:?}");
+        assert_eq!(s[2], s[0], "cells are rounded to the grid");
+        // By hand at the peak: channel 0 = 10 = the map's max, so exp(1) over the 3x3 sum.
+        let e = |v: f32| (v / 10.0).exp();
+        let ring: f32 = [(4, 4), (4, 5), (4, 6), (5, 4), (5, 6), (6, 4), (6, 5), (6, 6)]
+            .iter()
+            .map(|&(y, x)| e(data[y * 12 + x]))
+            .sum();
+        let peak = e(10.0) / (e(10.0) + ring);
+        let plateau = e(10.0) / (9.0 * e(10.0));
+        assert!((s[1] - plateau / peak).abs() < 1e-5, "{} vs {}", s[1], plateau / peak);
     }
 }

@@ -117,8 +117,7 @@ impl Ransac {
         // Refit on all inliers a few times: the minimal-sample model is noisy.
         for _ in 0..3 {
             let inl = self.inlier_mask(&model, src, dst);
-            let (a, b): (Vec<Point>, Vec<Point>) =
-                (0..n).filter(|&i| inl[i]).map(|i| (src[i], dst[i])).unzip();
+            let (a, b): (Vec<Point>, Vec<Point>) = (0..n).filter(|&i| inl[i]).map(|i| (src[i], dst[i])).unzip();
             match self.model.fit(&a, &b, &vec![1.0; a.len()]) {
                 Some(refit) if self.count_inliers(&refit, src, dst) >= a.len() => model = refit,
                 _ => break,

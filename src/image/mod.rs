@@ -14,9 +14,8 @@ const MAX_DECODE_BYTES: u64 = 1 << 30;
 
 /// Decodes JPEG, PNG, WebP, GIF (first frame), BMP or PNM bytes, applying EXIF orientation.
 pub fn decode(bytes: &[u8]) -> Result<RgbImage> {
-    let mut reader = ImageReader::new(Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| Error::Decode(e.to_string()))?;
+    let mut reader =
+        ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| Error::Decode(e.to_string()))?;
     match reader.format() {
         None => return Err(Error::Decode("unknown file format".into())),
         // The JPEG decoder fills a truncated scan with grey instead of failing.

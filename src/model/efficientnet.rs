@@ -93,6 +93,13 @@ impl Variant {
             .collect()
     }
 
+    /// Output channels of the stages the heads read: strides 4, 8, 16 and 32 (stages 2, 3, 5
+    /// and 6 without its last block).
+    pub fn stage_channels(self) -> [usize; 4] {
+        let stages = self.stages();
+        [1, 2, 4, 5].map(|i| stages[i].last().expect("a stage has blocks").out_channels)
+    }
+
     pub fn blocks(self) -> Vec<BlockSpec> {
         self.stages().into_iter().flatten().collect()
     }
@@ -151,7 +158,8 @@ impl ConvBn {
 /// one-sided clamps (4x faster); wgpu has one `clamp` kernel but builds each one-sided clamp
 /// from a mask and a fill. `pointwise`: ndarray's convolution is a direct loop outside its SIMD
 /// path, and as a `matmul` its 1x1 convolutions run 3x faster in wasm (the browser's CPU pair
-/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul.
+/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul. An autodiff device decides as
+/// the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     one_sided_relu6: bool,
@@ -161,6 +169,7 @@ pub struct Ops {
 impl Ops {
     #[allow(deprecated)] // Device::ndarray names the wasm CPU backend
     pub fn for_device(device: &Device) -> Self {
+        let device = &device.clone().without_autodiff();
         #[cfg(feature = "native")]
         let one_sided_relu6 = *device == Device::flex();
         #[cfg(not(feature = "native"))]
@@ -278,7 +287,13 @@ impl Backbone {
             }
         }
         let mut it = outs.into_iter();
-        Stages { c0: it.next().unwrap(), c1: it.next().unwrap(), c2: it.next().unwrap(), c3: it.next().unwrap(), c4: it.next().unwrap() }
+        Stages {
+            c0: it.next().unwrap(),
+            c1: it.next().unwrap(),
+            c2: it.next().unwrap(),
+            c3: it.next().unwrap(),
+            c4: it.next().unwrap(),
+        }
     }
 }
 

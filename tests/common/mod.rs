@@ -26,11 +26,7 @@ pub fn data(rel: &str) -> PathBuf {
 
 pub fn weights_dir() -> PathBuf {
     let dir = root().join("weights");
-    assert!(
-        dir.join("ur2kid-lite0.bpk").exists(),
-        "weights missing in {} (run scripts/fetch-weights)",
-        dir.display()
-    );
+    assert!(dir.join("ur2kid-lite0.bpk").exists(), "weights missing in {} (run scripts/fetch-weights)", dir.display());
     dir
 }
 

@@ -55,7 +55,7 @@ const stopProbe = (page) => page.evaluate(() => { window.__probe.stop = true; re
 
 async function figures(page) {
   const f = {};
-  for (const id of ["backend", "adapter", "keypoints-a", "keypoints-b", "matches", "inliers", "retrieval"]) f[id] = (await text(page, id)).trim();
+  for (const id of ["backend", "adapter", "keypoints-a", "keypoints-b", "matches", "inliers", "retrieval", "verdict"]) f[id] = (await text(page, id)).trim();
   return f;
 }
 
@@ -110,6 +110,7 @@ async function run() {
     const score = Number(f.retrieval);
     check(score > 0.5 && score <= 1.0, `retrieval score ${f.retrieval} is not in (0.5, 1.0]`);
     check(f.backend === "cpu" || f.backend === "webgpu", `backend shown is "${f.backend}"`);
+    check(f.verdict.startsWith("Yes"), `the sample pair (one building) is not judged the same place: "${f.verdict}"`);
     check(await page.locator("#error").isHidden(), "the error box is visible after a successful match");
     fs.mkdirSync(path.dirname(shot), { recursive: true });
     await page.screenshot({ path: shot, fullPage: true });

@@ -1,0 +1,50 @@
+//! What the benchmarks share: the data folder, and the model with its backend, weights and
+//! heads from the environment.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+/// `$UR2KID_DATA`, else `../shared/data`.
+pub fn data_dir() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    std::env::var_os("UR2KID_DATA").map(PathBuf::from).unwrap_or_else(|| root.join("../shared/data"))
+}
+
+/// The backend of `$UR2KID_BACKEND` (default the CPU), the weights of `$UR2KID_WEIGHTS`
+/// (default `weights/ur2kid-lite0.bpk`), the heads of `$UR2KID_HEADS` (default the shipped
+/// ones), configured by `config`. Also returns the backend's description.
+pub fn model(config: ur2kid::Config) -> (ur2kid::Ur2kid, String) {
+    ur2kid::backend::retain_freed_memory();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let weights =
+        std::env::var_os("UR2KID_WEIGHTS").map(PathBuf::from).unwrap_or_else(|| root.join("weights/ur2kid-lite0.bpk"));
+    let bytes =
+        std::fs::read(&weights).unwrap_or_else(|e| panic!("{}: {e} (run scripts/fetch-weights)", weights.display()));
+    let backend = pollster::block_on(ur2kid::Backend::from_env()).expect("backend");
+    let mut model = ur2kid::Ur2kid::from_bytes(&bytes, backend.device).expect("weights");
+    if let Some(heads) = std::env::var_os("UR2KID_HEADS") {
+        let bytes = std::fs::read(&heads).unwrap_or_else(|e| panic!("{}: {e}", Path::new(&heads).display()));
+        model.set_heads(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    }
+    model.set_config(config).unwrap_or_else(|e| panic!("{e}"));
+    (model, backend.adapter)
+}
+
+/// The options of `ur2kid::Config` among `args` (`--name value`), and the other arguments.
+pub fn config(args: &[String]) -> (ur2kid::Config, Vec<String>) {
+    let mut config = ur2kid::Config::default();
+    let rest = config.apply_args(args).unwrap_or_else(|e| panic!("{e}"));
+    (config, rest)
+}
+
+/// The value after `--name` among `args`.
+pub fn value<T: std::str::FromStr>(args: &[String], name: &str) -> Option<T> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .map(|v| v.parse().ok().unwrap_or_else(|| panic!("{name}: {v}")))
+}
+
+pub fn args() -> Vec<String> {
+    std::env::args().skip(1).filter(|a| a != "--bench").collect()
+}
