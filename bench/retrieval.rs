@@ -13,7 +13,7 @@ mod common;
 
 use ur2kid::Ur2kid;
 use ur2kid::config::parse_value;
-use ur2kid::metrics::{RetrievalScores, balanced_accuracy};
+use ur2kid::metrics::{balanced_accuracy, rank_each_against_the_rest};
 use ur2kid::train::data::{self, Label, Photo};
 
 fn globals(model: &Ur2kid, paths: &[PathBuf]) -> Vec<Vec<f32>> {
@@ -24,23 +24,6 @@ fn globals(model: &Ur2kid, paths: &[PathBuf]) -> Vec<Vec<f32>> {
             pollster::block_on(model.extract(&img)).expect("extract").sparse.global
         })
         .collect()
-}
-
-/// Each photo a query against the others; `relevant(i, j)` by the labels.
-fn rank(globals: &[Vec<f32>], relevant: impl Fn(usize, usize) -> bool) -> RetrievalScores {
-    let mut scores = RetrievalScores::default();
-    for q in 0..globals.len() {
-        let mut ranked: Vec<(f32, bool)> = (0..globals.len())
-            .filter(|&d| d != q)
-            .map(|d| (globals[q].iter().zip(&globals[d]).map(|(a, b)| a * b).sum(), relevant(q, d)))
-            .collect();
-        let total = ranked.iter().filter(|r| r.1).count();
-        if total > 0 {
-            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-            scores.add(&ranked.iter().map(|r| r.1).collect::<Vec<_>>(), total);
-        }
-    }
-    scores
 }
 
 fn main() {
@@ -74,13 +57,14 @@ fn main() {
     println!("|---|---|---:|---:|---:|---:|");
     for head in ["gem", "fpn"] {
         model.configure([("global", parse_value(head))]).expect("global head");
-        let sets: [(&str, Vec<Vec<f32>>, Box<dyn Fn(usize, usize) -> bool>); 3] = [
+        type Relevant<'a> = Box<dyn Fn(usize, usize) -> bool + 'a>;
+        let sets: [(&str, Vec<Vec<f32>>, Relevant); 3] = [
             ("ukbench-56", globals(&model, &ukbench), Box::new(|a, b| a / 4 == b / 4)),
             ("held-out places", globals(&model, &paths(&places)), Box::new(overlap(places.clone(), &photos))),
             ("held-out sf-streets", globals(&model, &paths(&streets)), Box::new(overlap(streets.clone(), &photos))),
         ];
         for (name, g, relevant) in &sets {
-            let s = rank(g, relevant);
+            let s = rank_each_against_the_rest(g, relevant);
             println!("| {head} | {name} | {} | {:.3} | {:.3} | {:.3} |", s.queries, s.map(), s.recall(1), s.recall(5));
         }
     }

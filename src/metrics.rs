@@ -133,6 +133,24 @@ impl RetrievalScores {
     }
 }
 
+/// Each descriptor of `globals` (L2-normalised) a query against all the others, ranked by
+/// cosine; `relevant(q, d)` from the labels; queries without a relevant item are skipped.
+pub fn rank_each_against_the_rest(globals: &[Vec<f32>], relevant: impl Fn(usize, usize) -> bool) -> RetrievalScores {
+    let mut scores = RetrievalScores::default();
+    for q in 0..globals.len() {
+        let mut ranked: Vec<(f32, bool)> = (0..globals.len())
+            .filter(|&d| d != q)
+            .map(|d| (globals[q].iter().zip(&globals[d]).map(|(a, b)| a * b).sum(), relevant(q, d)))
+            .collect();
+        let total = ranked.iter().filter(|r| r.1).count();
+        if total > 0 {
+            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+            scores.add(&ranked.iter().map(|r| r.1).collect::<Vec<_>>(), total);
+        }
+    }
+    scores
+}
+
 /// Mean of the accuracy on positives and on negatives, so that an unbalanced set of pairs
 /// cannot be won by answering one way.
 pub fn balanced_accuracy(verdicts: &[(bool, bool)]) -> f64 {

@@ -29,16 +29,15 @@ fn with_config_flags(mut command: clap::Command) -> clap::Command {
     for (name, help) in ur2kid::config::OPTIONS {
         // Built once per run, so leaking the few names is fine (clap keeps `&'static str`s).
         let flag: &'static str = Box::leak(ur2kid::config::kebab_case(name).into_boxed_str());
-        command = command
-            .arg(
-                clap::Arg::new(*name)
-                    .long(flag)
-                    .global(true)
-                    .allow_hyphen_values(true)
-                    .value_name("VALUE")
-                    .help(*help)
-                    .help_heading("Options"),
-            );
+        command = command.arg(
+            clap::Arg::new(*name)
+                .long(flag)
+                .global(true)
+                .allow_hyphen_values(true)
+                .value_name("VALUE")
+                .help(*help)
+                .help_heading("Options"),
+        );
     }
     command
 }
@@ -75,7 +74,7 @@ enum Command {
     Classify { image: PathBuf },
     /// Train the student descriptor and the FPN global head on a photo collection
     /// (`places/<place>/*.jpg`, optionally `sf-streets/` with `gps.tsv`) and write a heads file.
-    Train(ur2kid::train::TrainConfig),
+    Train(Box<ur2kid::train::TrainConfig>),
     /// Convert an efficientnet-liteN PyTorch checkpoint into weights/ files.
     Convert {
         checkpoint: PathBuf,

@@ -52,6 +52,22 @@ pub fn dot(u: &[f32], v: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
+/// Doubles the resolution of a stride-2s map onto the stride-s grid of the same network:
+/// stride-s cell i sits at coarse cell (i - 1) / 2, so odd cells copy and even cells average
+/// their two neighbours (the first one repeats the border).
+pub fn upsample2_aligned(x: Tensor<4>) -> Tensor<4> {
+    fn along(x: Tensor<4>, dim: usize) -> Tensor<4> {
+        let n = x.dims()[dim];
+        let shifted = Tensor::cat(vec![x.clone().narrow(dim, 0, 1), x.clone().narrow(dim, 0, n - 1)], dim);
+        let even = (shifted + x.clone()) / 2.0;
+        let mut dims = x.dims();
+        dims[dim] *= 2;
+        let pairs: Tensor<5> = Tensor::stack(vec![even, x], dim + 1);
+        pairs.reshape(dims)
+    }
+    along(along(x, 3), 2)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,20 +95,4 @@ mod tests {
         sample_bilinear(&map, 2, h, w, 9.0, -3.0, &mut out);
         assert!((out[0] - 3.0).abs() < 1e-5, "clamped to the last column, first row: {out:?}");
     }
-}
-
-/// Doubles the resolution of a stride-2s map onto the stride-s grid of the same network:
-/// stride-s cell i sits at coarse cell (i - 1) / 2, so odd cells copy and even cells average
-/// their two neighbours (the first one repeats the border).
-pub fn upsample2_aligned(x: Tensor<4>) -> Tensor<4> {
-    fn along(x: Tensor<4>, dim: usize) -> Tensor<4> {
-        let n = x.dims()[dim];
-        let shifted = Tensor::cat(vec![x.clone().narrow(dim, 0, 1), x.clone().narrow(dim, 0, n - 1)], dim);
-        let even = (shifted + x.clone()) / 2.0;
-        let mut dims = x.dims();
-        dims[dim] *= 2;
-        let pairs: Tensor<5> = Tensor::stack(vec![even, x], dim + 1);
-        pairs.reshape(dims)
-    }
-    along(along(x, 3), 2)
 }

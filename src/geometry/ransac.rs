@@ -2,6 +2,7 @@ use nalgebra::Matrix3;
 use serde::Serialize;
 
 use super::{Point, fit_fundamental_weighted, fit_homography_weighted, sampson_distance, transfer_error};
+use crate::rng::Rng;
 
 impl std::str::FromStr for GeometryModel {
     type Err = crate::Error;
@@ -87,7 +88,7 @@ impl Ransac {
         if n < k {
             return None;
         }
-        let mut rng = SplitMix64(self.seed);
+        let mut rng = Rng(self.seed);
         let mut best: Option<(Matrix3<f64>, usize)> = None;
         let mut needed = self.max_iterations;
         let mut sample = Vec::with_capacity(k);
@@ -97,7 +98,7 @@ impl Ransac {
             iteration += 1;
             sample.clear();
             while sample.len() < k {
-                let i = (rng.next() % n as u64) as usize;
+                let i = (rng.next_u64() % n as u64) as usize;
                 if !sample.contains(&i) {
                     sample.push(i);
                 }
@@ -164,17 +165,4 @@ fn iterations_needed(inlier_ratio: f64, k: usize, confidence: f64) -> usize {
         return 1;
     }
     ((1.0 - confidence).ln() / (1.0 - p_good).ln()).ceil().max(1.0) as usize
-}
-
-/// Small deterministic generator: reproducible samples on every target, wasm included.
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
 }

@@ -60,7 +60,7 @@ fn jpeg_is_complete(bytes: &[u8]) -> bool {
                 i += 2 + len;
                 if marker == SOS {
                     // Entropy-coded data runs to the next marker other than a stuffed 0xFF00 or a restart.
-                    while i + 1 < bytes.len() && !(bytes[i] == 0xFF && !matches!(bytes[i + 1], 0x00 | 0xD0..=0xD7)) {
+                    while i + 1 < bytes.len() && (bytes[i] != 0xFF || matches!(bytes[i + 1], 0x00 | 0xD0..=0xD7)) {
                         i += 1;
                     }
                 }

@@ -84,8 +84,11 @@ fn line(img: &mut RgbImage, (x0, y0): (f64, f64), (x1, y1): (f64, f64), colour: 
     }
 }
 
-/// One panel per `(title, series)`, stacked; each series a named line over epochs 0..n.
-pub fn chart(panels: &[(&str, &[(&str, Vec<f64>)])]) -> RgbImage {
+/// A named line over epochs 0..n.
+pub type Series<'a> = (&'a str, Vec<f64>);
+
+/// One panel per `(title, series)`, stacked.
+pub fn chart(panels: &[(&str, &[Series])]) -> RgbImage {
     let mut img = RgbImage::from_pixel(W, H * panels.len() as u32, Rgb([255, 255, 255]));
     for (p, (title, series)) in panels.iter().enumerate() {
         let top = p as u32 * H;
