@@ -53,7 +53,8 @@ fn a_few_steps_lower_the_loss() {
         Tuple { query: 4, positive: 5, negatives: vec![1, 3] },
     ];
     let train = config(&["--dropout", "0", "--fpn-dim", "16"]);
-    let heads_config = HeadsConfig::for_variant(Variant::Lite0, train.student_dims.clone(), train.fpn_dim);
+    let heads_config =
+        HeadsConfig::for_variant(Variant::Lite0, train.student_dims.clone(), train.fpn_dim, train.fpn_pool);
     let mut trainer = Trainer::new(&heads_config, &train, &Device::flex(), &cached, &[0, 2, 4]);
     let before = trainer.evaluate(&batch, &cached, &[]).losses;
     for _ in 0..12 {
@@ -64,13 +65,25 @@ fn a_few_steps_lower_the_loss() {
     assert!(before.total.is_finite() && before.total > 0.0);
     assert!(after.total < 0.8 * before.total, "{before:?} -> {after:?}");
     assert!(after.contrastive < before.contrastive, "{before:?} -> {after:?}");
+
+    // The same steps on burn's wgpu backend (Mesa's lavapipe here), as `--backend wgpu` trains.
+    let wgpu = pollster::block_on(ur2kid::Backend::new(ur2kid::BackendChoice::Wgpu))
+        .unwrap_or_else(|e| panic!("{e} (install Mesa's Vulkan drivers, Debian package mesa-vulkan-drivers)"));
+    let mut on_gpu = Trainer::new(&heads_config, &train, &wgpu.device, &cached, &[0, 2, 4]);
+    let start = on_gpu.evaluate(&batch, &cached, &[]).losses;
+    for _ in 0..3 {
+        on_gpu.step(&batch, &cached, 1e-2);
+    }
+    let end = on_gpu.evaluate(&batch, &cached, &[]).losses;
+    eprintln!("wgpu ({}): loss {:.4} -> {:.4}", wgpu.adapter, start.total, end.total);
+    assert!(start.total.is_finite() && end.total < start.total, "{start:?} -> {end:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn heads_files_round_trip_and_refuse_garbage() {
     let device = Device::flex();
-    let config = HeadsConfig::for_variant(Variant::Lite0, vec![32, 64], 64);
+    let config = HeadsConfig::for_variant(Variant::Lite0, vec![32, 64], 64, 2);
     assert_eq!(config.teacher_blocks, vec![40, 112]);
     assert_eq!(config.stage_channels, vec![24, 40, 112, 192]);
     let heads = Heads::random(&config, &device);
@@ -93,7 +106,7 @@ fn heads_files_round_trip_and_refuse_garbage() {
     assert!(rule.judge(0.95, 0) && !rule.judge(0.5, 10) && rule.judge(0.8, 20));
     assert!(Heads::from_bytes(b"garbage", &device).is_err());
     assert!(Heads::from_bytes(&bytes[..bytes.len() / 2], &device).is_err());
-    let other = HeadsConfig::for_variant(Variant::Lite0, vec![16, 16], 8);
+    let other = HeadsConfig::for_variant(Variant::Lite0, vec![16, 16], 8, 2);
     let wrong = HeadsInfo { config: other, ..info };
     let mismatched = heads.to_bytes(&wrong).unwrap();
     assert!(Heads::from_bytes(&mismatched, &device).is_err(), "shapes that do not fit the metadata");

@@ -1,10 +1,12 @@
 //! The trained global head: a feature pyramid over the four backbone stages,
 //! `F_r = ReLU(Conv3x3(C_r) + Up(F_r+1))` from the coarsest down, then GeM (p = 3) of each
 //! level, each normalised, joined and normalised (`features::global::global_descriptor`).
+//! The stages are average-pooled by `pool` first: GeM pools the whole photo anyway, and at
+//! full resolution the stride-4 level alone cost a fifth of the extraction.
 
 use burn::module::{Module, Param};
-use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
+use burn::tensor::module::{avg_pool2d, conv2d};
+use burn::tensor::ops::{AvgPoolOptions, ConvOptions};
 use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 
 use crate::features::global::global_descriptor;
@@ -14,11 +16,13 @@ pub struct Fpn {
     /// One 3x3 convolution per stage, finest first: `[dim, C_r, 3, 3]`.
     pub weights: Vec<Param<Tensor<4>>>,
     pub biases: Vec<Param<Tensor<1>>>,
+    /// Each stage is average-pooled over `pool x pool` cells before the pyramid.
+    pub pool: usize,
 }
 
 impl Fpn {
     /// He-initialised convolutions, zero biases.
-    pub fn random(stage_channels: &[usize], dim: usize, device: &Device) -> Self {
+    pub fn random(stage_channels: &[usize], dim: usize, pool: usize, device: &Device) -> Self {
         let weights = stage_channels
             .iter()
             .map(|&c| {
@@ -27,7 +31,7 @@ impl Fpn {
             })
             .collect();
         let biases = stage_channels.iter().map(|_| Param::from_tensor(Tensor::zeros([dim], device))).collect();
-        Self { weights, biases }
+        Self { weights, biases, pool }
     }
 
     pub fn dim(&self) -> usize {
@@ -40,7 +44,11 @@ impl Fpn {
         let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
         let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
-            let lateral = conv2d(c.clone(), self.weights[i].val(), Some(self.biases[i].val()), options.clone());
+            let c = match self.pool {
+                0 | 1 => c.clone(),
+                p => avg_pool2d(c.clone(), AvgPoolOptions::new([p, p])),
+            };
+            let lateral = conv2d(c, self.weights[i].val(), Some(self.biases[i].val()), options.clone());
             let f = match out.last() {
                 Some(coarser) => {
                     let [_, _, h, w] = lateral.dims();

@@ -35,10 +35,12 @@ pub struct HeadsConfig {
     pub stage_channels: Vec<usize>,
     /// Channels of every pyramid level.
     pub fpn_dim: usize,
+    /// The pyramid's stages are average-pooled over this many cells a side first.
+    pub fpn_pool: usize,
 }
 
 impl HeadsConfig {
-    pub fn for_variant(variant: Variant, student_dims: Vec<usize>, fpn_dim: usize) -> Self {
+    pub fn for_variant(variant: Variant, student_dims: Vec<usize>, fpn_dim: usize, fpn_pool: usize) -> Self {
         let stages = variant.stage_channels();
         Self {
             variant,
@@ -46,6 +48,7 @@ impl HeadsConfig {
             student_dims,
             stage_channels: stages.to_vec(),
             fpn_dim,
+            fpn_pool,
         }
     }
 }
@@ -109,7 +112,7 @@ impl Heads {
     pub fn random(config: &HeadsConfig, device: &Device) -> Self {
         Self {
             student: Student::random(&config.teacher_blocks, &config.student_dims, device),
-            fpn: Fpn::random(&config.stage_channels, config.fpn_dim, device),
+            fpn: Fpn::random(&config.stage_channels, config.fpn_dim, config.fpn_pool, device),
         }
     }
 

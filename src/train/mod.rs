@@ -27,11 +27,12 @@ use serde::{Deserialize, Serialize};
 use self::cache::{CacheSettings, Cached};
 use self::data::Photo;
 use self::tuples::{Positive, Tuple};
-use crate::config::{Config, GlobalHead, LocalHead};
+use crate::config::{Config, GlobalHead};
 use crate::error::{Error, Result};
 use crate::heads::{Fpn, Heads, HeadsConfig, HeadsInfo, SamePlaceRule, Student, ValidationSplit};
-use crate::metrics::{RetrievalScores, balanced_accuracy};
+use crate::metrics::{RetrievalScores, balanced_accuracy, rank_each_against_the_rest};
 use crate::pipeline::Ur2kid;
+use crate::rng::Rng;
 
 /// `ur2kid train`'s options.
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
@@ -63,13 +64,16 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 500)]
     pub pool: usize,
     /// Student dimensions per teacher block (stage 3, stage 5).
-    #[arg(long, value_delimiter = ',', default_value = "32,64")]
+    #[arg(long, value_delimiter = ',', default_value = "40,88")]
     pub student_dims: Vec<usize>,
     /// Channels of each pyramid level (the global descriptor has 4x as many).
     #[arg(long, default_value_t = 64)]
     pub fpn_dim: usize,
+    /// Average-pool the pyramid's stages over this many cells a side first (cost / pool²).
+    #[arg(long, default_value_t = 2)]
+    pub fpn_pool: usize,
     /// Adam's learning rate, decayed by exp(-0.1 epoch).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
     /// Margin of the matching loss between the positive's and each negative's similarity.
     #[arg(long, default_value_t = 0.1)]
@@ -102,7 +106,7 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 1024)]
     pub keypoints: usize,
     /// Longer side at which the pyramid's input is cached.
-    #[arg(long, default_value_t = 384)]
+    #[arg(long, default_value_t = 512)]
     pub global_size: u32,
     /// Positive candidates verified per photo (the most similar by untrained GeM).
     #[arg(long, default_value_t = 5)]
@@ -138,35 +142,40 @@ pub fn shuffle<T>(v: &mut [T], seed: u64) {
     }
 }
 
-/// SplitMix64: reproducible draws on every target.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Rng(pub u64);
+/// The three losses of a batch, averaged over its tuples (NaN where not measured, `null` in
+/// JSON).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct Losses {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub matching: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub contrastive: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub distillation: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub total: f64,
+}
 
-impl Rng {
-    pub fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+impl Losses {
+    fn add(&mut self, l: &Losses, weight: f64) {
+        self.matching += l.matching * weight;
+        self.contrastive += l.contrastive * weight;
+        self.distillation += l.distillation * weight;
+        self.total += l.total * weight;
     }
 
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-
-    pub fn unit(&mut self) -> f32 {
-        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    fn divided(self, n: f64) -> Losses {
+        Losses {
+            matching: self.matching / n,
+            contrastive: self.contrastive / n,
+            distillation: self.distillation / n,
+            total: self.total / n,
+        }
     }
 }
 
-/// The three losses of a batch, averaged over its tuples.
-#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
-pub struct Losses {
-    pub matching: f64,
-    pub contrastive: f64,
-    pub distillation: f64,
-    pub total: f64,
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// The heads being trained, their optimiser and the settings of the losses.
@@ -179,7 +188,7 @@ pub struct Trainer {
 }
 
 fn adam(config: &TrainConfig) -> ModuleOptimizer {
-    let decay = (config.weight_decay > 0.0).then(|| WeightDecayConfig { penalty: config.weight_decay });
+    let decay = (config.weight_decay > 0.0).then_some(WeightDecayConfig { penalty: config.weight_decay });
     AdamConfig::new().with_beta_1(0.9).with_beta_2(0.99).with_weight_decay(decay).init()
 }
 
@@ -295,24 +304,14 @@ impl Trainer {
         let (mut sum, mut wins) = (Losses::default(), 0);
         for batch in tuples.chunks(self.config.batch.max(1)) {
             let (parts, sims) = self.batch_losses(batch, cache, device, &mut student, &mut global);
-            let l = Self::read(&parts, self.config.distill_weight);
-            let k = batch.len() as f64;
-            sum.matching += l.matching * k;
-            sum.contrastive += l.contrastive * k;
-            sum.distillation += l.distillation * k;
-            sum.total += l.total * k;
+            sum.add(&Self::read(&parts, self.config.distill_weight), batch.len() as f64);
             for s in sims {
                 let v: Vec<f32> = s.into_data().iter::<f32>().collect();
                 wins += v[1..].iter().all(|&n| n < v[0]) as usize;
             }
         }
         let n = tuples.len().max(1) as f64;
-        let losses = Losses {
-            matching: sum.matching / n,
-            contrastive: sum.contrastive / n,
-            distillation: sum.distillation / n,
-            total: sum.total / n,
-        };
+        let losses = sum.divided(n);
         let globals = photos.iter().map(|&i| global(i).into_data().iter::<f32>().collect()).collect();
         Evaluation { losses, tuple_accuracy: wins as f64 / n, globals }
     }
@@ -546,7 +545,7 @@ fn principal_fpn(fpn: &Fpn, cache: &[Cached], photos: &[usize], device: &Device)
         weights.push(Param::from_tensor(Tensor::from_data(TensorData::new(wdata, [dim, c, k, k]), device)));
         biases.push(Param::from_tensor(Tensor::from_data(TensorData::new(bdata, [dim]), device)));
     }
-    Fpn { weights, biases }
+    Fpn { weights, biases, pool: fpn.pool }
 }
 
 /// Heads metadata before the verdict is calibrated.
@@ -560,45 +559,33 @@ fn provisional_info(config: &HeadsConfig) -> HeadsInfo {
     }
 }
 
-/// Progress on one line of stderr.
+/// Progress on one line of stderr; to a log file (not a terminal) only every tenth.
 fn progress(what: &str, done: usize, total: usize, extra: &str, started: Instant) {
+    use std::io::IsTerminal;
+    let terminal = std::io::stderr().is_terminal();
+    if !terminal && done != total && !done.is_multiple_of(total.div_ceil(10).max(1)) {
+        return;
+    }
     let width = 30;
     let filled = done * width / total.max(1);
     let elapsed = started.elapsed().as_secs_f64();
     let eta = if done > 0 { elapsed / done as f64 * (total - done) as f64 } else { 0.0 };
-    eprint!(
-        "\r{what} [{}{}] {done}/{total} {extra} ({elapsed:.0} s, {eta:.0} s left)   ",
+    let line = format!(
+        "{what} [{}{}] {done}/{total} {extra} ({elapsed:.0} s, {eta:.0} s left)",
         "=".repeat(filled),
         " ".repeat(width - filled)
     );
-    if done == total {
-        eprintln!();
+    match (terminal, done == total) {
+        (true, false) => eprint!("\r{line}   "),
+        (true, true) => eprintln!("\r{line}   "),
+        (false, _) => eprintln!("{line}"),
     }
 }
 
 /// mAP and recall@1/5 of `globals` over `photos` (each a query against the others; relevant:
 /// labels that may overlap, i.e. the same place or a GPS point within 40 m).
 pub fn retrieval_scores(photos: &[Photo], indices: &[usize], globals: &[Vec<f32>]) -> RetrievalScores {
-    let mut scores = RetrievalScores::default();
-    for (qi, &q) in indices.iter().enumerate() {
-        let mut ranked: Vec<(f32, bool)> = indices
-            .iter()
-            .enumerate()
-            .filter(|(di, _)| *di != qi)
-            .map(|(di, &d)| {
-                let s: f32 = globals[qi].iter().zip(&globals[di]).map(|(a, b)| a * b).sum();
-                (s, photos[q].may_overlap(&photos[d]))
-            })
-            .collect();
-        let total = ranked.iter().filter(|r| r.1).count();
-        if total == 0 {
-            continue;
-        }
-        ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let relevant: Vec<bool> = ranked.iter().map(|r| r.1).collect();
-        scores.add(&relevant, total);
-    }
-    scores
+    rank_each_against_the_rest(globals, |q, d| photos[indices[q]].may_overlap(&photos[indices[d]]))
 }
 
 /// A pair for the verdict's calibration: global score, inliers, same place, and the fold both
@@ -775,7 +762,7 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
     };
 
     // 3. Epochs.
-    let heads_config = HeadsConfig::for_variant(variant, config.student_dims.clone(), config.fpn_dim);
+    let heads_config = HeadsConfig::for_variant(variant, config.student_dims.clone(), config.fpn_dim, config.fpn_pool);
     let mut trainer = Trainer::new(&heads_config, config, &device, &cached, &split.train);
     let checkpoint_dir = cache_dir.join("checkpoint");
     let mut state = Checkpoint {
@@ -839,10 +826,10 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
             pollster::block_on(crate::readback::floats(g)).unwrap_or_default()
         };
         let mut queries = train_queries.clone();
-        shuffle(&mut queries, rng.next());
+        shuffle(&mut queries, rng.next_u64());
         queries.truncate(config.queries);
         let mut pool = split.train.clone();
-        shuffle(&mut pool, rng.next());
+        shuffle(&mut pool, rng.next_u64());
         pool.truncate(config.pool);
         let t_mine = Instant::now();
         let tuples = tuples::mine(&photos, &global, &queries, &pool, config.negatives, |n| rng.below(n));
@@ -851,28 +838,15 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
         let batches: Vec<&[Tuple]> = tuples.chunks(config.batch).collect();
         let t_batches = Instant::now();
         for (b, batch) in batches.iter().enumerate() {
-            let l = trainer.step(batch, &cached, lr);
-            sum.matching += l.matching;
-            sum.contrastive += l.contrastive;
-            sum.distillation += l.distillation;
-            sum.total += l.total;
-            let n = (b + 1) as f64;
+            sum.add(&trainer.step(batch, &cached, lr), 1.0);
+            let m = sum.divided((b + 1) as f64);
             let line = format!(
                 "loss {:.4} (matching {:.4}, contrastive {:.4}, distillation {:.4})",
-                sum.total / n,
-                sum.matching / n,
-                sum.contrastive / n,
-                sum.distillation / n
+                m.total, m.matching, m.contrastive, m.distillation
             );
             progress(&format!("epoch {}/{}", epoch + 1, config.epochs), b + 1, batches.len(), &line, t_batches);
         }
-        let n = batches.len().max(1) as f64;
-        let train = Losses {
-            matching: sum.matching / n,
-            contrastive: sum.contrastive / n,
-            distillation: sum.distillation / n,
-            total: sum.total / n,
-        };
+        let train = sum.divided(batches.len().max(1) as f64);
         let log = validate(&trainer, epoch + 1, lr, train, t_epoch.elapsed().as_secs_f64());
         let now = trainer.snapshot();
         let best_of = |k: usize| state.history.iter().find(|l| l.epoch == k).cloned().expect("logged");
@@ -954,14 +928,16 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
     Ok(format!("{report}\nwrote {} ({:.2} MB)", config.out.display(), bytes.len() as f64 / 1e6))
 }
 
+fn relative(path: &Path, root: &Path) -> String {
+    path.strip_prefix(root).unwrap_or(path).display().to_string()
+}
+
+/// Two photos by index.
+pub type PhotoPair = (usize, usize);
+
 /// Up to `n` pairs of `photos` (indices `among`) that labels say may overlap (same place) and
 /// up to `n` that are of other places, drawn with `seed`.
-pub fn validation_pairs(
-    photos: &[Photo],
-    among: &[usize],
-    n: usize,
-    seed: u64,
-) -> (Vec<(usize, usize)>, Vec<(usize, usize)>) {
+pub fn validation_pairs(photos: &[Photo], among: &[usize], n: usize, seed: u64) -> (Vec<PhotoPair>, Vec<PhotoPair>) {
     let mut rng = Rng(seed);
     let (mut same, mut other) = (Vec::new(), Vec::new());
     for (x, &i) in among.iter().enumerate() {
@@ -973,8 +949,8 @@ pub fn validation_pairs(
             }
         }
     }
-    shuffle(&mut same, rng.next());
-    shuffle(&mut other, rng.next());
+    shuffle(&mut same, rng.next_u64());
+    shuffle(&mut other, rng.next_u64());
     same.truncate(n);
     other.truncate(n);
     (same, other)
@@ -995,19 +971,15 @@ fn calibrate_verdicts(
     let mut needed: Vec<usize> = same.iter().chain(&other).flat_map(|&(i, j)| [i, j]).collect();
     needed.sort();
     needed.dedup();
-    let gem_config = Config { global: GlobalHead::Gem, ..model.config().clone() };
-    let fpn_config = Config { global: GlobalHead::Fpn, descriptor: LocalHead::Student, ..model.config().clone() };
-    model.set_config(fpn_config.clone())?;
+    // The library's default settings, as the verdict will be given with them.
+    let gem_config = Config { global: GlobalHead::Gem, ..Config::default() };
+    model.set_config(Config { global: GlobalHead::Fpn, ..Config::default() })?;
     let t = Instant::now();
     let mut features = std::collections::HashMap::new();
     for (k, &i) in needed.iter().enumerate() {
         let img = crate::image::open(&photos[i].path)?;
         let f = pollster::block_on(model.extract(&img))?;
-        let gem = pollster::block_on(
-            model.extract_with(&img, &Config { descriptor: LocalHead::Teacher, ..gem_config.clone() }),
-        )?
-        .sparse
-        .global;
+        let gem = pollster::block_on(model.extract_with(&img, &gem_config))?.sparse.global;
         features.insert(i, (f, gem));
         progress("calibration features", k + 1, needed.len(), "", t);
     }
@@ -1018,6 +990,7 @@ fn calibrate_verdicts(
     let fold = |i: usize, j: usize| Some(fold_of(i)?).filter(|&f| Some(f) == fold_of(j));
     let t = Instant::now();
     let (mut fpn_pairs, mut gem_pairs) = (Vec::new(), Vec::new());
+    let mut csv = String::from("photo_a,photo_b,same_place,fpn_score,gem_score,inliers\n");
     let all: Vec<((usize, usize), bool)> =
         same.iter().map(|&p| (p, true)).chain(other.iter().map(|&p| (p, false))).collect();
     for (k, &((i, j), label)) in all.iter().enumerate() {
@@ -1025,10 +998,21 @@ fn calibrate_verdicts(
         let (fj, gj) = &features[&j];
         let r = pollster::block_on(model.match_features(fi, fj))?;
         let gem_score: f32 = gi.iter().zip(gj).map(|(a, b)| a * b).sum();
+        csv.push_str(&format!(
+            "{},{},{},{:.4},{:.4},{}\n",
+            relative(&photos[i].path, &config.data),
+            relative(&photos[j].path, &config.data),
+            label as u8,
+            r.retrieval_score,
+            gem_score,
+            r.num_inliers
+        ));
         fpn_pairs.push((r.retrieval_score, r.num_inliers, label, fold(i, j)));
         gem_pairs.push((gem_score, r.num_inliers, label, fold(i, j)));
         progress("calibration pairs", k + 1, all.len(), "", t);
     }
+    let path = config.log_dir.join("verdict-pairs.csv");
+    std::fs::write(&path, csv).map_err(|e| Error::io(&path, e))?;
     let fpn = calibrate(&fpn_pairs);
     let gem = calibrate(&gem_pairs);
     let global_only = |pairs: &[VerdictPair]| {
@@ -1099,4 +1083,26 @@ fn write_logs(dir: &Path, history: &[EpochLog], baseline: &Baseline) -> Result<(
     let img = plot::chart(&[("losses by epoch", &losses[..]), ("validation by epoch", &figures[..])]);
     let path = dir.join("training.png");
     img.save(&path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_finds_the_rule_and_validates_it_across_folds() {
+        // Same-place pairs: a high score or many inliers; other places: neither.
+        let mut pairs: Vec<VerdictPair> = Vec::new();
+        for k in 0..20 {
+            let fold = Some(k % 2);
+            pairs.push((0.9, 5, true, fold));
+            pairs.push((0.6, 200, true, fold));
+            pairs.push((0.6, 3, false, fold));
+            pairs.push((0.7, 0, false, None));
+        }
+        let rule = calibrate(&pairs);
+        assert_eq!(rule.accuracy, 1.0, "{rule:?}");
+        assert!(pairs.iter().all(|p| rule.judge(p.0, p.1) == p.2), "{rule:?}");
+        assert!(rule.inlier_weight > 0.0, "the score alone cannot separate these: {rule:?}");
+    }
 }

@@ -4,7 +4,7 @@
 use image::{Rgb, RgbImage};
 use nalgebra::Matrix3;
 
-use super::Rng;
+use crate::rng::Rng;
 
 /// A homography about the centre of a `w x h` photo: rotation within ±`max_deg`, zoom in
 /// [`min_scale`, 1] and a mild perspective tilt.
