@@ -95,7 +95,8 @@ impl Default for Config {
             response_threshold: 1.0,
             edge_ratio: 5.0,
             detect_on: LocalHead::Teacher,
-            descriptor: LocalHead::Student,
+            // The student (128-d) matched 0.012 MMA@3 below the teacher on Oxford; README.
+            descriptor: LocalHead::Teacher,
             global: GlobalHead::Fpn,
             ratio: None,
             refine: true,
@@ -292,6 +293,18 @@ mod tests {
         names.sort();
         assert_eq!(fields, names);
         Config::default().validate().unwrap();
+    }
+
+    #[test]
+    fn the_typescript_types_and_the_readme_list_every_option() {
+        let web = include_str!("web.rs");
+        let start = web.find("export interface Options {").expect("the Options interface");
+        let types = &web[start..start + web[start..].find("\n}").expect("its end")];
+        let readme = include_str!("../README.md");
+        for (name, _) in OPTIONS {
+            assert!(types.contains(&format!("  {name}?:")), "{name} is missing from the TypeScript Options");
+            assert!(readme.contains(&format!("`--{}`", kebab_case(name))), "{name} is missing from the README");
+        }
     }
 
     #[test]

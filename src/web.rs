@@ -30,7 +30,7 @@ export interface Options {
   edgeRatio?: number;
   /** The map keypoints are detected on (default "teacher"). */
   detectOn?: "teacher" | "student";
-  /** "student" (default: trained, 96-d) or "teacher" (the backbone's 152-d). */
+  /** "teacher" (default: the backbone's stages, 152-d) or "student" (trained, 128-d). */
   descriptor?: "teacher" | "student";
   /** "fpn" (default: trained) or "gem" (the backbone's stages as they are). */
   global?: "gem" | "fpn";
@@ -408,28 +408,26 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
         return Err(bad(format!("{} scores for {n} keypoints", scores.len())));
     }
     let mut dense = Vec::new();
-    if let Ok(levels) = Reflect::get(o, &"dense".into()) {
-        if !levels.is_undefined() && !levels.is_null() {
-            let levels = levels.dyn_into::<Array>().map_err(|_| bad("`dense` must be an array".into()))?;
-            for m in levels.iter() {
-                let data = get_f32s(&m, "data")?;
-                let (channels, height, width) = (
-                    get_u32(&m, "channels")? as usize,
-                    get_u32(&m, "height")? as usize,
-                    get_u32(&m, "width")? as usize,
-                );
-                let stride = get_u32(&m, "stride")? as usize;
-                let scale = get(&m, "scale")?
-                    .dyn_into::<Float64Array>()
-                    .map(|a| a.to_vec())
-                    .ok()
-                    .filter(|s| s.len() == 2)
-                    .ok_or_else(|| bad("`dense.scale` must be a Float64Array of 2".into()))?;
-                if data.len() != channels * height * width || !stride.is_power_of_two() {
-                    return Err(bad("`dense.data` does not match its shape".into()));
-                }
-                dense.push(FineMap { data, channels, height, width, stride, scale: [scale[0], scale[1]] });
+    if let Ok(levels) = Reflect::get(o, &"dense".into())
+        && !levels.is_undefined()
+        && !levels.is_null()
+    {
+        let levels = levels.dyn_into::<Array>().map_err(|_| bad("`dense` must be an array".into()))?;
+        for m in levels.iter() {
+            let data = get_f32s(&m, "data")?;
+            let (channels, height, width) =
+                (get_u32(&m, "channels")? as usize, get_u32(&m, "height")? as usize, get_u32(&m, "width")? as usize);
+            let stride = get_u32(&m, "stride")? as usize;
+            let scale = get(&m, "scale")?
+                .dyn_into::<Float64Array>()
+                .map(|a| a.to_vec())
+                .ok()
+                .filter(|s| s.len() == 2)
+                .ok_or_else(|| bad("`dense.scale` must be a Float64Array of 2".into()))?;
+            if data.len() != channels * height * width || !stride.is_power_of_two() {
+                return Err(bad("`dense.data` does not match its shape".into()));
             }
+            dense.push(FineMap { data, channels, height, width, stride, scale: [scale[0], scale[1]] });
         }
     }
     let sparse = SparseFeatures {

@@ -14,7 +14,8 @@ mod fixtures {
 
 // Floors for the dsc pair at max size 640, measured in wasm (ndarray): 0.998 and 283 inliers.
 const MIN_INLIERS: u32 = 150;
-const MIN_RETRIEVAL: f64 = 0.95;
+/// The trained FPN scores held-out same-place pairs 0.88 in the median, other places 0.73.
+const MIN_RETRIEVAL: f64 = 0.8;
 
 fn fixture(f: Result<&'static [u8], &'static str>) -> JsValue {
     Uint8Array::from(f.unwrap_or_else(|e| panic!("{e}"))).into()
@@ -71,6 +72,7 @@ async fn cpu_matcher_matches_the_pair() {
     web_sys::console::log_1(&format!("cpu: {inliers} inliers, retrieval {score:.3}").into());
     assert!(inliers >= MIN_INLIERS, "{inliers} inliers < {MIN_INLIERS}");
     assert!(score >= MIN_RETRIEVAL, "retrieval score {score}");
+    assert_eq!(field(&r, "samePlace").as_bool(), Some(true), "the verdict on the sample pair");
 
     // Keypoints are in original pixels of the 1000-ish wide photo, not the 640 network input.
     let k0: Float32Array = field(&r, "keypoints0").dyn_into().unwrap();
@@ -96,25 +98,25 @@ async fn cpu_matcher_matches_the_pair() {
 #[wasm_bindgen_test]
 async fn trained_heads_are_built_in_and_options_are_checked() {
     let m = matcher("cpu").await.expect("create");
-    let a = JsFuture::from(m.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
-    let teacher = options(&[
+    let teacher = JsFuture::from(m.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
+    let with_student = options(&[
         ("weights", fixture(fixtures::WEIGHTS)),
         ("backend", "cpu".into()),
         ("maxSize", 640.into()),
-        ("descriptor", "teacher".into()),
-        ("global", "gem".into()),
+        ("descriptor", "student".into()),
+        ("global", "fpn".into()),
     ]);
-    let t = Matcher::create(teacher).await.expect("create with the teacher");
-    let b = JsFuture::from(t.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
-    let (student_dim, teacher_dim) = (num(&a, "descriptorDim"), num(&b, "descriptorDim"));
+    let s = Matcher::create(with_student).await.expect("create with the student");
+    let student = JsFuture::from(s.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");
+    let (student_dim, teacher_dim) = (num(&student, "descriptorDim"), num(&teacher, "descriptorDim"));
     web_sys::console::log_1(&format!("student {student_dim}-d, teacher {teacher_dim}-d").into());
     assert_eq!(teacher_dim, 152.0, "stage 3 + stage 5 of Lite0");
-    assert!(student_dim < teacher_dim, "the shipped heads' student is smaller: {student_dim}");
+    assert_eq!(student_dim, 128.0, "the shipped heads' student");
     // Teacher features cannot be matched against student ones; per-call options apply.
-    let e = rejection("teacher against student", m.match_(a.clone(), b.clone(), JsValue::UNDEFINED)).await;
+    let e = rejection("teacher against student", m.match_(teacher.clone(), student.clone(), JsValue::UNDEFINED)).await;
     assert!(e.contains("descriptor sizes differ"), "{e}");
-    let as_teacher = options(&[("descriptor", "teacher".into())]);
-    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_B), b, as_teacher)).await.expect("per-call teacher");
+    let as_student = options(&[("descriptor", "student".into())]);
+    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_B), student, as_student)).await.expect("per-call student");
     assert!(num(&r, "numInliers") as u32 >= MIN_INLIERS);
     for (key, value, named) in [
         ("maxKeypoints", JsValue::from(0), "max-keypoints"),
@@ -123,7 +125,7 @@ async fn trained_heads_are_built_in_and_options_are_checked() {
         ("descriptor", JsValue::from("sift"), "descriptor"),
         ("colour", JsValue::from("red"), "colour"),
     ] {
-        let e = rejection(key, m.match_(a.clone(), a.clone(), options(&[(key, value.clone())]))).await;
+        let e = rejection(key, m.match_(teacher.clone(), teacher.clone(), options(&[(key, value.clone())]))).await;
         assert!(e.contains(named), "{key}: {e}");
         let create = options(&[("weights", fixture(fixtures::WEIGHTS)), (key, value)]);
         let e = error_message(Matcher::create(create).await.err().expect("a bad option must fail"));

@@ -36,7 +36,7 @@ try {
   console.log(`node app: backend ${r.backend} (${r.adapter}), ${r.inliers} inliers of ${r.matches}, retrieval ${r.retrieval.toFixed(3)}, ${r.ms.toFixed(0)} ms`);
   check(r.backend === "cpu", `node has no WebGPU, so auto must fall back to cpu, got ${r.backend}`);
   check(r.inliers >= 150, `node app: ${r.inliers} inliers < 150`);
-  check(r.retrieval > 0.95, `node app: retrieval ${r.retrieval}`);
+  check(r.retrieval > 0.8 && r.samePlace === true, `node app: retrieval ${r.retrieval}, same place ${r.samePlace}`);
   check(r.error.includes("not a supported image"), `node app: bad bytes gave "${r.error}"`);
 
   // 2. Vite, in Chromium
@@ -58,7 +58,7 @@ try {
     console.log(`vite app in Chromium: ${v.error ? `error ${v.error}` : `backend ${v.backend}, ${v.inliers} inliers, retrieval ${v.retrieval.toFixed(3)}`}`);
     check(!v.error, `vite app: ${v.error}`);
     check(v.inliers >= 100, `vite app: ${v.inliers} inliers < 100`);
-    check(v.retrieval > 0.95, `vite app: retrieval ${v.retrieval}`);
+    check(v.retrieval > 0.8 && v.samePlace === true, `vite app: retrieval ${v.retrieval}, same place ${v.samePlace}`);
   } finally {
     await browser.close();
     server.kill();

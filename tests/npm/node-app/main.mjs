@@ -13,4 +13,4 @@ const ms = performance.now() - t0;
 let error = "";
 try { await matcher.extract(new Uint8Array([1, 2, 3])); } catch (e) { error = e.message; }
 console.log(JSON.stringify({ backend: matcher.backend, adapter: matcher.adapter, inliers: r.numInliers,
-  matches: r.matches.length / 2, retrieval: r.retrievalScore, ms, error }));
+  matches: r.matches.length / 2, retrieval: r.retrievalScore, samePlace: r.samePlace, ms, error }));

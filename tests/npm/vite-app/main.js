@@ -10,7 +10,7 @@ try {
   const matcher = await Matcher.create({ weights: weightsUrl, backend: "cpu", maxSize: 512 });
   const bytes = async (url) => new Uint8Array(await (await fetch(url)).arrayBuffer());
   const r = await matcher.match(await bytes(photoA), await bytes(photoB));
-  out.textContent = JSON.stringify({ backend: matcher.backend, inliers: r.numInliers, retrieval: r.retrievalScore });
+  out.textContent = JSON.stringify({ backend: matcher.backend, inliers: r.numInliers, retrieval: r.retrievalScore, samePlace: r.samePlace });
 } catch (e) {
   out.textContent = JSON.stringify({ error: String(e.message || e) });
 }
