@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod model;
 pub mod pipeline;
 mod readback;
+pub mod retrieval;
 pub mod rng;
 pub mod timing;
 #[cfg(feature = "native")]

@@ -471,6 +471,15 @@ impl Ur2kid {
             None => inliers >= FALLBACK_SAME_PLACE_INLIERS,
         }
     }
+
+    /// What the verdict weighs (`score + w ln(1 + inliers)` of the calibrated rule; the
+    /// inliers alone without one), to rank pairs by.
+    pub fn same_place_evidence(&self, global: GlobalHead, score: f32, inliers: usize) -> f64 {
+        match self.heads_info().and_then(|info| info.same_place(global)) {
+            Some(rule) => rule.evidence(score, inliers),
+            None => inliers as f64,
+        }
+    }
 }
 
 /// A cell of a stride-`s` map sits at network pixel `s*g + s - 1`: each stride-2 layer with

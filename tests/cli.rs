@@ -160,3 +160,54 @@ fn bad_input_exits_2_with_one_line() {
         .unwrap();
     assert_clean_failure(&bad_weights, "corrupt weights");
 }
+
+#[test]
+fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
+    let dir = tmp("collection");
+    let nested = dir.join("more");
+    std::fs::create_dir_all(&nested).unwrap();
+    for (name, to) in [("sacre_coeur2.jpg", &dir), ("dsc_0410.jpg", &nested), ("dsc_0411.jpg", &nested)] {
+        std::fs::copy(common::data(&format!("pairs/{name}")), to.join(name)).unwrap();
+    }
+    std::fs::write(dir.join("notes.txt"), "not a photo").unwrap();
+    let index = tmp("photos.idx");
+    let _ = std::fs::remove_file(&index);
+    let args = ["index", dir.to_str().unwrap(), "--out", index.to_str().unwrap(), "--max-size", "640"];
+    let first = ur2kid(&args);
+    let stderr = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{stderr}");
+    assert!(stderr.contains("skipped: ") && stderr.contains("notes.txt"), "{stderr}");
+    assert!(String::from_utf8_lossy(&first.stdout).contains("3 photos (3 added, 1 skipped)"));
+    // Nothing changed: only the file that is not a photo is tried again.
+    let again = ur2kid(&args);
+    assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 1 skipped)"), "{again:?}");
+
+    let json = tmp("search.json");
+    let query = common::data("pairs/sacre_coeur1.jpg");
+    let search = ur2kid(&[
+        "search",
+        index.to_str().unwrap(),
+        query.to_str().unwrap(),
+        "--top",
+        "2",
+        "--rerank",
+        "3",
+        "--json",
+        json.to_str().unwrap(),
+        "--max-size",
+        "640",
+    ]);
+    assert!(search.status.success(), "{}", String::from_utf8_lossy(&search.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    assert!(results[0]["path"].as_str().unwrap().ends_with("sacre_coeur2.jpg"), "{v}");
+    assert!(results.iter().all(|r| r["reranked"] == true && r["inliers"].is_u64()), "{v}");
+
+    // A damaged index is one clear line, not a panic.
+    let bytes = std::fs::read(&index).unwrap();
+    std::fs::write(&index, &bytes[..bytes.len() / 3]).unwrap();
+    let broken = ur2kid(&["search", index.to_str().unwrap(), query.to_str().unwrap()]);
+    assert_clean_failure(&broken, "truncated index");
+    assert!(String::from_utf8_lossy(&broken.stderr).contains("truncated"));
+}

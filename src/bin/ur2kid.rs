@@ -70,6 +70,27 @@ enum Command {
         #[arg(long)]
         viz: Option<PathBuf>,
     },
+    /// Index folders of photos for `search` (recursive; re-running adds only new or changed files).
+    Index {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Search an index with a photo: global descriptor, then the best hits re-ranked by
+    /// verified local matches.
+    Search {
+        index: PathBuf,
+        query: PathBuf,
+        #[arg(long, default_value_t = 10)]
+        top: usize,
+        /// Hits re-ranked by verified inliers (0: global descriptor only).
+        #[arg(long, default_value_t = 20)]
+        rerank: usize,
+        /// Write {"results": [{"path", "score", "inliers", "reranked"}, ...]}, best first.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Top-5 ImageNet classes of a photo (checks the converted weights).
     Classify { image: PathBuf },
     /// Train the student descriptor and the FPN global head on a photo collection
@@ -187,6 +208,76 @@ fn extract(model: &Ur2kid, path: &Path) -> Result<(Features, image::RgbImage)> {
     Ok((pollster::block_on(model.extract(&img))?, img))
 }
 
+/// Size and modification time: a file whose stamp is unchanged is not extracted again.
+fn stamp(meta: &std::fs::Metadata) -> u64 {
+    let modified = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+    modified.map_or(0, |d| d.as_nanos() as u64) ^ meta.len().rotate_left(40)
+}
+
+fn photos_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let mut entries: Vec<PathBuf> =
+        std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    entries.sort();
+    for path in entries {
+        if path.is_dir() {
+            photos_under(&path, out)?;
+        } else {
+            out.push(path);
+        }
+    }
+    Ok(())
+}
+
+fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path) -> Result<()> {
+    use ur2kid::retrieval::Index;
+    let mut index = match std::fs::read(out) {
+        Ok(bytes) => {
+            Index::from_bytes(&bytes).map_err(|e| Error::InvalidArgument(format!("{}: {e}", out.display())))?
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Index::new(),
+        Err(e) => return Err(Error::io(out, e)),
+    };
+    let mut files = Vec::new();
+    for dir in dirs {
+        photos_under(dir, &mut files)?;
+    }
+    let todo: Vec<(PathBuf, u64)> = files
+        .into_iter()
+        .filter_map(|p| {
+            let s = stamp(&std::fs::metadata(&p).ok()?);
+            (index.stamp(&p.display().to_string()) != Some(s)).then_some((p, s))
+        })
+        .collect();
+    eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
+    let started = std::time::Instant::now();
+    let (mut added, mut skipped) = (0, 0);
+    for (k, (path, s)) in todo.iter().enumerate() {
+        match extract(model, path) {
+            Ok((f, _)) => {
+                index.add(&path.display().to_string(), &f.sparse, *s, model.config())?;
+                added += 1;
+            }
+            Err(
+                e @ (Error::Decode(_) | Error::ImageTooSmall { .. } | Error::ImageTooLarge { .. } | Error::Io { .. }),
+            ) => {
+                eprintln!("\rskipped: {e}");
+                skipped += 1;
+            }
+            Err(e) => return Err(e),
+        }
+        let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
+        eprint!("\rindexing {}/{} ({rate:.1} photos/s)   ", k + 1, todo.len());
+        // Written as it goes, so that an interrupted run resumes where it stopped.
+        if (k + 1) % 50 == 0 {
+            std::fs::write(out, index.to_bytes()).map_err(|e| Error::io(out, e))?;
+        }
+    }
+    std::fs::write(out, index.to_bytes()).map_err(|e| Error::io(out, e))?;
+    eprintln!();
+    println!("{}: {} photos ({added} added, {skipped} skipped)", out.display(), index.len());
+    Ok(())
+}
+
 #[derive(Serialize)]
 struct MatchJson<'a> {
     keypoints0: &'a [[f32; 2]],
@@ -255,6 +346,25 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
                     .collect();
                 let canvas = ur2kid::viz::draw_matches(&ia, &ib, &lines, ia.height().max(ib.height()).min(800), false);
                 canvas.save(path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
+            }
+        }
+        Command::Index { dirs, out } => index(&load(&cli, &pairs)?, dirs, out)?,
+        Command::Search { index, query, top, rerank, json } => {
+            let model = load(&cli, &pairs)?;
+            let index = ur2kid::retrieval::Index::from_bytes(&read(index)?)
+                .map_err(|e| Error::InvalidArgument(format!("{}: {e}", index.display())))?;
+            let (q, _) = extract(&model, query)?;
+            let hits = pollster::block_on(index.search_and_rerank(&model, &q.sparse, *top, *rerank))?;
+            let mut results = Vec::new();
+            for (rank, h) in hits.iter().enumerate() {
+                let inliers = h.inliers.map_or("-".to_string(), |n| n.to_string());
+                println!("{:>3}  {:.3}  {inliers:>5}  {}", rank + 1, h.score, h.id);
+                results.push(serde_json::json!({
+                    "path": h.id, "score": h.score, "inliers": h.inliers, "reranked": h.inliers.is_some(),
+                }));
+            }
+            if let Some(path) = json {
+                write_json(path, &serde_json::json!({ "results": results }))?;
             }
         }
         Command::Classify { image } => {

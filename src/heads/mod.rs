@@ -66,7 +66,12 @@ pub struct SamePlaceRule {
 
 impl SamePlaceRule {
     pub fn judge(&self, score: f32, inliers: usize) -> bool {
-        score as f64 + self.inlier_weight * (1.0 + inliers as f64).ln() >= self.threshold
+        self.evidence(score, inliers) >= self.threshold
+    }
+
+    /// The rule's left-hand side: how strongly the pair looks like one place.
+    pub fn evidence(&self, score: f32, inliers: usize) -> f64 {
+        score as f64 + self.inlier_weight * (1.0 + inliers as f64).ln()
     }
 }
 

@@ -1,0 +1,357 @@
+//! A photo collection searched by the global descriptor and re-ranked by verified local
+//! matches (the paper's protocol 2). One code path for native and wasm.
+//!
+//! Per photo the index keeps an id, a stamp (what the CLI uses to skip unchanged files), the
+//! global descriptor and the sparse features, with local descriptors in f16: a photo of 2048
+//! keypoints and 152-d teacher descriptors costs about 640 KB, 12 B a keypoint plus 2 B a
+//! descriptor dimension.
+
+use std::collections::HashMap;
+
+use half::f16;
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::geometry::GeometryModel;
+use crate::pipeline::{Features, SparseFeatures, Ur2kid};
+
+const MAGIC: &[u8; 8] = b"UR2KIDIX";
+/// Bumped whenever the layout changes, so an older file is refused by name, not misread.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// What the features of an index were extracted with; a query must share it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct IndexSettings {
+    pub descriptor_dim: usize,
+    pub global_dim: usize,
+    /// `Config::summary()` of the extraction, for the error when a query does not fit.
+    pub extraction: String,
+}
+
+struct Entry {
+    id: String,
+    stamp: u64,
+    width: u32,
+    height: u32,
+    keypoints: Vec<[f32; 2]>,
+    scores: Vec<f32>,
+    descriptors: Vec<f16>,
+}
+
+/// One search result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Hit {
+    pub id: String,
+    /// Cosine similarity of the global descriptors.
+    pub score: f32,
+    /// Verified inliers (RANSAC fundamental matrix on the sparse features), for re-ranked hits.
+    pub inliers: Option<usize>,
+    pub same_place: Option<bool>,
+}
+
+#[derive(Default)]
+pub struct Index {
+    settings: Option<IndexSettings>,
+    entries: Vec<Entry>,
+    /// Row-major, one global descriptor per entry: search is one pass over contiguous memory.
+    globals: Vec<f32>,
+    positions: HashMap<String, usize>,
+}
+
+impl Index {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    pub fn settings(&self) -> Option<&IndexSettings> {
+        self.settings.as_ref()
+    }
+
+    pub fn ids(&self) -> impl Iterator<Item = &str> {
+        self.entries.iter().map(|e| e.id.as_str())
+    }
+
+    pub fn stamp(&self, id: &str) -> Option<u64> {
+        self.position(id).map(|i| self.entries[i].stamp)
+    }
+
+    fn position(&self, id: &str) -> Option<usize> {
+        self.positions.get(id).copied()
+    }
+
+    /// Adds a photo, replacing one of the same id. Checked first: a failing add leaves the
+    /// index as it was.
+    pub fn add(&mut self, id: &str, features: &SparseFeatures, stamp: u64, extraction: &Config) -> Result<()> {
+        let settings = IndexSettings {
+            descriptor_dim: features.descriptor_dim,
+            global_dim: features.global.len(),
+            extraction: extraction.summary(),
+        };
+        self.check(features, &settings)?;
+        if features.descriptors.len() != features.len() * features.descriptor_dim
+            || features.scores.len() != features.len()
+        {
+            return Err(Error::InvalidArgument(format!("features of {id:?} do not match their keypoint count")));
+        }
+        let entry = Entry {
+            id: id.to_string(),
+            stamp,
+            width: features.width,
+            height: features.height,
+            keypoints: features.keypoints.clone(),
+            scores: features.scores.clone(),
+            descriptors: features.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
+        };
+        self.settings.get_or_insert(settings);
+        match self.position(id) {
+            Some(i) => {
+                let g = self.global_dim();
+                self.globals[i * g..(i + 1) * g].copy_from_slice(&features.global);
+                self.entries[i] = entry;
+            }
+            None => {
+                self.globals.extend_from_slice(&features.global);
+                self.positions.insert(entry.id.clone(), self.entries.len());
+                self.entries.push(entry);
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether `features` fit this index (always, when it is empty).
+    fn check(&self, features: &SparseFeatures, settings: &IndexSettings) -> Result<()> {
+        if settings.global_dim == 0 || features.global.iter().any(|v| !v.is_finite()) {
+            return Err(Error::InvalidArgument("features without a finite global descriptor".into()));
+        }
+        match &self.settings {
+            Some(s) if (s.descriptor_dim, s.global_dim) != (settings.descriptor_dim, settings.global_dim) => {
+                Err(Error::InvalidArgument(format!(
+                    "features of {}-d descriptors and a {}-d global descriptor do not fit an index of {}-d and {}-d \
+                     (built with {})",
+                    settings.descriptor_dim, settings.global_dim, s.descriptor_dim, s.global_dim, s.extraction
+                )))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn global_dim(&self) -> usize {
+        self.settings.as_ref().map_or(0, |s| s.global_dim)
+    }
+
+    pub fn remove(&mut self, id: &str) -> bool {
+        let Some(i) = self.position(id) else { return false };
+        let g = self.global_dim();
+        self.entries.remove(i);
+        self.globals.drain(i * g..(i + 1) * g);
+        self.positions.remove(id);
+        for (k, e) in self.entries.iter().enumerate().skip(i) {
+            self.positions.insert(e.id.clone(), k);
+        }
+        true
+    }
+
+    /// The `k` photos whose global descriptors are most similar to `global` (exact cosine:
+    /// descriptors are unit length), best first.
+    pub fn search(&self, global: &[f32], k: usize) -> Result<Vec<Hit>> {
+        let g = self.global_dim();
+        if self.is_empty() || k == 0 {
+            return Ok(Vec::new());
+        }
+        if global.len() != g {
+            return Err(Error::InvalidArgument(format!(
+                "a {}-d global descriptor cannot search an index of {g}-d ones",
+                global.len()
+            )));
+        }
+        let mut scored: Vec<(f32, usize)> =
+            self.globals.chunks_exact(g).map(|row| crate::features::local::dot(row, global)).zip(0..).collect();
+        let k = k.min(scored.len());
+        let order = |a: &(f32, usize), b: &(f32, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+        if k < scored.len() {
+            scored.select_nth_unstable_by(k - 1, order);
+            scored.truncate(k);
+        }
+        scored.sort_unstable_by(order);
+        Ok(scored
+            .into_iter()
+            .map(|(score, i)| Hit { id: self.entries[i].id.clone(), score, inliers: None, same_place: None })
+            .collect())
+    }
+
+    /// The sparse features of a photo, descriptors back in f32.
+    pub fn features(&self, id: &str) -> Option<SparseFeatures> {
+        let i = self.position(id)?;
+        let (e, g) = (&self.entries[i], self.global_dim());
+        Some(SparseFeatures {
+            width: e.width,
+            height: e.height,
+            keypoints: e.keypoints.clone(),
+            scores: e.scores.clone(),
+            descriptors: e.descriptors.iter().map(|v| v.to_f32()).collect(),
+            descriptor_dim: self.settings.as_ref().map_or(0, |s| s.descriptor_dim),
+            global: self.globals[i * g..(i + 1) * g].to_vec(),
+        })
+    }
+
+    /// Global search, then the first `rerank` hits matched with the query's sparse features
+    /// (mutual nearest neighbours, RANSAC fundamental matrix, no refinement) and ordered by
+    /// what the same-place verdict weighs, `score + w ln(1 + inliers)` with the calibrated `w`
+    /// (inliers alone without trained heads), ties by the global score; the rest follow in
+    /// global order. Each re-ranked hit carries its inliers and the verdict.
+    pub async fn search_and_rerank(
+        &self,
+        model: &Ur2kid,
+        query: &SparseFeatures,
+        top: usize,
+        rerank: usize,
+    ) -> Result<Vec<Hit>> {
+        let mut hits = self.search(&query.global, top.max(rerank))?;
+        let config =
+            Config { refine: false, guided: false, model: GeometryModel::Fundamental, ..model.config().clone() };
+        let q = Features::from(query.clone());
+        let n = rerank.min(hits.len());
+        let mut evidence = Vec::with_capacity(n);
+        for hit in &mut hits[..n] {
+            let candidate = Features::from(self.features(&hit.id).expect("a hit is in the index"));
+            let r = model.match_with(&q, &candidate, &config).await?;
+            hit.inliers = Some(r.num_inliers);
+            hit.same_place = Some(r.same_place);
+            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit.clone()));
+        }
+        evidence.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.score.total_cmp(&a.1.score)));
+        for (slot, (_, hit)) in hits.iter_mut().zip(evidence) {
+            *slot = hit;
+        }
+        hits.truncate(top);
+        Ok(hits)
+    }
+
+    /// The versioned binary form: magic, format version, a JSON header, then per photo its
+    /// id, stamp, size, keypoints, scores, f16 descriptors and global descriptor (little endian).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let settings = self.settings.clone().unwrap_or(IndexSettings {
+            descriptor_dim: 0,
+            global_dim: 0,
+            extraction: String::new(),
+        });
+        let header = serde_json::to_vec(&Header { settings, photos: self.len() }).expect("plain header");
+        let mut out = Vec::new();
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        let g = self.global_dim();
+        for (i, e) in self.entries.iter().enumerate() {
+            out.extend_from_slice(&(e.id.len() as u32).to_le_bytes());
+            out.extend_from_slice(e.id.as_bytes());
+            out.extend_from_slice(&e.stamp.to_le_bytes());
+            for v in [e.width, e.height, e.keypoints.len() as u32] {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+            for v in e.keypoints.iter().flatten().chain(&e.scores) {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+            for v in &e.descriptors {
+                out.extend_from_slice(&v.to_bits().to_le_bytes());
+            }
+            for v in &self.globals[i * g..(i + 1) * g] {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let mut r = Reader { bytes, at: 0 };
+        if r.take(8)? != MAGIC {
+            return Err(Error::InvalidArgument("not a ur2kid index file".into()));
+        }
+        let version = r.u32()?;
+        if version != FORMAT_VERSION {
+            return Err(Error::InvalidArgument(format!(
+                "index format version {version}; this build reads version {FORMAT_VERSION} (rebuild the index)"
+            )));
+        }
+        let header_len = r.u32()? as usize;
+        let header: Header = serde_json::from_slice(r.take(header_len)?)
+            .map_err(|e| Error::InvalidArgument(format!("index header: {e}")))?;
+        let (d, g) = (header.settings.descriptor_dim, header.settings.global_dim);
+        let mut index = Index {
+            settings: (header.photos > 0).then_some(header.settings),
+            entries: Vec::new(),
+            globals: Vec::new(),
+            positions: HashMap::new(),
+        };
+        for _ in 0..header.photos {
+            let id_len = r.u32()? as usize;
+            let id = String::from_utf8(r.take(id_len)?.to_vec())
+                .map_err(|_| Error::InvalidArgument("index: a photo id is not UTF-8".into()))?;
+            let stamp = u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
+            let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
+            // Sizes are checked against what is left before anything is allocated.
+            r.ensure(n.saturating_mul(12 + 2 * d).saturating_add(4 * g))?;
+            let keypoints = r.f32s(2 * n)?.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+            let scores = r.f32s(n)?;
+            let descriptors =
+                r.take(2 * n * d)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect();
+            index.globals.extend(r.f32s(g)?);
+            if index.positions.insert(id.clone(), index.entries.len()).is_some() {
+                return Err(Error::InvalidArgument(format!("index: photo {id:?} twice")));
+            }
+            index.entries.push(Entry { id, stamp, width, height, keypoints, scores, descriptors });
+        }
+        if r.at != bytes.len() {
+            return Err(Error::InvalidArgument(format!("index: {} bytes after the last photo", bytes.len() - r.at)));
+        }
+        Ok(index)
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    settings: IndexSettings,
+    photos: usize,
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn ensure(&self, n: usize) -> Result<()> {
+        if self.bytes.len() - self.at < n {
+            return Err(Error::InvalidArgument(format!(
+                "index file truncated: {} bytes, more than {} expected",
+                self.bytes.len(),
+                self.at.saturating_add(n)
+            )));
+        }
+        Ok(())
+    }
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        self.ensure(n)?;
+        let out = &self.bytes[self.at..self.at + n];
+        self.at += n;
+        Ok(out)
+    }
+
+    fn u32(&mut self) -> Result<u32> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+    }
+
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        Ok(self.take(4 * n)?.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    }
+}

@@ -1,0 +1,127 @@
+//! The photo index: add, search, remove, save and load; clear errors for files of another
+//! format version or cut short; real photos of one place found first.
+
+mod common;
+
+use ur2kid::retrieval::{FORMAT_VERSION, Index};
+use ur2kid::{Config, SparseFeatures};
+
+fn unit(v: Vec<f32>) -> Vec<f32> {
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    v.into_iter().map(|x| x / n).collect()
+}
+
+/// A photo of `n` keypoints whose global descriptor points mostly along axis `axis`.
+fn features(axis: usize, n: usize) -> SparseFeatures {
+    let d = 8;
+    let global = unit((0..16).map(|i| if i == axis { 4.0 } else { 0.1 * ((i * 7 + axis) % 5) as f32 }).collect());
+    let descriptors =
+        (0..n).flat_map(|k| unit((0..d).map(|j| ((k * 3 + j + axis) % 7) as f32 + 0.5).collect())).collect();
+    SparseFeatures {
+        width: 640,
+        height: 480,
+        keypoints: (0..n).map(|k| [k as f32 * 1.5, 2.0 * k as f32 + 0.25]).collect(),
+        scores: (0..n).map(|k| 1.0 + k as f32).collect(),
+        descriptors,
+        descriptor_dim: d,
+        global,
+    }
+}
+
+#[test]
+fn add_search_remove_save_load() {
+    let config = Config::default();
+    let mut index = Index::new();
+    for axis in 0..6 {
+        index.add(&format!("photo{axis}.jpg"), &features(axis, 3 + axis), axis as u64, &config).unwrap();
+    }
+    assert_eq!(index.len(), 6);
+    let hits = index.search(&features(2, 1).global, 3).unwrap();
+    assert_eq!(hits.len(), 3);
+    assert_eq!(hits[0].id, "photo2.jpg");
+    assert!((hits[0].score - 1.0).abs() < 1e-5 && hits[0].score >= hits[1].score && hits[1].score >= hits[2].score);
+
+    // Replacing keeps one entry per id; removing takes it out of the search.
+    index.add("photo2.jpg", &features(2, 4), 99, &config).unwrap();
+    assert_eq!((index.len(), index.stamp("photo2.jpg")), (6, Some(99)));
+    assert!(index.remove("photo2.jpg") && !index.remove("photo2.jpg"));
+    assert!(index.search(&features(2, 1).global, 6).unwrap().iter().all(|h| h.id != "photo2.jpg"));
+
+    let bytes = index.to_bytes();
+    let loaded = Index::from_bytes(&bytes).unwrap();
+    assert_eq!(loaded.to_bytes(), bytes);
+    let query = features(4, 1).global;
+    assert_eq!(loaded.search(&query, 5).unwrap(), index.search(&query, 5).unwrap());
+    // f16 descriptors: within half-precision rounding of what was added.
+    let back = loaded.features("photo4.jpg").unwrap();
+    let original = features(4, 7);
+    assert_eq!(back.keypoints, original.keypoints);
+    assert!(back.descriptors.iter().zip(&original.descriptors).all(|(a, b)| (a - b).abs() < 1e-3));
+}
+
+#[test]
+fn a_failing_add_leaves_the_index_unchanged() {
+    let config = Config::default();
+    let mut index = Index::new();
+    index.add("a", &features(0, 5), 1, &config).unwrap();
+    index.add("b", &features(1, 5), 2, &config).unwrap();
+    let before = index.to_bytes();
+    let mut other_dims = features(2, 5);
+    other_dims.global.truncate(8);
+    let e = index.add("c", &other_dims, 3, &config).unwrap_err().to_string();
+    assert!(e.contains("do not fit"), "{e}");
+    let mut broken = features(0, 5);
+    broken.descriptors.pop();
+    assert!(index.add("a", &broken, 4, &config).is_err(), "a bad replacement");
+    let mut nan = features(0, 5);
+    nan.global[0] = f32::NAN;
+    assert!(index.add("d", &nan, 5, &config).is_err());
+    assert_eq!(index.to_bytes(), before);
+    assert!(index.search(&[1.0; 3], 2).is_err(), "a query of the wrong size");
+}
+
+#[test]
+fn other_versions_and_cut_files_are_clear_errors() {
+    let mut index = Index::new();
+    index.add("a", &features(0, 50), 1, &Config::default()).unwrap();
+    let bytes = index.to_bytes();
+    let mut newer = bytes.clone();
+    newer[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
+    let e = Index::from_bytes(&newer).err().unwrap().to_string();
+    assert!(e.contains(&format!("version {}", FORMAT_VERSION + 1)) && e.contains("rebuild"), "{e}");
+    for cut in [3, 10, 20, bytes.len() / 2, bytes.len() - 1] {
+        let e = Index::from_bytes(&bytes[..cut]).err().unwrap_or_else(|| panic!("{cut} bytes loaded")).to_string();
+        assert!(e.contains("truncated") || e.contains("not a ur2kid index"), "{cut}: {e}");
+    }
+    let mut longer = bytes.clone();
+    longer.push(0);
+    assert!(Index::from_bytes(&longer).is_err());
+    assert!(Index::from_bytes(b"GIF89a not an index").err().unwrap().to_string().contains("not a ur2kid index"));
+    // A count that promises more than the file holds is refused before allocating it.
+    let mut huge = bytes.clone();
+    let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let n_at = 16 + header_len + 4 + 1 + 8 + 8;
+    huge[n_at..n_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(Index::from_bytes(&huge).err().unwrap().to_string().contains("truncated"));
+}
+
+#[test]
+fn the_same_place_comes_first_after_reranking() {
+    let model = common::model();
+    let extract = |name: &str| {
+        pollster::block_on(model.extract(&common::open(&format!("pairs/{name}")))).expect("extract").sparse
+    };
+    let mut index = Index::new();
+    for name in ["dsc_0410.jpg", "sacre_coeur2.jpg", "dsc_0411.jpg"] {
+        index.add(name, &extract(name), 0, model.config()).unwrap();
+    }
+    let query = extract("sacre_coeur1.jpg");
+    let global = index.search(&query.global, 3).unwrap();
+    let reranked = pollster::block_on(index.search_and_rerank(&model, &query, 3, 3)).unwrap();
+    eprintln!("global: {global:?}\nreranked: {reranked:?}");
+    assert_eq!(global[0].id, "sacre_coeur2.jpg");
+    assert_eq!(reranked[0].id, "sacre_coeur2.jpg");
+    assert!(reranked.iter().all(|h| h.inliers.is_some()));
+    assert_eq!(reranked[0].same_place, Some(true));
+    assert!(reranked[1..].iter().all(|h| h.same_place == Some(false)), "{reranked:?}");
+}
