@@ -466,7 +466,7 @@ impl Ur2kid {
 
     /// The same-place verdict for a retrieval score under `global` and a count of inliers.
     pub fn same_place(&self, global: GlobalHead, score: f32, inliers: usize) -> bool {
-        match self.heads_info().and_then(|info| info.same_place(global)) {
+        match self.same_place_rule(global) {
             Some(rule) => rule.judge(score, inliers),
             None => inliers >= FALLBACK_SAME_PLACE_INLIERS,
         }
@@ -475,10 +475,14 @@ impl Ur2kid {
     /// What the verdict weighs (`score + w ln(1 + inliers)` of the calibrated rule; the
     /// inliers alone without one), to rank pairs by.
     pub fn same_place_evidence(&self, global: GlobalHead, score: f32, inliers: usize) -> f64 {
-        match self.heads_info().and_then(|info| info.same_place(global)) {
+        match self.same_place_rule(global) {
             Some(rule) => rule.evidence(score, inliers),
             None => inliers as f64,
         }
+    }
+
+    fn same_place_rule(&self, global: GlobalHead) -> Option<crate::heads::SamePlaceRule> {
+        self.heads_info()?.same_place(global)
     }
 }
 

@@ -72,14 +72,6 @@ impl Index {
         self.entries.is_empty()
     }
 
-    pub fn settings(&self) -> Option<&IndexSettings> {
-        self.settings.as_ref()
-    }
-
-    pub fn ids(&self) -> impl Iterator<Item = &str> {
-        self.entries.iter().map(|e| e.id.as_str())
-    }
-
     pub fn stamp(&self, id: &str) -> Option<u64> {
         self.position(id).map(|i| self.entries[i].stamp)
     }
