@@ -48,3 +48,20 @@ pub fn value<T: std::str::FromStr>(args: &[String], name: &str) -> Option<T> {
 pub fn args() -> Vec<String> {
     std::env::args().skip(1).filter(|a| a != "--bench").collect()
 }
+
+/// UKBench-56's photos with their object (four views each).
+pub fn ukbench() -> Vec<(PathBuf, usize)> {
+    let dir = data_dir().join("retrieval/ukbench-56/images");
+    (0..56).map(|i| (dir.join(format!("ukbench{i:05}.jpg")), i / 4)).collect()
+}
+
+/// The training collection and the split recorded in the model's heads (what they were not
+/// trained on).
+pub fn held_out(model: &ur2kid::Ur2kid) -> (Vec<ur2kid::train::data::Photo>, ur2kid::train::data::Split) {
+    use ur2kid::train::data;
+    let info = model.heads_info().expect("the held-out split comes from the heads: no heads loaded");
+    let photos = data::scan(&data_dir().join("train")).expect("the training collection");
+    let v = &info.validation;
+    let split = data::split(&photos, &v.places, v.share, v.seed);
+    (photos, split)
+}

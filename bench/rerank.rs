@@ -13,7 +13,7 @@ use std::path::PathBuf;
 
 use ur2kid::metrics::RetrievalScores;
 use ur2kid::retrieval::{Hit, Index};
-use ur2kid::train::data::{self, Label};
+use ur2kid::train::data::Label;
 
 /// Photos with a label each, and which labels count as relevant to which.
 struct Set<'a> {
@@ -30,15 +30,11 @@ fn main() {
         .map(|s| s.trim().parse().expect("--rerank"))
         .collect();
     let deepest = depths.iter().copied().max().unwrap_or(0);
-    let data = common::data_dir();
     let (model, adapter) = common::model(base);
-    let info = model.heads_info().cloned().expect("the held-out split comes from the heads: no heads loaded");
-    let photos = data::scan(&data.join("train")).expect("the training collection");
-    let split = data::split(&photos, &info.validation.places, info.validation.share, info.validation.seed);
+    let (photos, split) = common::held_out(&model);
     let places: Vec<usize> =
         split.val.iter().copied().filter(|&i| matches!(photos[i].label, Label::Place(_))).collect();
-    let ukbench: Vec<(PathBuf, usize)> =
-        (0..56).map(|i| (data.join(format!("retrieval/ukbench-56/images/ukbench{i:05}.jpg")), i / 4)).collect();
+    let ukbench = common::ukbench();
     println!("ur2kid {} on {adapter}, {}", model.variant().name(), model.config().summary());
     println!("\n| set | re-ranked | queries | mAP | recall@1 | recall@5 | ms per query |");
     println!("|---|---:|---:|---:|---:|---:|---:|");

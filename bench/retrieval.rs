@@ -14,7 +14,7 @@ mod common;
 use ur2kid::Ur2kid;
 use ur2kid::config::parse_value;
 use ur2kid::metrics::{balanced_accuracy, rank_each_against_the_rest};
-use ur2kid::train::data::{self, Label, Photo};
+use ur2kid::train::data::{Label, Photo};
 
 fn globals(model: &Ur2kid, paths: &[PathBuf]) -> Vec<Vec<f32>> {
     paths
@@ -34,10 +34,8 @@ fn main() {
     let (mut model, adapter) = common::model(base.clone());
     let info = model.heads_info().cloned().expect("the benchmark compares the trained heads with GeM: no heads loaded");
 
-    let ukbench: Vec<PathBuf> =
-        (0..56).map(|i| data.join(format!("retrieval/ukbench-56/images/ukbench{i:05}.jpg"))).collect();
-    let photos = data::scan(&data.join("train")).expect("the training collection");
-    let split = data::split(&photos, &info.validation.places, info.validation.share, info.validation.seed);
+    let ukbench: Vec<PathBuf> = common::ukbench().into_iter().map(|(path, _)| path).collect();
+    let (photos, split) = common::held_out(&model);
     let (places, streets): (Vec<usize>, Vec<usize>) =
         split.val.iter().partition(|&&i| matches!(photos[i].label, Label::Place(_)));
     let paths = |idx: &[usize]| idx.iter().map(|&i| photos[i].path.clone()).collect::<Vec<_>>();
