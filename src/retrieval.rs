@@ -17,6 +17,9 @@ use crate::geometry::GeometryModel;
 use crate::pipeline::{Features, SparseFeatures, Ur2kid};
 
 const MAGIC: &[u8; 8] = b"UR2KIDIX";
+/// What `search` returns and re-ranks unless told otherwise (the CLI's and JavaScript's defaults).
+pub const DEFAULT_TOP: usize = 10;
+pub const DEFAULT_RERANK: usize = 20;
 /// Bumped whenever the layout changes, so an older file is refused by name, not misread.
 pub const FORMAT_VERSION: u32 = 1;
 
@@ -50,6 +53,40 @@ pub struct Hit {
     pub same_place: Option<bool>,
 }
 
+/// Hits of a global search, the first of them waiting to be re-ranked.
+pub struct Shortlist {
+    hits: Vec<Hit>,
+    candidates: Vec<SparseFeatures>,
+    top: usize,
+}
+
+impl Shortlist {
+    /// Matches the query with each candidate (mutual nearest neighbours, RANSAC fundamental
+    /// matrix, no refinement) and orders them by what the same-place verdict weighs,
+    /// `score + w ln(1 + inliers)` with the calibrated `w` (inliers alone without trained
+    /// heads), ties by the global score; the rest follow in global order. Each re-ranked hit
+    /// carries its inliers and the verdict.
+    pub async fn rerank(self, model: &Ur2kid, query: &SparseFeatures) -> Result<Vec<Hit>> {
+        let Shortlist { mut hits, candidates, top } = self;
+        let config =
+            Config { refine: false, guided: false, model: GeometryModel::Fundamental, ..model.config().clone() };
+        let q = Features::from(query.clone());
+        let mut evidence = Vec::with_capacity(candidates.len());
+        for (hit, candidate) in hits.iter_mut().zip(candidates) {
+            let r = model.match_with(&q, &Features::from(candidate), &config).await?;
+            hit.inliers = Some(r.num_inliers);
+            hit.same_place = Some(r.same_place);
+            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit.clone()));
+        }
+        evidence.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.score.total_cmp(&a.1.score)));
+        for (slot, (_, hit)) in hits.iter_mut().zip(evidence) {
+            *slot = hit;
+        }
+        hits.truncate(top);
+        Ok(hits)
+    }
+}
+
 #[derive(Default)]
 pub struct Index {
     settings: Option<IndexSettings>,
@@ -70,6 +107,11 @@ impl Index {
 
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
+    }
+
+    /// The photos' ids, in the order they were added.
+    pub fn ids(&self) -> impl Iterator<Item = &str> {
+        self.entries.iter().map(|e| e.id.as_str())
     }
 
     pub fn stamp(&self, id: &str) -> Option<u64> {
@@ -195,11 +237,8 @@ impl Index {
         })
     }
 
-    /// Global search, then the first `rerank` hits matched with the query's sparse features
-    /// (mutual nearest neighbours, RANSAC fundamental matrix, no refinement) and ordered by
-    /// what the same-place verdict weighs, `score + w ln(1 + inliers)` with the calibrated `w`
-    /// (inliers alone without trained heads), ties by the global score; the rest follow in
-    /// global order. Each re-ranked hit carries its inliers and the verdict.
+    /// Global search, then the first `rerank` hits re-ranked by verified local matches
+    /// ([`Shortlist::rerank`]).
     pub async fn search_and_rerank(
         &self,
         model: &Ur2kid,
@@ -207,25 +246,18 @@ impl Index {
         top: usize,
         rerank: usize,
     ) -> Result<Vec<Hit>> {
-        let mut hits = self.search(&query.global, top.max(rerank))?;
-        let config =
-            Config { refine: false, guided: false, model: GeometryModel::Fundamental, ..model.config().clone() };
-        let q = Features::from(query.clone());
-        let n = rerank.min(hits.len());
-        let mut evidence = Vec::with_capacity(n);
-        for hit in &mut hits[..n] {
-            let candidate = Features::from(self.features(&hit.id).expect("a hit is in the index"));
-            let r = model.match_with(&q, &candidate, &config).await?;
-            hit.inliers = Some(r.num_inliers);
-            hit.same_place = Some(r.same_place);
-            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit.clone()));
-        }
-        evidence.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.score.total_cmp(&a.1.score)));
-        for (slot, (_, hit)) in hits.iter_mut().zip(evidence) {
-            *slot = hit;
-        }
-        hits.truncate(top);
-        Ok(hits)
+        self.shortlist(&query.global, top, rerank)?.rerank(model, query).await
+    }
+
+    /// The global search and the sparse features of the hits to re-rank, copied out so that
+    /// the matching does not hold the index (JavaScript may add to it meanwhile).
+    pub fn shortlist(&self, global: &[f32], top: usize, rerank: usize) -> Result<Shortlist> {
+        let hits = self.search(global, top.max(rerank))?;
+        let candidates = hits[..rerank.min(hits.len())]
+            .iter()
+            .map(|h| self.features(&h.id).expect("a hit is in the index"))
+            .collect();
+        Ok(Shortlist { hits, candidates, top })
     }
 
     /// The versioned binary form: magic, format version, a JSON header, then per photo its

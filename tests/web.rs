@@ -245,3 +245,68 @@ async fn blob_image_bitmap_and_image_data_work_like_bytes() {
         assert!((0.9..=1.1).contains(&ratio), "{name}: {} keypoints against {}", count(&f), count(&reference));
     }
 }
+
+#[wasm_bindgen_test]
+async fn index_adds_searches_reranks_and_round_trips() {
+    use ur2kid::web::Index;
+    let m = matcher("cpu").await.expect("create");
+    let index = m.create_index();
+    let extract = |f| JsFuture::from(m.extract(fixture(f)));
+    let (a, b, u) =
+        (extract(fixtures::PHOTO_A).await, extract(fixtures::PHOTO_B).await, extract(fixtures::UNRELATED).await);
+    let (a, b, u) = (a.expect("a"), b.expect("b"), u.expect("unrelated"));
+    // An image is extracted with the matcher's options; features are taken as they are.
+    let added = JsFuture::from(index.add("a.jpg".into(), fixture(fixtures::PHOTO_A))).await.expect("add an image");
+    assert!(num(&added, "numKeypoints") > 500.0 && !field(&added, "timings").is_null());
+    JsFuture::from(index.add("unrelated.jpg".into(), u)).await.expect("add features");
+    assert_eq!(index.size(), 2);
+
+    let ids = |hits: &JsValue| -> Vec<String> {
+        js_sys::Array::from(hits).iter().map(|h| field(&h, "id").as_string().unwrap()).collect()
+    };
+    let global_only = options(&[("rerank", 0.into())]);
+    let hits = JsFuture::from(index.search(b.clone(), global_only.clone())).await.expect("search");
+    assert_eq!(ids(&hits), ["a.jpg", "unrelated.jpg"]);
+    let first = js_sys::Array::from(&hits).get(0);
+    assert!(field(&first, "inliers").is_null() && field(&first, "reranked").as_bool() == Some(false));
+
+    let reranked = JsFuture::from(index.search(b.clone(), JsValue::UNDEFINED)).await.expect("search and rerank");
+    let best = js_sys::Array::from(&reranked).get(0);
+    assert_eq!(field(&best, "id").as_string().as_deref(), Some("a.jpg"));
+    assert!(num(&best, "inliers") as u32 >= MIN_INLIERS, "{} inliers", num(&best, "inliers"));
+    assert_eq!(field(&best, "samePlace").as_bool(), Some(true));
+    let other = js_sys::Array::from(&reranked).get(1);
+    assert_eq!(field(&other, "samePlace").as_bool(), Some(false));
+
+    // A failing add (bad bytes, a bad id) leaves the index as it was.
+    let before = index.to_bytes().to_vec();
+    let bad = Uint8Array::from(&b"not a photo at all"[..]).into();
+    let e = rejection("bad image", index.add("bad.jpg".into(), bad)).await;
+    assert!(e.contains("not a supported image"), "{e}");
+    let e = rejection("no id", index.add(JsValue::from(7), a.clone())).await;
+    assert!(e.contains("id"), "{e}");
+    assert_eq!(index.to_bytes().to_vec(), before);
+    let e = rejection("bad option", index.search(b.clone(), options(&[("top", (-1).into())]))).await;
+    assert!(e.contains("top"), "{e}");
+
+    // Saved and loaded, it answers alike; remove takes a photo out.
+    let copy = Index::from_bytes(index.to_bytes().into(), &m).unwrap_or_else(|e| panic!("{}", error_message(e)));
+    assert_eq!(copy.ids(), ["a.jpg", "unrelated.jpg"]);
+    let again = JsFuture::from(copy.search(b.clone(), global_only.clone())).await.expect("search the copy");
+    let score = |hits: &JsValue, i| num(&js_sys::Array::from(hits).get(i), "score");
+    assert!((score(&again, 0) - score(&hits, 0)).abs() < 1e-6);
+    assert!(copy.get("a.jpg").is_object() && copy.get("nope").is_undefined());
+    assert!(copy.remove("a.jpg") && !copy.remove("a.jpg") && !copy.has("a.jpg"));
+    let left = JsFuture::from(copy.search(b, global_only)).await.expect("search after remove");
+    assert_eq!(ids(&left), ["unrelated.jpg"]);
+    assert_eq!(index.size(), 2, "the copy is independent");
+
+    let bytes = index.to_bytes().to_vec();
+    let truncated = Uint8Array::from(&bytes[..bytes.len() - 9]).into();
+    let e = error_message(Index::from_bytes(truncated, &m).err().expect("truncated"));
+    assert!(e.contains("truncated"), "{e}");
+    let mut newer = bytes.clone();
+    newer[8] = 99;
+    let e = error_message(Index::from_bytes(Uint8Array::from(&newer[..]).into(), &m).err().expect("version"));
+    assert!(e.contains("version 99"), "{e}");
+}

@@ -1,6 +1,8 @@
 // Page logic: picks photos, talks to the matcher in worker.js (protocol described there), draws.
 // Everything shown is derived from the variables below by render() and draw(); every message
 // carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
+import { createGallery } from "./gallery.js";
+
 const $ = (id) => document.getElementById(id);
 const SLOTS = ["a", "b"];
 const ms = (t) => (t == null ? "–" : `${Math.round(t)} ms`);
@@ -19,7 +21,14 @@ let swRegistered = false;
 
 function startWorker() {
   worker = new Worker("worker.js", { type: "module" });
-  worker.onmessage = ({ data }) => { on[data.type](data); render(); };
+  worker.onmessage = ({ data }) => {
+    if (gallery.isGalleryMessage(data.type) && (data.type !== "error" || data.op.startsWith("gallery-"))) {
+      gallery.on[data.type](data);
+      return;
+    }
+    on[data.type](data);
+    render();
+  };
   // A module worker that fails to load (missing pkg/, syntax error) only gets a bare event.
   worker.onerror = (e) => {
     e.preventDefault();
@@ -264,5 +273,28 @@ new ResizeObserver(() => {
   if (w !== drawnWidth) { drawnWidth = w; draw(); }
 }).observe($("canvas-box"));
 
+const gallery = createGallery({
+  post: (message) => worker.postMessage(message),
+  openPair(a, b) {
+    location.hash = "#pair";
+    choose("a", a);
+    choose("b", b);
+  },
+});
+
+// The view follows the address (#pair, #gallery), so a reload stays where it was.
+function showView() {
+  const view = location.hash === "#gallery" ? "gallery" : "pair";
+  $("pair-view").hidden = view !== "pair";
+  $("gallery-view").hidden = view !== "gallery";
+  for (const v of ["pair", "gallery"]) {
+    if (v === view) $(`tab-${v}`).setAttribute("aria-current", "page"); else $(`tab-${v}`).removeAttribute("aria-current");
+  }
+  if (view === "gallery") gallery.open();
+  else draw();
+}
+window.addEventListener("hashchange", showView);
+
 startWorker();
 startMatcher();
+showView();

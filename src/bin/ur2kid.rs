@@ -82,10 +82,10 @@ enum Command {
     Search {
         index: PathBuf,
         query: PathBuf,
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = ur2kid::retrieval::DEFAULT_TOP)]
         top: usize,
         /// Hits re-ranked by verified inliers (0: global descriptor only).
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = ur2kid::retrieval::DEFAULT_RERANK)]
         rerank: usize,
         /// Write {"results": [{"path", "score", "inliers", "reranked"}, ...]}, best first.
         #[arg(long)]

@@ -1,0 +1,164 @@
+// End-to-end test of the page's Gallery in headless Chromium: adds UKBench photos (and two bad
+// files) through the multi-file input, checks the collection survives a reload (IndexedDB),
+// runs a query by clicking a photo, checks that the best result shows the same object, opens it
+// in the two-photo view, then clears the collection.
+// Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`:
+//   node tests/e2e/gallery.mjs
+// Env: CHROMIUM, UR2KID_DATA (default ../shared/data), E2E_BACKEND (default cpu),
+//      GALLERY_PHOTOS (default 12: the first groups of four of ukbench-56).
+import fs from "node:fs";
+import os from "node:os";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+import { CHROMIUM, CHROMIUM_ARGS, startServer } from "./local.mjs";
+
+const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "../..");
+const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
+const ukbench = path.join(data, "retrieval/ukbench-56");
+const count = Number(process.env.GALLERY_PHOTOS ?? 12);
+const backend = process.env.E2E_BACKEND || "cpu";
+const INDEX_TIMEOUT = 30_000 + count * 10_000;
+const MAX_GAP_MS = 500;
+
+class Failure extends Error {}
+const check = (ok, message) => { if (!ok) throw new Failure(message); };
+const log = (...a) => console.log("[gallery]", ...a);
+
+function labels() {
+  const group = new Map();
+  for (const line of fs.readFileSync(path.join(ukbench, "labels.tsv"), "utf8").split("\n")) {
+    if (!line.trim() || line.startsWith("#")) continue;
+    const [name, g] = line.split("\t");
+    group.set(name, g.trim());
+  }
+  return group;
+}
+
+async function galleryState(page, want, timeout, what) {
+  try {
+    await page.waitForFunction((w) => [w, "error"].includes(document.getElementById("gallery-view").dataset.state),
+      want, { timeout, polling: 250 });
+  } catch {
+    const s = await page.evaluate(() => [document.getElementById("gallery-view").dataset.state, document.getElementById("gallery-status").textContent]);
+    throw new Failure(`${what}: the gallery did not reach "${want}" within ${timeout / 1000} s (state "${s[0]}": ${s[1]})`);
+  }
+  const [state, error] = await page.evaluate(() => [document.getElementById("gallery-view").dataset.state, document.getElementById("gallery-error").textContent]);
+  check(state === want, `${what}: the gallery is in state "${state}": ${error}`);
+}
+
+async function pageReady(page) {
+  await page.waitForFunction(() => ["ready", "error"].includes(document.body.dataset.state), null, { timeout: 120_000 });
+  const state = await page.evaluate(() => document.body.dataset.state);
+  check(state === "ready", `the matcher did not start: ${await page.textContent("#error")}`);
+}
+
+const paths = (page, testid) => page.locator(`[data-testid="${testid}"]`).evaluateAll((els) => els.map((e) => e.dataset.path));
+
+async function run() {
+  check(fs.existsSync(path.join(root, "www/pkg/ur2kid.js")), "www/pkg is missing: run scripts/build-web first");
+  check(fs.existsSync(ukbench), `${ukbench} is missing (set UR2KID_DATA)`);
+  const group = labels();
+  const names = [...group.keys()].slice(0, count);
+  check(names.length === count && count >= 8, `need at least 8 UKBench photos, have ${names.length}`);
+
+  const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-gallery-"));
+  const server = await startServer(path.join(root, "www"));
+  let context;
+  try {
+    context = await chromium.launchPersistentContext(path.join(tmp, "profile"), {
+      executablePath: CHROMIUM, headless: true, args: CHROMIUM_ARGS, viewport: { width: 1280, height: 900 },
+    });
+    const page = context.pages()[0] || (await context.newPage());
+    page.on("pageerror", (e) => log("page error:", e.message));
+    page.on("console", (m) => { if (m.type() === "error") log("console error:", m.text()); });
+    page.on("dialog", (d) => d.accept());
+
+    await page.goto(server.url);
+    await pageReady(page);
+    await page.selectOption("#backend-select", backend);
+    await pageReady(page);
+    await page.click("#tab-gallery");
+    await galleryState(page, "ready", 120_000, "opening");
+    check((await paths(page, "gallery-item")).length === 0, "a fresh profile has photos in its gallery");
+
+    // 1. Add the photos, a broken JPEG and a text file; the page must stay responsive.
+    const broken = path.join(tmp, "broken.jpg");
+    fs.writeFileSync(broken, fs.readFileSync(path.join(ukbench, "images", names[0])).subarray(0, 300));
+    const notes = path.join(tmp, "notes.txt");
+    fs.writeFileSync(notes, "not a photo\n");
+    await page.evaluate(() => {
+      const p = (window.__probe = { max: 0, last: performance.now(), stop: false });
+      const tick = () => { const now = performance.now(); p.max = Math.max(p.max, now - p.last); p.last = now; if (!p.stop) setTimeout(tick, 16); };
+      setTimeout(tick, 16);
+    });
+    const t0 = Date.now();
+    const files = names.map((n) => path.join(ukbench, "images", n));
+    await page.setInputFiles('[data-testid="gallery-input"]', [...files.slice(0, 2), broken, notes, ...files.slice(2)]);
+    await galleryState(page, "indexing", 10_000, "adding");
+    await galleryState(page, "ready", INDEX_TIMEOUT, "indexing");
+    const seconds = (Date.now() - t0) / 1000;
+    const gap = await page.evaluate(() => { window.__probe.stop = true; return window.__probe.max; });
+    const indexed = await paths(page, "gallery-item");
+    check(indexed.length === count && names.every((n) => indexed.includes(n)), `indexed ${indexed.length} photos, expected ${count}: ${indexed}`);
+    const warnings = await page.locator("#gallery-warnings li").allTextContents();
+    check(warnings.some((w) => w.includes("broken.jpg")) && warnings.some((w) => w.includes("notes.txt")),
+      `the broken JPEG and the text file were not reported as skipped: ${JSON.stringify(warnings)}`);
+    check(gap < MAX_GAP_MS, `the page froze: longest main-thread gap ${gap.toFixed(0)} ms while indexing (limit ${MAX_GAP_MS} ms)`);
+    const status = await page.textContent("#gallery-status");
+    log(`indexed ${count} photos in ${seconds.toFixed(1)} s (${(count / seconds).toFixed(2)} photos/s end to end); status: ${status}`);
+
+    // 2. A reload finds the collection in IndexedDB, without indexing it again.
+    await page.reload();
+    await galleryState(page, "ready", 120_000, "reopening");
+    const kept = await paths(page, "gallery-item");
+    check(kept.length === count, `after a reload the gallery shows ${kept.length} photos, expected ${count}`);
+    check(!(await page.textContent("#gallery-status")).startsWith("Indexing"), "the reload indexed the photos again");
+
+    // 3. A query by clicking a photo: the best result shows the same object.
+    const query = names[4];
+    const tq = Date.now();
+    await page.click(`[data-testid="gallery-item"][data-path="${query}"]`);
+    await page.waitForSelector('[data-testid="gallery-result"]', { timeout: 120_000 });
+    await galleryState(page, "ready", 120_000, "searching");
+    const results = await paths(page, "gallery-result");
+    const searchSeconds = (Date.now() - tq) / 1000;
+    check(!results.includes(query), `the query ${query} is among its own results`);
+    check(group.get(results[0]) === group.get(query), `best result for ${query} is ${results[0]}, another object (results: ${results})`);
+    const same = results.slice(0, 3).filter((r) => group.get(r) === group.get(query)).length;
+    const facts = await page.locator('[data-testid="gallery-result"] .facts').first().textContent();
+    log(`query ${query}: ${results.slice(0, 5).join(", ")}; ${same}/3 of the top three the same object; best: ${facts}; ${searchSeconds.toFixed(1)} s`);
+    check(facts.includes("re-ranked"), `the best result is not marked re-ranked: ${facts}`);
+
+    // 4. The best result opens in the two-photo view with its matches.
+    await page.click('[data-testid="gallery-result"] >> nth=0');
+    await page.waitForFunction(() => ["done", "error"].includes(document.body.dataset.state) && location.hash === "#pair", null, { timeout: 240_000 });
+    const inliers = Number(await page.textContent("#inliers"));
+    check(await page.evaluate(() => document.body.dataset.state) === "done", `the pair view failed: ${await page.textContent("#error")}`);
+    check(inliers >= 20, `the pair view found ${inliers} inliers for ${query} and ${results[0]}`);
+
+    // 5. Clear: nothing left, after a reload too.
+    await page.click("#tab-gallery");
+    await galleryState(page, "ready", 60_000, "back to the gallery");
+    await page.click("#gallery-clear");
+    await page.waitForFunction(() => document.querySelectorAll('[data-testid="gallery-item"]').length === 0, null, { timeout: 10_000 });
+    await page.reload();
+    await galleryState(page, "ready", 120_000, "reopening after clear");
+    check((await paths(page, "gallery-item")).length === 0, "photos came back after clearing the collection and reloading");
+
+    console.log(`gallery ok: ${count} photos indexed at ${(count / seconds).toFixed(2)} photos/s (backend ${backend}), ` +
+      `kept across a reload, query ${query} -> ${results[0]} (${searchSeconds.toFixed(1)} s), pair view ${inliers} inliers, ` +
+      `longest main-thread gap ${gap.toFixed(0)} ms, clear ok`);
+  } finally {
+    await context?.close().catch(() => {});
+    server.kill();
+    fs.rmSync(tmp, { recursive: true, force: true });
+  }
+}
+
+// The last line in cargo's format, so that scripts/test counts this test with the others.
+run().then(() => console.log("test result: ok. 1 passed; 0 failed"), (e) => {
+  console.error(`gallery FAILED: ${e instanceof Failure ? e.message : e.stack || e}`);
+  console.log("test result: FAILED. 0 passed; 1 failed");
+  process.exitCode = 1;
+});

@@ -1,0 +1,348 @@
+// The gallery: a photo collection indexed in the worker (protocol in worker.js) and kept in
+// IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
+// offline, finds it again. Photos go to the worker one at a time: the page stays responsive,
+// a search waits for at most one photo, and Cancel stops at once.
+const $ = (id) => document.getElementById(id);
+const TOP = 12;
+const RERANK = 12;
+// Written every so many photos as well as at the end of a batch, so that an interrupted batch
+// loses little; photos stored but missing from the saved index are indexed again on opening.
+const SAVE_EVERY = 25;
+const IMAGE_NAME = /\.(jpe?g|png|gif|webp|bmp|tiff?|avif)$/i;
+
+function openDb() {
+  return new Promise((resolve, reject) => {
+    const req = indexedDB.open("ur2kid-gallery", 1);
+    req.onupgradeneeded = () => {
+      req.result.createObjectStore("photos", { keyPath: "key" });
+      req.result.createObjectStore("meta");
+    };
+    req.onsuccess = () => resolve(req.result);
+    req.onerror = () => reject(req.error);
+  });
+}
+
+// One request in its own transaction; resolves once the transaction is committed.
+function idb(db, store, mode, op) {
+  return new Promise((resolve, reject) => {
+    const t = db.transaction(store, mode);
+    const req = op(t.objectStore(store));
+    t.oncomplete = () => resolve(req.result);
+    t.onerror = t.onabort = () => reject(t.error || new Error("IndexedDB transaction aborted"));
+  });
+}
+
+// Files of a drop, folders walked recursively.
+async function droppedFiles(dataTransfer) {
+  const entries = [...dataTransfer.items].map((i) => i.webkitGetAsEntry?.()).filter(Boolean);
+  if (!entries.length) return [...dataTransfer.files];
+  const out = [];
+  const walk = async (entry, dir) => {
+    if (entry.isFile) {
+      const file = await new Promise((res, rej) => entry.file(res, rej));
+      out.push({ file, key: dir + file.name });
+    } else if (entry.isDirectory) {
+      const reader = entry.createReader();
+      for (;;) {
+        const batch = await new Promise((res, rej) => reader.readEntries(res, rej));
+        if (!batch.length) break;
+        for (const e of batch) await walk(e, `${dir}${entry.name}/`);
+      }
+    }
+  };
+  for (const e of entries) await walk(e, "");
+  return out;
+}
+
+export function createGallery({ post, openPair, onChange }) {
+  const g = {
+    db: null,
+    state: "closed",        // closed | loading | ready | error (of opening)
+    items: new Map(),        // key -> { key, name, work, url }, in the order added
+    queue: [],               // { key, name, blob } waiting for the worker
+    active: null,            // { id, key, name } of the photo in the worker
+    batch: null,             // { total, done, skipped, startedAt }
+    unsaved: 0,
+    search: null,            // { id, label, query, hits, ms, error }
+    warnings: [],
+    error: null,
+  };
+  const tiles = new Map();   // key -> its element in the collection grid
+  let seq = 0;
+  const nextId = () => `g${++seq}`;
+
+  async function open() {
+    if (g.state !== "closed") return;
+    g.state = "loading";
+    render();
+    try {
+      g.db = await openDb();
+      const [photos, bytes] = await Promise.all([
+        idb(g.db, "photos", "readonly", (s) => s.getAll()),
+        idb(g.db, "meta", "readonly", (s) => s.get("index")),
+      ]);
+      photos.sort((a, b) => a.addedAt - b.addedAt);
+      for (const p of photos) showItem(p);
+      post({ type: "gallery-open", id: nextId(), bytes: bytes ?? null });
+    } catch (e) {
+      g.state = "error";
+      g.error = `The collection could not be read from this browser's storage: ${e.message || e}`;
+    }
+    render();
+  }
+
+  function showItem(p) {
+    const old = g.items.get(p.key);
+    if (old) URL.revokeObjectURL(old.url);
+    const it = { key: p.key, name: p.name, work: p.work, url: URL.createObjectURL(p.thumb) };
+    g.items.set(p.key, it);
+    renderItem(it);
+  }
+
+  function add(files) {
+    if (g.state !== "ready" && g.state !== "loading") return;
+    const todo = [];
+    for (const f of files) {
+      const { file, key } = f instanceof File ? { file: f, key: f.webkitRelativePath || f.name } : f;
+      if (!file.type.startsWith("image/") && !IMAGE_NAME.test(file.name)) {
+        g.warnings.push(`skipped ${key}: not an image`);
+        continue;
+      }
+      todo.push({ key, name: file.name, blob: file });
+    }
+    enqueue(todo);
+  }
+
+  function enqueue(todo) {
+    if (!todo.length) { render(); return; }
+    g.queue.push(...todo);
+    g.batch ??= { total: 0, done: 0, skipped: 0, startedAt: performance.now() };
+    g.batch.total += todo.length;
+    pump();
+  }
+
+  function pump() {
+    if (g.active || g.state !== "ready") { render(); return; }
+    const next = g.queue.shift();
+    if (!next) {
+      if (g.batch) { g.batch.finishedAt = performance.now(); save(); }
+      render();
+      return;
+    }
+    g.active = { id: nextId(), key: next.key, name: next.name };
+    post({ type: "gallery-add", id: g.active.id, key: next.key, blob: next.blob });
+    render();
+  }
+
+  function save() {
+    g.unsaved = 0;
+    post({ type: "gallery-save", id: nextId() });
+  }
+
+  function cancel() {
+    if (!g.batch) return;
+    g.batch.total -= g.queue.length;
+    g.queue.length = 0;
+    pump();
+  }
+
+  async function clear() {
+    g.queue.length = 0;
+    g.active = null;
+    g.batch = null;
+    g.search = null;
+    g.warnings = [];
+    post({ type: "gallery-remove", id: nextId(), keys: [...g.items.keys()] });
+    for (const it of g.items.values()) URL.revokeObjectURL(it.url);
+    g.items.clear();
+    tiles.clear();
+    $("gallery-items").replaceChildren();
+    render();
+    try {
+      await idb(g.db, "photos", "readwrite", (s) => s.clear());
+      await idb(g.db, "meta", "readwrite", (s) => s.delete("index"));
+    } catch (e) {
+      g.error = `The collection could not be removed from storage: ${e.message || e}`;
+      render();
+    }
+  }
+
+  function search(query, label) {
+    if (g.state !== "ready") return;
+    g.search = { id: nextId(), label, query, hits: null, error: null, startedAt: performance.now() };
+    const q = query.key != null ? { key: query.key } : { blob: query.file };
+    post({ type: "gallery-search", id: g.search.id, query: q, top: TOP, rerank: RERANK });
+    render();
+  }
+
+  const file = (it) => new File([it.work], it.name, { type: it.work.type || "image/jpeg" });
+
+  const on = {
+    "gallery-opened"({ ids }) {
+      g.state = "ready";
+      const indexed = new Set(ids);
+      const stale = ids.filter((k) => !g.items.has(k));
+      if (stale.length) post({ type: "gallery-remove", id: nextId(), keys: stale });
+      // Stored after the last save of the index: indexed again from their working copies.
+      enqueue([...g.items.values()].filter((it) => !indexed.has(it.key)).map((it) => ({ key: it.key, name: it.name, blob: it.work })));
+      pump();
+    },
+    async "gallery-added"({ id, key, thumb, work }) {
+      if (g.active?.id !== id) return;
+      const name = g.active.name;
+      g.active = null;
+      g.batch.done++;
+      const record = { key, name, thumb, work, addedAt: Date.now() };
+      showItem(record);
+      pump();
+      try {
+        await idb(g.db, "photos", "readwrite", (s) => s.put(record));
+      } catch (e) {
+        g.warnings.push(`${key} is indexed but could not be stored (${e.message || e}); it will be gone after a reload`);
+      }
+      if (++g.unsaved >= SAVE_EVERY) save();
+      render();
+    },
+    "gallery-results"({ id, hits, ms }) {
+      if (g.search?.id !== id) return;
+      Object.assign(g.search, { hits, ms });
+      renderResults();
+      render();
+    },
+    "gallery-removed"() {},
+    async "gallery-saved"({ bytes }) {
+      try {
+        await idb(g.db, "meta", "readwrite", (s) => s.put(bytes, "index"));
+      } catch (e) {
+        g.warnings.push(`the index could not be stored (${e.message || e}); photos will be indexed again after a reload`);
+      }
+      render();
+    },
+    error({ op, id, message }) {
+      if (op === "gallery-add" && g.active?.id === id) {
+        g.warnings.push(`skipped ${g.active.key}: ${message}`);
+        g.active = null;
+        g.batch.done++;
+        g.batch.skipped++;
+        pump();
+      } else if (op === "gallery-search" && g.search?.id === id) {
+        g.search.error = `Search failed: ${message}`;
+      } else if (op === "gallery-open") {
+        g.state = "error";
+        g.error = `The collection could not be opened: ${message}`;
+      } else {
+        g.warnings.push(`${op}: ${message}`);
+      }
+      render();
+    },
+  };
+
+  function status() {
+    if (g.error) return ["error", g.error];
+    if (g.state === "loading") return ["loading", "Opening the collection…"];
+    const n = g.items.size;
+    const b = g.batch;
+    const count = `${n} photo${n === 1 ? "" : "s"} in the collection`;
+    if (b && (g.active || g.queue.length)) {
+      const rate = b.done / ((performance.now() - b.startedAt) / 1000);
+      return ["indexing", `Indexing ${b.done + 1} of ${b.total}${b.done ? ` · ${rate.toFixed(1)} photos/s` : ""} · ${count}`];
+    }
+    if (g.search && !g.search.hits && !g.search.error) return ["searching", `Searching ${count} for ${g.search.label}…`];
+    if (b) {
+      const rate = b.done / ((b.finishedAt - b.startedAt) / 1000);
+      return ["ready", `${count} · last batch: ${b.done - b.skipped} indexed, ${b.skipped} skipped, ${rate.toFixed(1)} photos/s`];
+    }
+    return ["ready", n ? `${count}: click one, or drop a photo, to search` : "Add photos: they are indexed in this browser and stay here"];
+  }
+
+  function render() {
+    const [state, text] = status();
+    const view = $("gallery-view");
+    view.dataset.state = state;
+    $("gallery-status").textContent = text;
+    const bar = $("gallery-progress");
+    if (state === "indexing") { bar.max = g.batch.total; bar.value = g.batch.done; } else bar.removeAttribute("value");
+    $("gallery-cancel").hidden = state !== "indexing";
+    $("gallery-count").textContent = g.items.size;
+    $("gallery-error").textContent = g.search?.error || g.error || "";
+    $("gallery-error").hidden = !(g.search?.error || g.error);
+    const w = $("gallery-warnings");
+    w.hidden = !g.warnings.length;
+    w.replaceChildren(...g.warnings.slice(-20).map((t) => Object.assign(document.createElement("li"), { textContent: t })));
+    onChange?.();
+  }
+
+  function tile(it, testid) {
+    const el = document.createElement("button");
+    el.type = "button";
+    el.className = "tile";
+    el.dataset.testid = testid;
+    el.dataset.path = it.name;
+    el.title = it.key;
+    const img = Object.assign(document.createElement("img"), { src: it.url, alt: it.name, loading: "lazy" });
+    const cap = Object.assign(document.createElement("span"), { className: "caption", textContent: it.name });
+    el.append(img, cap);
+    return el;
+  }
+
+  // Tiles are added and replaced one by one: rebuilding 500 of them per photo would not scale.
+  function renderItem(it) {
+    const el = tile(it, "gallery-item");
+    el.addEventListener("click", () => search({ key: it.key, name: it.name }, it.name));
+    const old = tiles.get(it.key);
+    if (old) old.replaceWith(el); else $("gallery-items").append(el);
+    tiles.set(it.key, el);
+  }
+
+  function renderResults() {
+    const s = g.search;
+    $("gallery-results-box").hidden = !s?.hits;
+    if (!s?.hits) return;
+    $("results-for").textContent = `${s.label} (${(s.ms / 1000).toFixed(1)} s)`;
+    $("gallery-results").replaceChildren(...s.hits.map((h) => {
+      const it = g.items.get(h.id);
+      if (!it) return document.createComment(h.id);
+      const el = tile(it, "gallery-result");
+      el.classList.toggle("same-place", h.samePlace === true);
+      const facts = document.createElement("span");
+      facts.className = "facts";
+      facts.textContent = `score ${h.score.toFixed(3)}${h.reranked ? ` · ${h.inliers} inliers · re-ranked` : ""}`;
+      el.append(facts);
+      el.addEventListener("click", async () => {
+        const query = s.query.key != null ? file(g.items.get(s.query.key)) : s.query.file;
+        openPair(query, file(it));
+      });
+      return el;
+    }));
+  }
+
+  // Wiring.
+  const input = $("gallery-input");
+  input.addEventListener("change", () => { add([...input.files]); input.value = ""; });
+  const folder = $("gallery-folder");
+  folder.addEventListener("change", () => { add([...folder.files]); folder.value = ""; });
+  const queryInput = $("gallery-query");
+  queryInput.addEventListener("change", () => {
+    const f = queryInput.files[0];
+    if (f) search({ file: f }, f.name);
+    queryInput.value = "";
+  });
+  for (const [zone, onFiles] of [
+    [$("gallery-drop"), (files) => add(files)],
+    [$("query-drop"), (files) => { const f = files[0]?.file ?? files[0]; if (f) search({ file: f }, f.name); }],
+  ]) {
+    zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
+    zone.addEventListener("dragleave", () => zone.classList.remove("over"));
+    zone.addEventListener("drop", async (e) => {
+      e.preventDefault();
+      zone.classList.remove("over");
+      onFiles(await droppedFiles(e.dataTransfer));
+    });
+  }
+  $("gallery-cancel").addEventListener("click", cancel);
+  $("gallery-clear").addEventListener("click", () => {
+    if (!g.items.size || confirm(`Remove all ${g.items.size} photos from this browser?`)) clear();
+  });
+
+  return { open, on, isGalleryMessage: (type) => type in on };
+}
