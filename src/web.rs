@@ -109,8 +109,16 @@ export interface SearchHit {
 export interface Added { id: string; width: number; height: number; numKeypoints: number; timings: ExtractTimings | null }
 "#;
 
+unsafe extern "C" {
+    /// Synthesised by wasm-ld: runs the static constructors (`inventory`'s, from burn's stack).
+    fn __wasm_call_ctors();
+}
+
 #[wasm_bindgen(start)]
 fn start() {
+    // Unless an export calls the constructors itself, wasm-ld wraps every export in a call to
+    // them: 0.2-15 ms on each call from JavaScript (a getter, each poll of a future). Once here.
+    unsafe { __wasm_call_ctors() };
     // Only diagnostics: every expected failure is returned as an Error, not a panic.
     console_error_panic_hook::set_once();
 }
