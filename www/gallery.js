@@ -187,8 +187,9 @@ export function createGallery({ post, openPair, onChange }) {
       enqueue([...g.items.values()].filter((it) => !indexed.has(it.key)).map((it) => ({ key: it.key, name: it.name, blob: it.work })));
       pump();
     },
-    async "gallery-added"({ id, key, thumb, work }) {
+    async "gallery-added"({ id, key, thumb, work, memory }) {
       if (g.active?.id !== id) return;
+      $("gallery-view").dataset.memoryBytes = memory;
       const name = g.active.name;
       g.active = null;
       g.batch.done++;
@@ -211,6 +212,7 @@ export function createGallery({ post, openPair, onChange }) {
     },
     "gallery-removed"() {},
     async "gallery-saved"({ bytes }) {
+      $("gallery-view").dataset.indexBytes = bytes.length;
       try {
         await idb(g.db, "meta", "readwrite", (s) => s.put(bytes, "index"));
       } catch (e) {
@@ -250,9 +252,16 @@ export function createGallery({ post, openPair, onChange }) {
     if (g.search && !g.search.hits && !g.search.error) return ["searching", `Searching ${count} for ${g.search.label}…`];
     if (b) {
       const rate = b.done / ((b.finishedAt - b.startedAt) / 1000);
-      return ["ready", `${count} · last batch: ${b.done - b.skipped} indexed, ${b.skipped} skipped, ${rate.toFixed(1)} photos/s`];
+      return ["ready", `${count} · last batch: ${b.done - b.skipped} indexed, ${b.skipped} skipped, ${rate.toFixed(1)} photos/s${size()}`];
     }
     return ["ready", n ? `${count}: click one, or drop a photo, to search` : "Add photos: they are indexed in this browser and stay here"];
+  }
+
+  // What the collection costs: its saved index, and the worker's wasm heap.
+  function size() {
+    const { indexBytes, memoryBytes } = $("gallery-view").dataset;
+    const mb = (n) => `${(Number(n) / 1e6).toFixed(0)} MB`;
+    return (indexBytes ? ` · index ${mb(indexBytes)}` : "") + (memoryBytes ? `, worker memory ${mb(memoryBytes)}` : "");
   }
 
   function render() {

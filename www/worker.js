@@ -8,7 +8,8 @@
 // at a time, in order, so a "match" always sees the extractions sent before it.
 // The gallery: its own matcher at the fast setting, and an Index (errors: { type: "error", op, id, message }).
 //   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids }   (bytes: a saved index)
-//   { type: "gallery-add", id, key, blob }    -> { type: "gallery-added", id, key, numKeypoints, thumb, work, ms }
+//   { type: "gallery-add", id, key, blob }    -> { type: "gallery-added", id, key, numKeypoints, thumb, work, ms, memory }
+//                                                (memory: the wasm heap's size in bytes)
 //   { type: "gallery-search", id, query, top, rerank } -> { type: "gallery-results", id, hits, ms }
 //                                                (query: { key } of an indexed photo, or { blob })
 //   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
@@ -30,6 +31,7 @@ let matcher = null;
 const features = {};  // slot -> Features
 let backendChoice = "auto";
 let gallery = null;   // { matcher, index, backend }
+let wasm = null;      // the module's exports, for its memory size
 
 const messageOf = (e) => (e && e.message) || String(e);
 
@@ -58,7 +60,7 @@ const handlers = {
     matcher?.free?.();
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
-    await init();
+    wasm ??= await init();
     weights ??= await downloadWeights();
     backendChoice = backend;
     matcher = await Matcher.create({ ...DETAIL[detail], descriptor, weights, backend });
@@ -136,7 +138,8 @@ Object.assign(handlers, {
       const thumb = await jpeg(full, THUMB_SIZE, 0.8);
       // Small photos are kept as they are (with their EXIF orientation).
       const work = scaled(full, WORK_SIZE) ? await jpeg(full, WORK_SIZE, 0.92) : blob;
-      postMessage({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work, ms: performance.now() - t0 });
+      postMessage({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
+        ms: performance.now() - t0, memory: wasm.memory.buffer.byteLength });
     } finally {
       if (input !== full) input.close();
       full.close();

@@ -1,11 +1,12 @@
 // The npm package as front-end apps get it: `npm pack` pkg/, install the tarball into fresh
 // projects and import it by name.
-// 1. node: match the sample pair (auto must fall back to the CPU there).
+// 1. node: match the sample pair (auto must fall back to the CPU there); index and search
+//    UKBench photos, which must rank as the native CLI ranks them.
 // 2. Vite: build a page that imports the package and its weights, serve it, run it in headless
 //    Chromium on the CPU backend.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`.
 import { execFileSync } from "node:child_process";
-import { cpSync, mkdtempSync, readFileSync, writeFileSync, rmSync, statSync } from "node:fs";
+import { cpSync, existsSync, mkdirSync, mkdtempSync, readdirSync, readFileSync, rmSync, statSync } from "node:fs";
 import { createRequire } from "node:module";
 import { tmpdir } from "node:os";
 import { join, resolve } from "node:path";
@@ -23,6 +24,49 @@ function install(dir, tarball) {
   execFileSync("npm", ["install", "--silent", "--no-audit", "--no-fund", "--offline", tarball], { cwd: dir });
 }
 
+// The same 16 photos (4 objects) indexed by the package in node and by the native CLI, searched
+// with one photo of each object: the global order must agree (but for near ties: the native
+// CPU backend and wasm's ndarray round differently), and re-ranking must put the same photo first.
+function sameOrderAsNative(nodeApp) {
+  const target = JSON.parse(execFileSync("cargo", ["metadata", "--format-version", "1", "--no-deps"], { cwd: root, encoding: "utf8" })).target_directory;
+  const cli = join(target, "release/ur2kid");
+  check(existsSync(cli), `${cli} is missing (scripts/test builds it)`);
+  const photos = join(work, "ukbench");
+  mkdirSync(photos);
+  const names = readdirSync(join(data, "retrieval/ukbench-56/images")).sort().slice(0, 16);
+  for (const n of names) cpSync(join(data, "retrieval/ukbench-56/images", n), join(photos, n));
+  const paths = names.map((n) => join(photos, n));
+  const queries = [1, 6, 11, 12].map((i) => paths[i]);
+  const idx = join(work, "photos.idx");
+  const native = (q, top, rerank) => {
+    const json = join(work, "hits.json");
+    execFileSync(cli, ["--max-size", "640", "search", idx, q, "--top", String(top), "--rerank", String(rerank), "--json", json], { stdio: "ignore" });
+    return JSON.parse(readFileSync(json, "utf8")).results;
+  };
+  execFileSync(cli, ["--max-size", "640", "index", photos, "--out", idx], { stdio: "ignore" });
+  const t0 = performance.now();
+  const wasm = JSON.parse(execFileSync("node", ["search.mjs", "--searches", "16:0,5:4", "--queries", queries.join(","), ...paths],
+    { cwd: nodeApp, encoding: "utf8" }).trim().split("\n").pop());
+  const [globalOnly, reranked] = [wasm["16:0"], wasm["5:4"]];
+  let worst = 0;
+  for (const q of queries) {
+    const n = native(q, 16, 0);
+    const w = globalOnly[q];
+    check(w.length === n.length, `${q}: ${w.length} hits in wasm, ${n.length} natively`);
+    for (let k = 0; k < n.length; k++) {
+      const other = w.find((h) => h.id === n[k].path);
+      worst = Math.max(worst, Math.abs((other?.score ?? -9) - n[k].score));
+      const tie = w[k] && Math.abs(w[k].score - n[k].score) < 2e-3;
+      check(w[k]?.id === n[k].path || tie, `${q}: hit ${k + 1} is ${w[k]?.id} in wasm, ${n[k].path} natively`);
+    }
+    const nr = native(q, 5, 4);
+    check(reranked[q][0].id === nr[0].path, `${q}: re-ranked first ${reranked[q][0].id} in wasm, ${nr[0].path} natively`);
+  }
+  check(worst < 5e-3, `global scores differ by up to ${worst} between wasm and native`);
+  console.log(`index in node and natively: the same order for ${queries.length} queries over ${paths.length} photos ` +
+    `(largest score difference ${worst.toExponential(1)}; wasm ${((performance.now() - t0) / 1000).toFixed(0)} s)`);
+}
+
 try {
   const tarball = join(work, execFileSync("npm", ["pack", "--silent", "--pack-destination", work, join(root, "pkg")], { encoding: "utf8" }).trim());
   console.log(`packed ${tarball}: ${(statSync(tarball).size / 1048576).toFixed(2)} MiB`);
@@ -38,6 +82,7 @@ try {
   check(r.inliers >= 150, `node app: ${r.inliers} inliers < 150`);
   check(r.retrieval > 0.8 && r.samePlace === true, `node app: retrieval ${r.retrieval}, same place ${r.samePlace}`);
   check(r.error.includes("not a supported image"), `node app: bad bytes gave "${r.error}"`);
+  sameOrderAsNative(nodeApp);
 
   // 2. Vite, in Chromium
   const viteApp = join(work, "vite-app");
