@@ -1,5 +1,5 @@
 //! Retrieval with re-ranking (the paper's protocol 2) through `ur2kid::retrieval::Index`:
-//! mAP and recall@1/5 of each photo as a query against the others, by the global descriptor
+//! mAP and recall@1/5/10 of each photo as a query against the others, by the global descriptor
 //! alone and with the first K hits re-ranked by verified sparse matches, on UKBench-56 and on
 //! the place photos held out when the heads were trained. Milliseconds per query.
 //!
@@ -36,8 +36,8 @@ fn main() {
         split.val.iter().copied().filter(|&i| matches!(photos[i].label, Label::Place(_))).collect();
     let ukbench = common::ukbench();
     println!("ur2kid {} on {adapter}, {}", model.variant().name(), model.config().summary());
-    println!("\n| set | re-ranked | queries | mAP | recall@1 | recall@5 | ms per query |");
-    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!("\n| set | re-ranked | queries | mAP | recall@1 | recall@5 | recall@10 | ms per query |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
 
     let place_set: Vec<(PathBuf, usize)> = places.iter().map(|&i| (photos[i].path.clone(), i)).collect();
     let sets = [
@@ -93,12 +93,13 @@ fn main() {
                 "-".to_string()
             };
             println!(
-                "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {ms} |",
+                "| {name} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {ms} |",
                 if depth == 0 { "none (global only)".to_string() } else { format!("top {depth}") },
                 s.queries,
                 s.map(),
                 s.recall(1),
                 s.recall(5),
+                s.recall(10),
             );
         }
     }

@@ -51,8 +51,8 @@ fn main() {
         info.validation.places.join(", "),
         streets.len()
     );
-    println!("\n| global head | set | queries | mAP | recall@1 | recall@5 |");
-    println!("|---|---|---:|---:|---:|---:|");
+    println!("\n| global head | set | queries | mAP | recall@1 | recall@5 | recall@10 |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
     for head in ["gem", "fpn"] {
         model.configure([("global", parse_value(head))]).expect("global head");
         type Relevant<'a> = Box<dyn Fn(usize, usize) -> bool + 'a>;
@@ -63,7 +63,8 @@ fn main() {
         ];
         for (name, g, relevant) in &sets {
             let s = rank_each_against_the_rest(g, relevant);
-            println!("| {head} | {name} | {} | {:.3} | {:.3} | {:.3} |", s.queries, s.map(), s.recall(1), s.recall(5));
+            let (r1, r5, r10) = (s.recall(1), s.recall(5), s.recall(10));
+            println!("| {head} | {name} | {} | {:.3} | {r1:.3} | {r5:.3} | {r10:.3} |", s.queries, s.map());
         }
     }
 

@@ -108,11 +108,11 @@ pub fn average_precision(relevant: &[bool], total_relevant: usize) -> f64 {
 pub struct RetrievalScores {
     pub queries: usize,
     ap_sum: f64,
-    hit_at: [usize; 2],
+    hit_at: [usize; 3],
 }
 
 impl RetrievalScores {
-    pub const RECALL_AT: [usize; 2] = [1, 5];
+    pub const RECALL_AT: [usize; 3] = [1, 5, 10];
 
     pub fn add(&mut self, relevant: &[bool], total_relevant: usize) {
         self.queries += 1;
@@ -126,9 +126,9 @@ impl RetrievalScores {
         self.ap_sum / self.queries.max(1) as f64
     }
 
-    /// Recall at 1 or 5.
+    /// Recall at 1, 5 or 10.
     pub fn recall(&self, k: usize) -> f64 {
-        let i = Self::RECALL_AT.iter().position(|&r| r == k).expect("recall is kept at 1 and 5");
+        let i = Self::RECALL_AT.iter().position(|&r| r == k).expect("recall is kept at 1, 5 and 10");
         self.hit_at[i] as f64 / self.queries.max(1) as f64
     }
 }
@@ -180,6 +180,9 @@ mod tests {
         s.add(&[true, false], 1);
         assert!((s.map() - 0.75).abs() < 1e-12);
         assert_eq!((s.recall(1), s.recall(5)), (0.5, 1.0));
+        // Relevant at rank 7: found by recall@10 only.
+        s.add(&[false, false, false, false, false, false, true], 1);
+        assert_eq!((s.recall(5), s.recall(10)), (2.0 / 3.0, 1.0));
     }
 
     #[test]

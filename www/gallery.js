@@ -5,8 +5,9 @@
 const $ = (id) => document.getElementById(id);
 const TOP = 12;
 const RERANK = 12;
-// Written every so many photos as well as at the end of a batch, so that an interrupted batch
-// loses little; photos stored but missing from the saved index are indexed again on opening.
+// Written every so many photos (a quarter of the collection, at least 25: each save writes it
+// all) as well as at the end of a batch; photos stored but missing from the saved index are
+// indexed again on opening.
 const SAVE_EVERY = 25;
 const IMAGE_NAME = /\.(jpe?g|png|gif|webp|bmp|tiff?|avif)$/i;
 
@@ -201,7 +202,7 @@ export function createGallery({ post, openPair, onChange }) {
       } catch (e) {
         g.warnings.push(`${key} is indexed but could not be stored (${e.message || e}); it will be gone after a reload`);
       }
-      if (++g.unsaved >= SAVE_EVERY) save();
+      if (++g.unsaved >= Math.max(SAVE_EVERY, g.items.size / 4)) save();
       render();
     },
     "gallery-results"({ id, hits, ms }) {
