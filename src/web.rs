@@ -114,11 +114,18 @@ unsafe extern "C" {
     fn __wasm_call_ctors();
 }
 
+/// Unless an export calls the constructors itself, wasm-ld wraps every export in a call to
+/// them: 0.2-15 ms on each call from JavaScript (a getter, each poll of a future). Once, from
+/// the start function and from `Matcher.create` (test harnesses may skip the start function;
+/// cubecl's WebGPU kernels need the registrations).
+fn run_constructors_once() {
+    static DONE: std::sync::Once = std::sync::Once::new();
+    DONE.call_once(|| unsafe { __wasm_call_ctors() });
+}
+
 #[wasm_bindgen(start)]
 fn start() {
-    // Unless an export calls the constructors itself, wasm-ld wraps every export in a call to
-    // them: 0.2-15 ms on each call from JavaScript (a getter, each poll of a future). Once here.
-    unsafe { __wasm_call_ctors() };
+    run_constructors_once();
     // Only diagnostics: every expected failure is returned as an Error, not a panic.
     console_error_panic_hook::set_once();
 }
@@ -145,6 +152,7 @@ impl Matcher {
     pub async fn create(
         #[wasm_bindgen(unchecked_param_type = "CreateOptions")] options: JsValue,
     ) -> std::result::Result<Matcher, JsValue> {
+        run_constructors_once();
         if !options.is_object() {
             return Err(js_error(Error::InvalidArgument("Matcher.create expects an options object".into())));
         }
