@@ -10,15 +10,9 @@
 import fs from "node:fs";
 import os from "node:os";
 import path from "node:path";
-import { createRequire } from "node:module";
 
 const root = path.resolve(import.meta.dirname, "..");
-const { chromium } = createRequire(path.join(root, "tests/e2e/package.json"))("playwright-core");
-const { CHROMIUM, CHROMIUM_ARGS, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
-const arg = (name, fallback) => {
-  const i = process.argv.indexOf(name);
-  return i > 0 ? process.argv[i + 1] : fallback;
-};
+const { chromium, CHROMIUM, CHROMIUM_ARGS, cliArg: arg, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
 const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
 const dir = arg("--dir", path.join(data, "train/places"));
 const count = Number(arg("--count", 500));

@@ -6,15 +6,9 @@
 import os from "node:os";
 import fs from "node:fs";
 import path from "node:path";
-import { createRequire } from "node:module";
 
 const root = path.resolve(import.meta.dirname, "..");
-const { chromium } = createRequire(path.join(root, "tests/e2e/package.json"))("playwright-core");
-const { CHROMIUM, CHROMIUM_ARGS, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
-const arg = (name, fallback) => {
-  const i = process.argv.indexOf(name);
-  return i > 0 ? process.argv[i + 1] : fallback;
-};
+const { chromium, CHROMIUM, CHROMIUM_ARGS, cliArg: arg, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
 const runs = Number(arg("--runs", 3));
 const backends = arg("--backends", "cpu,webgpu").split(",");
 const [width, height] = arg("--size", "640x480").split("x").map(Number);

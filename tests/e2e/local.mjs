@@ -3,6 +3,15 @@
 import { spawn } from "node:child_process";
 import net from "node:net";
 
+// Resolved here, beside package.json, for the benches outside this folder too.
+export { chromium } from "playwright-core";
+
+// `--name value` on the command line of a bench, or `fallback`.
+export function cliArg(name, fallback) {
+  const i = process.argv.indexOf(name);
+  return i > 0 ? process.argv[i + 1] : fallback;
+}
+
 export const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
 export const CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
   "--disable-sync", "--no-first-run", "--enable-unsafe-webgpu"];
