@@ -170,7 +170,7 @@ export function createGallery({ post, openPair, onChange }) {
 
   function search(query, label) {
     if (g.state !== "ready") return;
-    g.search = { id: nextId(), label, query, hits: null, error: null, startedAt: performance.now() };
+    g.search = { id: nextId(), label, query, hits: null, error: null };
     const q = query.key != null ? { key: query.key } : { blob: query.file };
     post({ type: "gallery-search", id: g.search.id, query: q, top: TOP, rerank: RERANK });
     render();
@@ -318,7 +318,7 @@ export function createGallery({ post, openPair, onChange }) {
       facts.className = "facts";
       facts.textContent = `score ${h.score.toFixed(3)}${h.reranked ? ` · ${h.inliers} inliers · re-ranked` : ""}`;
       el.append(facts);
-      el.addEventListener("click", async () => {
+      el.addEventListener("click", () => {
         const query = s.query.key != null ? file(g.items.get(s.query.key)) : s.query.file;
         openPair(query, file(it));
       });
