@@ -48,6 +48,7 @@ fn main() {
             relevant: Box::new(|a, b| photos[a].may_overlap(&photos[b])),
         },
     ];
+    let mut sizes = Vec::new();
     for Set { name, photos: set, relevant } in &sets {
         let mut index = Index::new();
         let mut queries = Vec::new();
@@ -57,10 +58,14 @@ fn main() {
             index.add(&k.to_string(), &f, 0, model.config()).expect("add");
             queries.push(f);
         }
+        let keypoints: usize = queries.iter().map(|f| f.len()).sum();
+        sizes.push((name, index.to_bytes().len(), set.len(), keypoints));
         let label = |hit: &Hit| set[hit.id.parse::<usize>().expect("ids are positions")].1;
         // Each query once, re-ranked as deep as the deepest row; shallower rows re-sort the
         // first K global hits by the same evidence.
         let mut per_depth = vec![(RetrievalScores::default(), 0.0f64); depths.len() + 1];
+        // What a perfect re-ranking of the first K hits would reach: the ceiling of each row.
+        let mut ceilings = vec![RetrievalScores::default(); depths.len()];
         for (q, f) in queries.iter().enumerate() {
             let t = std::time::Instant::now();
             let global: Vec<Hit> =
@@ -82,6 +87,11 @@ fn main() {
                     per_depth[row].0.add(&rel, total);
                 }
                 per_depth[row].1 += if depth == 0 { global_ms } else { deep_ms };
+                if depth > 0 && total > 0 {
+                    let mut perfect: Vec<bool> = global.iter().map(|h| relevant(set[q].1, label(h))).collect();
+                    perfect[..k].sort_by_key(|&r| !r);
+                    ceilings[row - 1].add(&perfect, total);
+                }
             }
         }
         for (row, depth) in std::iter::once(0).chain(depths.iter().copied()).enumerate() {
@@ -102,5 +112,23 @@ fn main() {
                 s.recall(10),
             );
         }
+        for (s, depth) in ceilings.iter().zip(&depths) {
+            println!(
+                "| {name} | top {depth}, perfectly (ceiling) | {} | {:.3} | {:.3} | {:.3} | {:.3} | - |",
+                s.queries,
+                s.map(),
+                s.recall(1),
+                s.recall(5),
+                s.recall(10),
+            );
+        }
+    }
+    for (name, bytes, photos, keypoints) in sizes {
+        println!(
+            "\nindex of {name}: {:.1} KB a photo ({:.0} keypoints on average), {:.1} B a keypoint",
+            bytes as f64 / photos as f64 / 1e3,
+            keypoints as f64 / photos as f64,
+            bytes as f64 / keypoints as f64
+        );
     }
 }

@@ -2,9 +2,10 @@
 //! matches (the paper's protocol 2). One code path for native and wasm.
 //!
 //! Per photo the index keeps an id, a stamp (what the CLI uses to skip unchanged files), the
-//! global descriptor and the sparse features, with local descriptors in f16: a photo of 2048
-//! keypoints and 152-d teacher descriptors costs about 640 KB, 12 B a keypoint plus 2 B a
-//! descriptor dimension.
+//! global descriptor and the sparse features: keypoints in f32, scores in f16 and local
+//! descriptors as 8-bit directions, 10 B a keypoint plus 1 B a descriptor dimension. A photo of
+//! 2048 keypoints costs about 330 KB with the 152-d teacher descriptor, 280 KB with the 128-d
+//! student.
 
 use std::collections::HashMap;
 
@@ -21,7 +22,8 @@ const MAGIC: &[u8; 8] = b"UR2KIDIX";
 pub const DEFAULT_TOP: usize = 10;
 pub const DEFAULT_RERANK: usize = 20;
 /// Bumped whenever the layout changes, so an older file is refused by name, not misread.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version 1 kept descriptors in f16 and scores in f32.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// What the features of an index were extracted with; a query must share it.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -38,8 +40,23 @@ struct Entry {
     width: u32,
     height: u32,
     keypoints: Vec<[f32; 2]>,
-    scores: Vec<f32>,
-    descriptors: Vec<f16>,
+    scores: Vec<f16>,
+    /// Row-major, [`quantise`]d.
+    descriptors: Vec<i8>,
+}
+
+/// A descriptor as an 8-bit direction: scaled so that its largest component is ±127. Matching
+/// compares unit-length descriptors, so the scale is not kept; [`dequantise`] normalises.
+fn quantise(row: &[f32], out: &mut Vec<i8>) {
+    let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let scale = if max > 0.0 { 127.0 / max } else { 0.0 };
+    out.extend(row.iter().map(|v| (v * scale).round() as i8));
+}
+
+fn dequantise(row: &[i8], out: &mut Vec<f32>) {
+    let norm = row.iter().map(|&v| (v as f32).powi(2)).sum::<f32>().sqrt();
+    let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
+    out.extend(row.iter().map(|&v| v as f32 * inv));
 }
 
 /// One search result.
@@ -136,14 +153,22 @@ impl Index {
         {
             return Err(Error::InvalidArgument(format!("features of {id:?} do not match their keypoint count")));
         }
+        let mut descriptors = Vec::with_capacity(features.descriptors.len());
+        for row in features.descriptors.chunks_exact(features.descriptor_dim.max(1)) {
+            quantise(row, &mut descriptors);
+        }
         let entry = Entry {
             id: id.to_string(),
             stamp,
             width: features.width,
             height: features.height,
             keypoints: features.keypoints.clone(),
-            scores: features.scores.clone(),
-            descriptors: features.descriptors.iter().map(|&v| f16::from_f32(v)).collect(),
+            scores: features
+                .scores
+                .iter()
+                .map(|&v| f16::from_f32(v.clamp(-f16::MAX.to_f32(), f16::MAX.to_f32())))
+                .collect(),
+            descriptors,
         };
         self.settings.get_or_insert(settings);
         match self.position(id) {
@@ -222,17 +247,22 @@ impl Index {
             .collect())
     }
 
-    /// The sparse features of a photo, descriptors back in f32.
+    /// The sparse features of a photo, back in f32 (descriptors of unit length).
     pub fn features(&self, id: &str) -> Option<SparseFeatures> {
         let i = self.position(id)?;
         let (e, g) = (&self.entries[i], self.global_dim());
+        let descriptor_dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
+        let mut descriptors = Vec::with_capacity(e.descriptors.len());
+        for row in e.descriptors.chunks_exact(descriptor_dim.max(1)) {
+            dequantise(row, &mut descriptors);
+        }
         Some(SparseFeatures {
             width: e.width,
             height: e.height,
             keypoints: e.keypoints.clone(),
-            scores: e.scores.clone(),
-            descriptors: e.descriptors.iter().map(|v| v.to_f32()).collect(),
-            descriptor_dim: self.settings.as_ref().map_or(0, |s| s.descriptor_dim),
+            scores: e.scores.iter().map(|v| v.to_f32()).collect(),
+            descriptors,
+            descriptor_dim,
             global: self.globals[i * g..(i + 1) * g].to_vec(),
         })
     }
@@ -261,7 +291,8 @@ impl Index {
     }
 
     /// The versioned binary form: magic, format version, a JSON header, then per photo its
-    /// id, stamp, size, keypoints, scores, f16 descriptors and global descriptor (little endian).
+    /// id, stamp, size, f32 keypoints, f16 scores, 8-bit descriptors and the f32 global
+    /// descriptor (little endian).
     pub fn to_bytes(&self) -> Vec<u8> {
         let settings = self.settings.clone().unwrap_or(IndexSettings {
             descriptor_dim: 0,
@@ -282,12 +313,13 @@ impl Index {
             for v in [e.width, e.height, e.keypoints.len() as u32] {
                 out.extend_from_slice(&v.to_le_bytes());
             }
-            for v in e.keypoints.iter().flatten().chain(&e.scores) {
+            for v in e.keypoints.iter().flatten() {
                 out.extend_from_slice(&v.to_le_bytes());
             }
-            for v in &e.descriptors {
+            for v in &e.scores {
                 out.extend_from_slice(&v.to_bits().to_le_bytes());
             }
+            out.extend(e.descriptors.iter().map(|&v| v as u8));
             for v in &self.globals[i * g..(i + 1) * g] {
                 out.extend_from_slice(&v.to_le_bytes());
             }
@@ -323,11 +355,11 @@ impl Index {
             let stamp = u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
             let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
             // Sizes are checked against what is left before anything is allocated.
-            r.ensure(n.saturating_mul(12 + 2 * d).saturating_add(4 * g))?;
+            r.ensure(n.saturating_mul(10 + d).saturating_add(4 * g))?;
             let keypoints = r.f32s(2 * n)?.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
-            let scores = r.f32s(n)?;
-            let descriptors =
-                r.take(2 * n * d)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect();
+            let scores =
+                r.take(2 * n)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect();
+            let descriptors = r.take(n * d)?.iter().map(|&b| b as i8).collect();
             index.globals.extend(r.f32s(g)?);
             if index.positions.insert(id.clone(), index.entries.len()).is_some() {
                 return Err(Error::InvalidArgument(format!("index: photo {id:?} twice")));

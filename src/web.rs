@@ -226,7 +226,7 @@ impl Matcher {
 }
 
 /// A photo collection: global search, re-ranked by verified local matches. Keeps per photo its
-/// global descriptor and sparse features (f16 descriptors), not the dense maps.
+/// global descriptor and sparse features (8-bit descriptors), not the dense maps.
 #[wasm_bindgen]
 pub struct Index {
     /// Borrowed only between awaits, so that calls made while another one waits never clash.

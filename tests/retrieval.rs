@@ -52,11 +52,15 @@ fn add_search_remove_save_load() {
     assert_eq!(loaded.to_bytes(), bytes);
     let query = features(4, 1).global;
     assert_eq!(loaded.search(&query, 5).unwrap(), index.search(&query, 5).unwrap());
-    // f16 descriptors: within half-precision rounding of what was added.
+    // 8-bit descriptors: unit length, within rounding of what was added.
     let back = loaded.features("photo4.jpg").unwrap();
     let original = features(4, 7);
     assert_eq!(back.keypoints, original.keypoints);
-    assert!(back.descriptors.iter().zip(&original.descriptors).all(|(a, b)| (a - b).abs() < 1e-3));
+    assert!(back.scores.iter().zip(&original.scores).all(|(a, b)| (a - b).abs() <= 1e-3 * b));
+    for (a, b) in back.descriptors.chunks(8).zip(original.descriptors.chunks(8)) {
+        let norm: f32 = a.iter().map(|x| x * x).sum();
+        assert!((norm - 1.0).abs() < 1e-5 && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 0.01), "{a:?} {b:?}");
+    }
 }
 
 #[test]
