@@ -2,7 +2,7 @@
 // 1. exact search over N synthetic 256-d global descriptors (as bench/search.rs natively),
 //    ms per query, median of 21, in a Web Worker;
 // 2. the page's Gallery indexing the photos under --dir through its file input: photos/s, the
-//    index's size per photo, the worker's wasm heap, the longest main-thread pause, and one
+//    index's size per photo, the wasm heaps of its workers, the longest main-thread pause, and one
 //    query (ms, best results).
 // Run after scripts/build-web and `npm ci --prefix tests/e2e`:
 //   node bench/gallery.mjs [--dir DIR] [--count 500] [--sizes 1000,10000,100000]
@@ -123,7 +123,7 @@ try {
     els.slice(0, 5).map((e) => `${e.dataset.path} (${e.querySelector(".facts").textContent})`));
   const mb = (n) => (n / 1e6).toFixed(1);
   console.log(`\nthe page's Gallery, CPU backend, ${files.length} photos from ${path.relative(root, dir) || dir}`);
-  console.log(`| photos indexed | photos/s | index | per photo | worker wasm heap | page JS heap | longest main-thread pause | one query (top 12, 12 re-ranked) |`);
+  console.log(`| photos indexed | photos/s | index | per photo | wasm heaps (all workers) | page JS heap | longest main-thread pause | one query (top 12, 12 re-ranked) |`);
   console.log(`|---:|---:|---:|---:|---:|---:|---:|---:|`);
   console.log(`| ${r.items} | ${(files.length / seconds).toFixed(2)} | ${mb(r.indexBytes)} MB | ${(r.indexBytes / r.items / 1e3).toFixed(0)} KB | ` +
     `${mb(r.memoryBytes)} MB | ${r.heap ? `${mb(r.heap)} MB` : "–"} | ${r.gap.toFixed(0)} ms | ${querySeconds.toFixed(1)} s |`);

@@ -1,7 +1,7 @@
 // The gallery: a photo collection indexed in the worker (protocol in worker.js) and kept in
 // IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
-// offline, finds it again. Photos go to the worker one at a time: the page stays responsive,
-// a search waits for at most one photo, and Cancel stops at once.
+// offline, finds it again. Photos go to the worker a few at a time (one more than it has
+// extraction workers, so none waits): the page stays responsive and Cancel stops at once.
 const $ = (id) => document.getElementById(id);
 const TOP = 12;
 const RERANK = 12;
@@ -61,7 +61,8 @@ export function createGallery({ post, openPair, onChange }) {
     state: "closed",        // closed | loading | ready | error (of opening)
     items: new Map(),        // key -> { key, name, work, url }, in the order added
     queue: [],               // { key, name, blob } waiting for the worker
-    active: null,            // { id, key, name } of the photo in the worker
+    inflight: new Map(),     // id -> { key, name } of the photos in the worker
+    parallel: 1,             // the worker's extraction workers
     batch: null,             // { total, done, skipped, startedAt }
     unsaved: 0,
     search: null,            // { id, label, query, hits, ms, error }
@@ -117,21 +118,24 @@ export function createGallery({ post, openPair, onChange }) {
   function enqueue(todo) {
     if (!todo.length) { render(); return; }
     g.queue.push(...todo);
+    if (g.batch?.finishedAt) g.batch = null;
     g.batch ??= { total: 0, done: 0, skipped: 0, startedAt: performance.now() };
     g.batch.total += todo.length;
     pump();
   }
 
   function pump() {
-    if (g.active || g.state !== "ready") { render(); return; }
-    const next = g.queue.shift();
-    if (!next) {
-      if (g.batch) { g.batch.finishedAt = performance.now(); save(); }
-      render();
-      return;
+    if (g.state !== "ready") { render(); return; }
+    while (g.queue.length && g.inflight.size <= g.parallel) {
+      const next = g.queue.shift();
+      const id = nextId();
+      g.inflight.set(id, { key: next.key, name: next.name });
+      post({ type: "gallery-add", id, key: next.key, blob: next.blob });
     }
-    g.active = { id: nextId(), key: next.key, name: next.name };
-    post({ type: "gallery-add", id: g.active.id, key: next.key, blob: next.blob });
+    if (!g.queue.length && !g.inflight.size && g.batch && !g.batch.finishedAt) {
+      g.batch.finishedAt = performance.now();
+      save();
+    }
     render();
   }
 
@@ -149,7 +153,7 @@ export function createGallery({ post, openPair, onChange }) {
 
   async function clear() {
     g.queue.length = 0;
-    g.active = null;
+    g.inflight.clear();
     g.batch = null;
     g.search = null;
     g.warnings = [];
@@ -179,8 +183,10 @@ export function createGallery({ post, openPair, onChange }) {
   const file = (it) => new File([it.work], it.name, { type: it.work.type || "image/jpeg" });
 
   const on = {
-    "gallery-opened"({ ids }) {
+    "gallery-opened"({ ids, workers, warning }) {
       g.state = "ready";
+      g.parallel = workers;
+      if (warning) g.warnings.push(warning);
       const indexed = new Set(ids);
       const stale = ids.filter((k) => !g.items.has(k));
       if (stale.length) post({ type: "gallery-remove", id: nextId(), keys: stale });
@@ -189,10 +195,9 @@ export function createGallery({ post, openPair, onChange }) {
       pump();
     },
     async "gallery-added"({ id, key, thumb, work, memory }) {
-      if (g.active?.id !== id) return;
+      const { name } = g.inflight.get(id) ?? {};
+      if (!g.inflight.delete(id)) return;
       $("gallery-view").dataset.memoryBytes = memory;
-      const name = g.active.name;
-      g.active = null;
       g.batch.done++;
       const record = { key, name, thumb, work, addedAt: Date.now() };
       showItem(record);
@@ -222,9 +227,9 @@ export function createGallery({ post, openPair, onChange }) {
       render();
     },
     error({ op, id, message }) {
-      if (op === "gallery-add" && g.active?.id === id) {
-        g.warnings.push(`skipped ${g.active.key}: ${message}`);
-        g.active = null;
+      if (op === "gallery-add" && g.inflight.has(id)) {
+        g.warnings.push(`skipped ${g.inflight.get(id).key}: ${message}`);
+        g.inflight.delete(id);
         g.batch.done++;
         g.batch.skipped++;
         pump();
@@ -246,7 +251,7 @@ export function createGallery({ post, openPair, onChange }) {
     const n = g.items.size;
     const b = g.batch;
     const count = `${n} photo${n === 1 ? "" : "s"} in the collection`;
-    if (b && (g.active || g.queue.length)) {
+    if (b && !b.finishedAt) {
       const rate = b.done / ((performance.now() - b.startedAt) / 1000);
       return ["indexing", `Indexing ${b.done + 1} of ${b.total}${b.done ? ` · ${rate.toFixed(1)} photos/s` : ""} · ${count}`];
     }
@@ -258,11 +263,11 @@ export function createGallery({ post, openPair, onChange }) {
     return ["ready", n ? `${count}: click one, or drop a photo, to search` : "Add photos: they are indexed in this browser and stay here"];
   }
 
-  // What the collection costs: its saved index, and the worker's wasm heap.
+  // What the collection costs: its saved index, and the wasm heaps of the workers.
   function size() {
     const { indexBytes, memoryBytes } = $("gallery-view").dataset;
     const mb = (n) => `${(Number(n) / 1e6).toFixed(0)} MB`;
-    return (indexBytes ? ` · index ${mb(indexBytes)}` : "") + (memoryBytes ? `, worker memory ${mb(memoryBytes)}` : "");
+    return (indexBytes ? ` · index ${mb(indexBytes)}` : "") + (memoryBytes ? `, workers' memory ${mb(memoryBytes)}` : "");
   }
 
   function render() {

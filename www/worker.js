@@ -7,30 +7,34 @@
 // "match" matches the features last extracted for slots "a" and "b". Messages are handled one
 // at a time, in order, so a "match" always sees the extractions sent before it.
 // The gallery: its own matcher at the fast setting, and an Index (errors: { type: "error", op, id, message }).
-//   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids }   (bytes: a saved index)
+//   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids, workers, warning? }
+//                                                (bytes: a saved index; one that cannot be read, e.g. of an
+//                                                older format, is replaced by an empty index and a warning)
 //   { type: "gallery-add", id, key, blob }    -> { type: "gallery-added", id, key, numKeypoints, thumb, work, ms, memory }
-//                                                (memory: the wasm heap's size in bytes)
+//                                                (memory: the wasm heaps of this worker and its extractors, in bytes)
+// Photos are extracted by a pool of extractor.js workers, `workers` of them (one per core, at
+// most four; one on WebGPU), so up to that many adds run at once and may finish out of order;
+// the pool stops when idle, to give back its memory.
 //   { type: "gallery-search", id, query, top, rerank } -> { type: "gallery-results", id, hits, ms }
 //                                                (query: { key } of an indexed photo, or { blob })
 //   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
 //   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
 import init, { Index, Matcher } from "./pkg/ur2kid.js";
+import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
 // "accurate": the paper's dilated backbone; "fast": the default undilated backbone on a
 // smaller network input (see the README's benchmarks).
-const DETAIL = { accurate: { localStride: 8 }, fast: { maxSize: 640 } };
-// Photos are decoded by the browser and scaled to the network input here: decoding a 12 MP JPEG
-// in wasm costs more than the network. The stored working copy is what the two-photo view opens.
-const GALLERY_SIZE = DETAIL.fast.maxSize;
-const WORK_SIZE = 1024;
-const THUMB_SIZE = 240;
+const DETAIL = { accurate: { localStride: 8 }, fast: GALLERY_OPTIONS };
+const POOL_MAX = 4;
+const POOL_IDLE_MS = 20000;
 
 let weights = null;   // kept so that switching backends does not download them again
 let matcher = null;
 const features = {};  // slot -> Features
 let backendChoice = "auto";
 let gallery = null;   // { matcher, index, backend }
+const removedSince = new Map();   // key -> when it was last removed
 let wasm = null;      // the module's exports, for its memory size
 
 const messageOf = (e) => (e && e.message) || String(e);
@@ -83,40 +87,114 @@ const handlers = {
   },
 };
 
+// Returns a warning when `bytes` could not be read and the collection starts from empty.
 async function openGallery(bytes) {
-  const m = await Matcher.create({ ...DETAIL.fast, weights, backend: backendChoice });
-  const index = bytes ? Index.fromBytes(bytes, m) : m.createIndex();
+  const m = await Matcher.create({ ...GALLERY_OPTIONS, weights, backend: backendChoice });
+  let index, warning;
+  try {
+    index = bytes ? Index.fromBytes(bytes, m) : m.createIndex();
+  } catch (e) {
+    index = m.createIndex();
+    warning = `the saved index could not be read (${messageOf(e)}); the photos are indexed again`;
+  }
   gallery?.index.free();
   gallery?.matcher.free();
+  stopPool();
   gallery = { matcher: m, index, backend: backendChoice };
+  return warning;
 }
 
-function scaled(bitmap, size) {
-  const s = Math.min(1, size / Math.max(bitmap.width, bitmap.height));
-  const [w, h] = [Math.max(1, Math.round(bitmap.width * s)), Math.max(1, Math.round(bitmap.height * s))];
-  return s === 1 ? null : { resizeWidth: w, resizeHeight: h, resizeQuality: "high" };
+// The extractor pool: started with the first photo, stopped after POOL_IDLE_MS without one.
+let pool = null;   // { workers: [{ worker, busy, memory }], waiting: [job], ready: Promise, idleTimer }
+
+const poolSize = () => Math.max(1, Math.min(POOL_MAX, navigator.hardwareConcurrency || 1));
+
+function startExtractor(p) {
+  const e = { worker: new Worker(new URL("./extractor.js", import.meta.url), { type: "module" }), busy: null, memory: 0 };
+  const ready = new Promise((resolve, reject) => {
+    e.worker.onmessage = ({ data }) => {
+      if (data.type === "ready") resolve(data.backend);
+      else if (data.type === "error" && data.id == null) reject(new Error(`an extraction worker failed: ${data.message}`));
+      else finished(e, data);
+    };
+    e.worker.onerror = (ev) => {
+      const error = new Error(`an extraction worker failed (${ev.message || "extractor.js did not load"})`);
+      reject(error);
+      lose(p, e, error);
+    };
+  });
+  e.worker.postMessage({ type: "init", weights, backend: backendChoice });
+  return { e, ready };
 }
 
-async function jpeg(bitmap, size, quality) {
-  const resize = scaled(bitmap, size);
-  const small = resize ? await createImageBitmap(bitmap, resize) : bitmap;
-  const canvas = new OffscreenCanvas(small.width, small.height);
-  canvas.getContext("2d").drawImage(small, 0, 0);
-  if (small !== bitmap) small.close();
-  return canvas.convertToBlob({ type: "image/jpeg", quality });
+function startPool() {
+  const p = { workers: [], waiting: [], idleTimer: null };
+  // The first tells which backend runs; on WebGPU one extractor is all the GPU can use.
+  p.ready = (async () => {
+    const first = startExtractor(p);
+    const backend = await first.ready;
+    p.workers.push(first.e);
+    if (backend === "webgpu") return;
+    const more = Array.from({ length: poolSize() - 1 }, () => startExtractor(p));
+    const started = await Promise.allSettled(more.map((m) => m.ready));
+    more.forEach((m, k) => { if (started[k].status === "fulfilled") p.workers.push(m.e); else m.e.worker.terminate(); });
+  })();
+  p.ready.catch(() => { if (pool === p) pool = null; });
+  return p;
 }
 
-// The photo as the gallery's network sees it, with the full-size bitmap for the copies.
-async function galleryImage(blob) {
-  let full;
-  try {
-    full = await createImageBitmap(blob, { imageOrientation: "from-image" });
-  } catch {
-    throw new Error("not a supported image, or a damaged one");
+// An extractor that crashed: its photo fails, the others go on.
+function lose(p, e, error) {
+  e.worker.terminate();
+  p.workers = p.workers.filter((w) => w !== e);
+  e.busy?.reject(error);
+  e.busy = null;
+  if (!p.workers.length && pool === p) {
+    for (const job of p.waiting) job.reject(error);
+    stopPool();
   }
-  const resize = scaled(full, GALLERY_SIZE);
-  return { full, input: resize ? await createImageBitmap(full, resize) : full };
 }
+
+function stopPool() {
+  if (!pool) return;
+  const p = pool;
+  pool = null;
+  clearTimeout(p.idleTimer);
+  for (const { worker } of p.workers) worker.terminate();
+  for (const job of [...p.waiting, ...p.workers.map((w) => w.busy).filter(Boolean)]) job.reject(new Error("the gallery was reopened"));
+}
+
+function dispatch() {
+  if (!pool) return;
+  clearTimeout(pool.idleTimer);
+  for (const e of pool.workers) {
+    if (e.busy || !pool.waiting.length) continue;
+    e.busy = pool.waiting.shift();
+    e.worker.postMessage({ type: "extract", id: e.busy.id, blob: e.busy.blob });
+  }
+  if (pool.workers.every((e) => !e.busy)) pool.idleTimer = setTimeout(stopPool, POOL_IDLE_MS);
+}
+
+function finished(e, data) {
+  const job = e.busy;
+  e.busy = null;
+  if (data.memory) e.memory = data.memory;
+  if (job) { if (data.type === "error") job.reject(new Error(data.message)); else job.resolve(data); }
+  dispatch();
+}
+
+async function extractInPool(id, blob) {
+  pool ??= startPool();
+  const p = pool;
+  await p.ready;
+  return new Promise((resolve, reject) => {
+    if (pool !== p) { reject(new Error("the gallery was reopened")); return; }
+    p.waiting.push({ id, blob, resolve, reject });
+    dispatch();
+  });
+}
+
+const poolMemory = () => (pool ? pool.workers.reduce((sum, e) => sum + e.memory, 0) : 0);
 
 function requireGallery() {
   if (!gallery) throw new Error("the gallery is not open");
@@ -126,24 +204,20 @@ function requireGallery() {
 Object.assign(handlers, {
   async "gallery-open"({ id, bytes }) {
     if (!weights) throw new Error("the matcher is not ready");
-    if (!gallery || bytes) await openGallery(bytes);
-    postMessage({ type: "gallery-opened", id, ids: gallery.index.ids() });
+    const warning = !gallery || bytes ? await openGallery(bytes) : undefined;
+    postMessage({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), warning });
   },
-  async "gallery-add"({ id, key, blob }) {
-    const { index } = requireGallery();
+  // Not awaited by the message queue: the next photos go to the other extractors meanwhile.
+  "gallery-add"({ id, key, blob }) {
+    const g = requireGallery();
     const t0 = performance.now();
-    const { full, input } = await galleryImage(blob);
-    try {
-      const added = await index.add(key, input);
-      const thumb = await jpeg(full, THUMB_SIZE, 0.8);
-      // Small photos are kept as they are (with their EXIF orientation).
-      const work = scaled(full, WORK_SIZE) ? await jpeg(full, WORK_SIZE, 0.92) : blob;
+    extractInPool(id, blob).then(async ({ features, thumb, work }) => {
+      // A photo removed, or a gallery reopened, while it was extracted is dropped.
+      if (gallery !== g || removedSince.get(key) > t0) return;
+      const added = await g.index.add(key, features);
       postMessage({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
-        ms: performance.now() - t0, memory: wasm.memory.buffer.byteLength });
-    } finally {
-      if (input !== full) input.close();
-      full.close();
-    }
+        ms: performance.now() - t0, memory: wasm.memory.buffer.byteLength + poolMemory() });
+    }).catch((e) => postMessage({ type: "error", op: "gallery-add", id, message: messageOf(e) }));
   },
   async "gallery-search"({ id, query, top, rerank }) {
     const { index } = requireGallery();
@@ -155,14 +229,14 @@ Object.assign(handlers, {
       // One more, as the photo finds itself first.
       hits = (await index.search(f, { top: top + 1, rerank: rerank + 1 })).filter((h) => h.id !== query.key).slice(0, top);
     } else {
-      const { full, input } = await galleryImage(query.blob);
-      try { hits = await index.search(input, { top, rerank }); } finally { if (input !== full) input.close(); full.close(); }
+      hits = await withGalleryImage(query.blob, (input) => index.search(input, { top, rerank }));
     }
     postMessage({ type: "gallery-results", id, hits, ms: performance.now() - t0 });
   },
   async "gallery-remove"({ id, keys }) {
     const { index } = requireGallery();
-    for (const k of keys) index.remove(k);
+    const now = performance.now();
+    for (const k of keys) { index.remove(k); removedSince.set(k, now); }
     postMessage({ type: "gallery-removed", id, size: index.size });
   },
   async "gallery-save"({ id }) {

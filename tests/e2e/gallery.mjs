@@ -1,7 +1,8 @@
 // End-to-end test of the page's Gallery in headless Chromium: adds UKBench photos (and two bad
-// files) through the multi-file input, checks the collection survives a reload (IndexedDB),
-// runs a query by clicking a photo, checks that the best result shows the same object, opens it
-// in the two-photo view, then clears the collection.
+// files) through the multi-file input, checks the collection survives a reload (IndexedDB) and
+// a damaged saved index (indexed again), adds a folder with a subfolder through the folder
+// picker, runs a query by clicking a photo, checks that the best result shows the same object,
+// opens it in the two-photo view, then clears the collection.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`:
 //   node tests/e2e/gallery.mjs
 // Env: CHROMIUM, UR2KID_DATA (default ../shared/data), E2E_BACKEND (default cpu),
@@ -60,7 +61,8 @@ async function run() {
   check(fs.existsSync(ukbench), `${ukbench} is missing (set UR2KID_DATA)`);
   const group = labels();
   const names = [...group.keys()].slice(0, count);
-  check(names.length === count && count >= 8, `need at least 8 UKBench photos, have ${names.length}`);
+  const folderNames = [...group.keys()].slice(count, count + 2);
+  check(names.length === count && count >= 8 && folderNames.length === 2, `need at least 10 UKBench photos, have ${group.size}`);
 
   const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-gallery-"));
   const server = await startServer(path.join(root, "www"));
@@ -115,6 +117,40 @@ async function run() {
     check(kept.length === count, `after a reload the gallery shows ${kept.length} photos, expected ${count}`);
     check(!(await page.textContent("#gallery-status")).startsWith("Indexing"), "the reload indexed the photos again");
 
+    // 2b. A saved index that cannot be read: a warning, and the stored photos indexed again.
+    await page.evaluate(() => new Promise((resolve, reject) => {
+      const req = indexedDB.open("ur2kid-gallery", 1);
+      req.onsuccess = () => {
+        const t = req.result.transaction("meta", "readwrite");
+        t.objectStore("meta").put(new Uint8Array([85, 82, 50, 75, 73, 68, 73, 88, 1, 0, 0, 0]), "index");
+        t.oncomplete = () => { req.result.close(); resolve(); };
+        t.onerror = () => reject(t.error);
+      };
+      req.onerror = () => reject(req.error);
+    }));
+    await page.reload();
+    await galleryState(page, "ready", INDEX_TIMEOUT, "reopening with a damaged index");
+    const reindexed = await page.textContent("#gallery-status");
+    const damaged = await page.locator("#gallery-warnings li").allTextContents();
+    check(damaged.some((w) => w.includes("could not be read")), `no warning about the damaged index: ${JSON.stringify(damaged)}`);
+    check(reindexed.includes(`${count} indexed`) && (await paths(page, "gallery-item")).length === count,
+      `the photos were not indexed again after the index was damaged: ${reindexed}`);
+
+    // 2c. A folder (with a subfolder and a text file) through the folder picker.
+    const folder = path.join(tmp, "trip");
+    fs.mkdirSync(path.join(folder, "day2"), { recursive: true });
+    fs.copyFileSync(path.join(ukbench, "images", folderNames[0]), path.join(folder, folderNames[0]));
+    fs.copyFileSync(path.join(ukbench, "images", folderNames[1]), path.join(folder, "day2", folderNames[1]));
+    fs.writeFileSync(path.join(folder, "day2", "list.txt"), "not a photo\n");
+    await page.setInputFiles("#gallery-folder", folder);
+    await galleryState(page, "indexing", 10_000, "adding a folder");
+    await galleryState(page, "ready", INDEX_TIMEOUT, "indexing a folder");
+    const withFolder = await paths(page, "gallery-item");
+    check(withFolder.length === count + 2 && folderNames.every((n) => withFolder.includes(n)),
+      `after adding the folder the gallery shows ${withFolder.length} photos, expected ${count + 2}: ${withFolder}`);
+    const folderWarnings = await page.locator("#gallery-warnings li").allTextContents();
+    check(folderWarnings.some((w) => w.includes("trip/day2/list.txt")), `the folder's text file was not reported: ${JSON.stringify(folderWarnings)}`);
+
     // 3. A query by clicking a photo: the best result shows the same object.
     const query = names[4];
     const tq = Date.now();
@@ -137,9 +173,16 @@ async function run() {
     check(await page.evaluate(() => document.body.dataset.state) === "done", `the pair view failed: ${await page.textContent("#error")}`);
     check(inliers >= 20, `the pair view found ${inliers} inliers for ${query} and ${results[0]}`);
 
-    // 5. Clear: nothing left, after a reload too.
+    // 5. The folder's two photos (one in its subfolder) find each other.
     await page.click("#tab-gallery");
     await galleryState(page, "ready", 60_000, "back to the gallery");
+    check(group.get(folderNames[0]) === group.get(folderNames[1]), "the folder's photos show one object");
+    await page.click(`[data-testid="gallery-item"][data-path="${folderNames[0]}"]`);
+    await page.waitForFunction((n) => document.querySelector('[data-testid="gallery-result"]')?.dataset.path === n, folderNames[1], { timeout: 120_000 })
+      .catch(async () => { throw new Failure(`the subfolder's ${folderNames[1]} is not the best result for ${folderNames[0]}: ${await paths(page, "gallery-result")}`); });
+    await galleryState(page, "ready", 60_000, "searching from the folder");
+
+    // 6. Clear: nothing left, after a reload too.
     await page.click("#gallery-clear");
     await page.waitForFunction(() => document.querySelectorAll('[data-testid="gallery-item"]').length === 0, null, { timeout: 10_000 });
     await page.reload();
