@@ -5,7 +5,8 @@
 //! cargo bench --bench homography -- [OPTIONS] [--ablation] [--heads] [--half] [--per-sequence]
 //!     [--per-pair] [--json OUT]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--max-size 640`,
-//! `--descriptor teacher`, `--refine false`), applied to every row.
+//! `--descriptor teacher`, `--refine false`, `--views auto`), applied to every row; the time per
+//! image includes that of synthesised views.
 //! --ablation: detection rows (GC-DAD G=6, 3, 1, DAD). --heads: the paper's rows TT, TS, SS
 //! (detection on the teacher or the student map, teacher or student descriptor).
 //! --half: the scale-change variant, the second photo of each pair at half size.
@@ -99,6 +100,7 @@ fn evaluate(
     for seq in seqs.iter().filter(|s| s.dataset == dataset) {
         let mut t = Tally::default();
         let mut scale = Vec::new();
+        let mut images = Vec::new();
         let feats: Vec<Features> = seq
             .images
             .iter()
@@ -117,13 +119,17 @@ fn evaluate(
                 t.seconds += start.elapsed().as_secs_f64();
                 t.keypoints += f.sparse.len();
                 t.images += 1;
+                images.push(img);
                 f
             })
             .collect();
         for (k, h) in seq.homographies.iter().enumerate() {
             let h_gt = scale[k + 1] * h;
             let (a, b) = (&feats[0], &feats[k + 1]);
-            let r = pollster::block_on(model.match_features(a, b)).expect("match");
+            // With `--views auto|thorough`, synthesised views of B; their time counts as extraction's.
+            let vm = pollster::block_on(model.match_views(a, b, &images[k + 1], model.config())).expect("match");
+            t.seconds += vm.views_ms / 1e3;
+            let r = &vm.result;
             t.matches += r.matches.len();
             let errors = reprojection_errors(
                 &h_gt,
@@ -132,12 +138,15 @@ fn evaluate(
             let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), &h_gt, a.sparse.width, a.sparse.height));
             if per_pair {
                 let shown = e.map_or("no model".to_string(), |e| format!("{e:.2} px"));
+                let view = vm.view.map_or("as it is".to_string(), |v| v.name());
                 eprintln!(
-                    "{} 1-{}: {} matches, {} inliers, corner error {shown}",
+                    "{} 1-{}: {} matches, {} inliers, corner error {shown}; view {view} ({} tried, {:.0} ms)",
                     seq.name,
                     k + 2,
                     r.matches.len(),
-                    r.num_inliers
+                    r.num_inliers,
+                    vm.views_tried,
+                    vm.views_ms
                 );
             }
             t.scores.add(&errors, e);

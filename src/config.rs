@@ -27,6 +27,16 @@ pub enum GlobalHead {
     Fpn,
 }
 
+/// Whether a match may try synthesised views of the second photo (`crate::views`): never,
+/// when the first attempt is not confident, or the whole schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewMode {
+    Fast,
+    Auto,
+    Thorough,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DetectionKind {
@@ -58,6 +68,9 @@ pub struct Config {
     pub refine_levels: usize,
     pub model: GeometryModel,
     pub threshold: f64,
+    pub views: ViewMode,
+    /// Seconds the views may take after the first attempt; 0: no limit.
+    pub views_budget: f64,
 }
 
 /// Each option's name and what it does, for the CLI's help and the docs.
@@ -81,6 +94,11 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("refineLevels", "refinement levels, coarse first, 0..=3"),
     ("model", "geometry verified by RANSAC: fundamental or homography"),
     ("threshold", "RANSAC inlier threshold in pixels, (0, 100]"),
+    (
+        "views",
+        "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident) or thorough (all)",
+    ),
+    ("viewsBudget", "seconds the views of one match may take, >= 0 (0: no limit)"),
 ];
 
 impl Default for Config {
@@ -107,6 +125,8 @@ impl Default for Config {
             refine_levels: refine.levels,
             model: GeometryModel::Fundamental,
             threshold: 3.0,
+            views: ViewMode::Fast,
+            views_budget: 10.0,
         }
     }
 }
@@ -231,6 +251,9 @@ impl Config {
         }
         if !(finite(self.threshold) && self.threshold > 0.0 && self.threshold <= 100.0) {
             return bad("threshold", "in (0, 100]", self.threshold.to_string());
+        }
+        if !(finite(self.views_budget) && self.views_budget >= 0.0) {
+            return bad("viewsBudget", "a number of seconds >= 0", self.views_budget.to_string());
         }
         Ok(())
     }

@@ -19,6 +19,7 @@ pub mod rng;
 pub mod timing;
 #[cfg(feature = "native")]
 pub mod train;
+pub mod views;
 pub mod viz;
 #[cfg(target_arch = "wasm32")]
 pub mod web;

@@ -10,9 +10,11 @@ use wasm_bindgen::prelude::*;
 use wasm_bindgen_futures::{JsFuture, future_to_promise};
 
 use crate::backend::{Backend, BackendChoice};
+use crate::config::ViewMode;
 use crate::features::refine::FineMap;
-use crate::pipeline::{ExtractTimings, Features, MatchResult, SparseFeatures, Ur2kid};
+use crate::pipeline::{ExtractTimings, Features, SparseFeatures, Ur2kid};
 use crate::retrieval::{self, DEFAULT_RERANK, DEFAULT_TOP, Hit};
+use crate::views::ViewMatch;
 use crate::{Config, Error, Result};
 
 #[wasm_bindgen(typescript_custom_section)]
@@ -46,7 +48,13 @@ export interface Options {
   model?: "fundamental" | "homography";
   /** RANSAC inlier threshold in pixels (default 3). */
   threshold?: number;
+  /** Synthesised views of the second photo (rotations, zoom, tilts): "fast" (default: none), "auto" (when the first match has fewer than 50 inliers) or "thorough" (all). Needs the second photo as an image. */
+  views?: "fast" | "auto" | "thorough";
+  /** Seconds the views of one match may take (default 10); 0: no limit. */
+  viewsBudget?: number;
 }
+/** A synthesised view: turned counter-clockwise, zoomed (the network sees it `factor` times larger), or turned by `degrees` and compressed `t` times along x. */
+export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number } | { kind: "tilt"; t: number; degrees: number };
 export interface CreateOptions extends Options {
   /** The weights file: bytes or a URL. */
   weights: Uint8Array | ArrayBuffer | string;
@@ -88,7 +96,10 @@ export interface MatchResult {
   retrievalScore: number;
   /** Same place or not, from the retrieval score and the inliers together (calibrated with the heads). */
   samePlace: boolean;
-  timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number };
+  timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number; viewsMs: number };
+  /** The view of the second photo that won (`null`: the photo as it is); keypoints1, points1 and the model are in its own pixels either way. */
+  view: View | null;
+  viewsTried: number;
 }
 export interface SearchOptions {
   /** Hits returned, best first (default 10). */
@@ -388,9 +399,24 @@ impl Inner {
             config.apply(pairs.iter().map(|(k, v)| (k.as_str(), v.clone())))?;
         }
         let (fa, extracted_a) = self.features(a, &config).await?;
-        let (fb, extracted_b) = self.features(b, &config).await?;
-        let result = self.engine.match_with(&fa, &fb, &config).await?;
-        Ok(match_to_js(&fa, &fb, &result, extracted_a, extracted_b).into())
+        let is_features = |v: &JsValue| v.is_object() && Reflect::has(v, &"descriptors".into()).unwrap_or(false);
+        let (fb, vm) = if is_features(b) {
+            if config.views != ViewMode::Fast {
+                return Err(Error::InvalidArgument(
+                    "`views` needs the second photo as an image: its features cannot be turned or tilted".into(),
+                ));
+            }
+            let fb = features_from_js(b)?;
+            let result = self.engine.match_with(&fa, &fb, &config).await?;
+            let sparse = fb.sparse.clone();
+            (fb, ViewMatch::as_is(result, sparse))
+        } else {
+            let img = decode(b).await?;
+            let fb = self.engine.extract_with(&img, &config).await?;
+            let vm = self.engine.match_views(&fa, &fb, &img, &config).await?;
+            (fb, vm)
+        };
+        Ok(match_to_js(&fa, &fb, &vm, extracted_a, !is_features(b)).into())
     }
 }
 
@@ -627,14 +653,15 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
     Ok(Features { sparse, dense, timings: ExtractTimings::default() })
 }
 
-fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, extracted_b: bool) -> Object {
+fn match_to_js(a: &Features, b: &Features, vm: &ViewMatch, extracted_a: bool, extracted_b: bool) -> Object {
+    let r = &vm.result;
     let o = Object::new();
     set(&o, "width0", a.sparse.width);
     set(&o, "height0", a.sparse.height);
     set(&o, "width1", b.sparse.width);
     set(&o, "height1", b.sparse.height);
     set(&o, "keypoints0", flat_points(&a.sparse.keypoints));
-    set(&o, "keypoints1", flat_points(&b.sparse.keypoints));
+    set(&o, "keypoints1", flat_points(&vm.b.keypoints));
     set(&o, "matches", Uint32Array::from(r.matches.as_flattened()));
     set(&o, "points1", flat_points(&r.points1));
     set(&o, "similarity", Float32Array::from(&r.similarity[..]));
@@ -661,6 +688,10 @@ fn match_to_js(a: &Features, b: &Features, r: &MatchResult, extracted_a: bool, e
     set(&timings, "extract1", extract_timings(b, extracted_b));
     set(&timings, "matchMs", r.match_ms);
     set(&timings, "verifyMs", r.verify_ms);
+    set(&timings, "viewsMs", vm.views_ms);
     set(&o, "timings", timings);
+    let view = vm.view.map_or(JsValue::NULL, |v| serde_wasm_bindgen::to_value(&v).unwrap_or(JsValue::NULL));
+    set(&o, "view", view);
+    set(&o, "viewsTried", vm.views_tried as u32);
     o
 }

@@ -96,6 +96,30 @@ async fn cpu_matcher_matches_the_pair() {
 }
 
 #[wasm_bindgen_test]
+async fn views_turn_the_second_photo_back() {
+    let m = matcher("cpu").await.expect("create");
+    let b = image::load_from_memory(fixtures::PHOTO_B.unwrap()).expect("decode").to_rgb8();
+    let mut png = Vec::new();
+    image::imageops::rotate90(&b).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+    let turned: JsValue = Uint8Array::from(&png[..]).into();
+    let auto = options(&[("views", "auto".into()), ("viewsBudget", 0.into())]);
+    let fast = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), turned.clone(), JsValue::UNDEFINED)).await.unwrap();
+    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), turned, auto.clone())).await.expect("match views");
+    let (before, after) = (num(&fast, "numInliers") as u32, num(&r, "numInliers") as u32);
+    web_sys::console::log_1(&format!("turned 90° clockwise: {before} inliers as it is, {after} with views").into());
+    assert!(field(&fast, "view").is_null() && num(&fast, "viewsTried") == 0.0);
+    let view = field(&r, "view");
+    assert_eq!(field(&view, "kind").as_string().as_deref(), Some("rotate"));
+    assert_eq!(num(&view, "degrees"), 90.0, "a quarter turn counter-clockwise undoes it");
+    assert!(after >= MIN_INLIERS && after > 3 * before, "{after} inliers with views, {before} without");
+    assert!(num(&r, "viewsTried") >= 1.0 && num(&field(&r, "timings"), "viewsMs") > 0.0);
+    // Features cannot be turned: a clear error.
+    let f = JsFuture::from(m.extract(fixture(fixtures::PHOTO_B))).await.unwrap();
+    let e = rejection("views of features", m.match_(fixture(fixtures::PHOTO_A), f, auto)).await;
+    assert!(e.contains("needs the second photo as an image"), "{e}");
+}
+
+#[wasm_bindgen_test]
 async fn trained_heads_are_built_in_and_options_are_checked() {
     let m = matcher("cpu").await.expect("create");
     let teacher = JsFuture::from(m.extract(fixture(fixtures::PHOTO_A))).await.expect("extract");

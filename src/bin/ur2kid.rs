@@ -285,6 +285,10 @@ struct MatchJson<'a> {
     #[serde(flatten)]
     result: &'a ur2kid::MatchResult,
     extract_ms: [f64; 2],
+    /// The synthesised view of the second photo that won (`null`: the photo as it is).
+    view: Option<ur2kid::views::View>,
+    views_tried: usize,
+    views_ms: f64,
 }
 
 fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
@@ -313,11 +317,12 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
             let model = load(&cli, &pairs)?;
             let (fa, ia) = extract(&model, a)?;
             let (fb, ib) = extract(&model, b)?;
-            let r = pollster::block_on(model.match_features(&fa, &fb))?;
+            let vm = pollster::block_on(model.match_views(&fa, &fb, &ib, model.config()))?;
+            let r = &vm.result;
             println!(
                 "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
                 fa.sparse.len(),
-                fb.sparse.len(),
+                vm.b.len(),
                 r.matches.len(),
                 r.num_inliers,
                 r.retrieval_score,
@@ -327,12 +332,19 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
                 r.match_ms,
                 r.verify_ms
             );
+            if vm.views_tried > 0 {
+                let won = vm.view.map_or("none better than the photo as it is".to_string(), |v| v.name());
+                println!("views: {} tried in {:.0} ms; best: {won}", vm.views_tried, vm.views_ms);
+            }
             if let Some(path) = json {
                 let out = MatchJson {
                     keypoints0: &fa.sparse.keypoints,
-                    keypoints1: &fb.sparse.keypoints,
-                    result: &r,
+                    keypoints1: &vm.b.keypoints,
+                    result: r,
                     extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
+                    view: vm.view,
+                    views_tried: vm.views_tried,
+                    views_ms: vm.views_ms,
                 };
                 write_json(path, &out)?;
             }

@@ -4,11 +4,13 @@ mod affine;
 mod fundamental;
 mod homography;
 mod ransac;
+mod view;
 
 pub use affine::{Linear2, local_affine};
 pub use fundamental::{fit_fundamental, fit_fundamental_weighted, sampson_distance};
 pub use homography::{fit_homography, fit_homography_weighted, project, transfer_error};
 pub use ransac::{GeometryModel, Ransac, RansacResult};
+pub use view::{Affine, model_in_original};
 
 /// A 2-D point in pixels (x right, y down, origin at the centre of the top-left pixel).
 pub type Point = [f64; 2];

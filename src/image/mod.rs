@@ -6,6 +6,8 @@ use ::image::{DynamicImage, ImageDecoder, ImageReader, Limits, RgbImage, imageop
 
 use crate::error::{Error, Result};
 
+pub mod warp;
+
 /// Photos smaller than this on a side carry too little for stride-32 features.
 pub const MIN_SIDE: u32 = 32;
 /// Larger sides are refused before decoding, so a hostile header cannot exhaust memory.

@@ -1,0 +1,232 @@
+//! Matching under synthesised views of the second photo (ASIFT, Morel and Yu; MODS, Mishkin
+//! et al.): ImageNet features are neither rotation- nor tilt-invariant, so when the first match
+//! is not confident photo B is turned, zoomed and tilted, each view is matched against A's
+//! features (computed once), and the view with the most verified inliers is kept, its matches
+//! and model carried back to B's own pixels. One code path for native and wasm.
+//!
+//! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
+//! match is not confident and stops at the first view that is; `thorough` tries them all;
+//! `viewsBudget` bounds the time either spends on views.
+
+use ::image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, ViewMode};
+use crate::error::{Error, Result};
+use crate::geometry::{Affine, model_in_original};
+use crate::image::MIN_SIDE;
+use crate::image::warp::{resize, warp_affine};
+use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
+use crate::timing::now_ms;
+
+/// Inliers above which a match needs no other view: unrelated photos reach 20-30 with the
+/// fundamental matrix.
+pub const CONFIDENT_INLIERS: usize = 50;
+/// Keypoints of a view closer than this to B's border (in B's pixels) are dropped: the black
+/// canvas around a turned or tilted photo makes edges that are not in the photo.
+const BORDER_MARGIN: f64 = 8.0;
+
+/// One synthesised view of a photo.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase", tag = "kind")]
+pub enum View {
+    /// Turned counter-clockwise on screen.
+    Rotate { degrees: f64 },
+    /// The network sees the photo `factor` times larger (2: twice the detail, four times the cost).
+    Zoom { factor: f64 },
+    /// ASIFT's tilt: stretched `t` times along the direction `degrees` counter-clockwise from x,
+    /// which undoes a slant that compressed the photo that way (the network's input size then
+    /// caps it). Unlike ASIFT's views, it is not left turned: these features are not
+    /// rotation-invariant.
+    Tilt { t: f64, degrees: f64 },
+}
+
+impl View {
+    pub fn name(&self) -> String {
+        match self {
+            View::Rotate { degrees } => format!("rotate {degrees}°"),
+            View::Zoom { factor } => format!("zoom {factor}x"),
+            View::Tilt { t, degrees } => format!("tilt {t} at {degrees}°"),
+        }
+    }
+}
+
+/// The views tried, cheapest and likeliest first: quarter turns, zoom out and in, half-quarter
+/// turns, then ASIFT's tilts t = 2 and 4 along directions 45° and 22.5° apart (ASIFT: 72°/t).
+pub fn schedule() -> Vec<View> {
+    let mut views: Vec<View> = [90.0, 180.0, 270.0].map(|degrees| View::Rotate { degrees }).to_vec();
+    views.extend([0.5, 2.0].map(|factor| View::Zoom { factor }));
+    views.extend([45.0, 315.0].map(|degrees| View::Rotate { degrees }));
+    views.extend([0.0, 45.0, 90.0, 135.0].map(|degrees| View::Tilt { t: 2.0, degrees }));
+    views.extend((0..8).map(|k| View::Tilt { t: 4.0, degrees: 22.5 * k as f64 }));
+    views
+}
+
+/// A photo under `view`, the map from its pixels to the view's, and the extraction settings
+/// for the view (zoom changes the network's input size).
+pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbImage, Affine, Config)> {
+    let (w, h) = img.dimensions();
+    let bad = |what: String| Error::InvalidArgument(format!("view {}: {what}", view.name()));
+    let valid = |v: f64| v.is_finite() && v > 0.0;
+    // Turns and tilts start from the photo at the network's size: no more detail reaches it.
+    let at_network_size = || {
+        let r = (config.max_size as f64 / w.max(h) as f64).min(1.0);
+        resize(img, [((w as f64 * r).round() as u32).max(1), ((h as f64 * r).round() as u32).max(1)])
+    };
+    match *view {
+        View::Rotate { degrees } if degrees.is_finite() => {
+            let (base, shrink) = at_network_size();
+            let (out, turn) = warp_affine(&base, &Affine::rotation(degrees))?;
+            Ok((out, shrink.then(&turn), config.clone()))
+        }
+        View::Zoom { factor } if valid(factor) => {
+            let longer = w.max(h) as f64;
+            let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
+            let r = target / longer;
+            let size = [((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)];
+            let (out, map) = resize(img, size);
+            let max_size = (target.round() as u32).clamp(32, 8192);
+            Ok((out, map, Config { max_size, ..config.clone() }))
+        }
+        View::Tilt { t, degrees } if (1.0..=16.0).contains(&t) && degrees.is_finite() => {
+            let (base, shrink) = at_network_size();
+            let stretch = Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees));
+            let (out, map) = warp_affine(&base, &stretch)?;
+            // A larger input keeps the photo's detail at about the scale it had (at sqrt(t) the
+            // cost; up to t for axis-aligned tilts).
+            let max_size = ((config.max_size as f64 * t.sqrt()).round() as u32).min(8192);
+            Ok((out, shrink.then(&map), Config { max_size, ..config.clone() }))
+        }
+        _ => Err(bad("its parameters are out of range".into())),
+    }
+}
+
+/// A match that may have come from a synthesised view of B.
+#[derive(Clone, Debug)]
+pub struct ViewMatch {
+    /// Matches, points and model in B's own pixels.
+    pub result: MatchResult,
+    /// B's keypoints that `result.matches` index, in B's own pixels (the winning view's).
+    pub b: SparseFeatures,
+    /// The view that won; `None`: B as it is.
+    pub view: Option<View>,
+    pub views_tried: usize,
+    pub views_ms: f64,
+}
+
+impl ViewMatch {
+    /// A match of B as it is.
+    pub fn as_is(result: MatchResult, b: SparseFeatures) -> Self {
+        ViewMatch { result, b, view: None, views_tried: 0, views_ms: 0.0 }
+    }
+}
+
+impl Ur2kid {
+    /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
+    /// as `config.views` says, with synthesised views of B ([`schedule`]).
+    pub async fn match_views(
+        &self,
+        a: &Features,
+        b: &Features,
+        b_image: &RgbImage,
+        config: &Config,
+    ) -> Result<ViewMatch> {
+        let first = self.match_with(a, b, config).await?;
+        let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
+        let wanted = match config.views {
+            ViewMode::Fast => false,
+            ViewMode::Auto => !confident(&first),
+            ViewMode::Thorough => true,
+        };
+        let score = first.retrieval_score;
+        let mut best = ViewMatch::as_is(first, b.sparse.clone());
+        if !wanted {
+            return Ok(best);
+        }
+        let t0 = now_ms();
+        let (w, h) = (b_image.width() as f64, b_image.height() as f64);
+        let inside = |p: [f64; 2]| {
+            p[0] >= BORDER_MARGIN
+                && p[1] >= BORDER_MARGIN
+                && p[0] <= w - 1.0 - BORDER_MARGIN
+                && p[1] <= h - 1.0 - BORDER_MARGIN
+        };
+        for view in schedule() {
+            if config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3 {
+                break;
+            }
+            let (img, to_view, view_config) = synthesise(b_image, &view, config)?;
+            let from_view =
+                to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+            let mut fv = self.extract_with(&img, &view_config).await?;
+            retain(&mut fv.sparse, |p| inside(from_view.apply(p)));
+            let mut r = self.match_with(a, &fv, config).await?;
+            best.views_tried += 1;
+            if r.num_inliers > best.result.num_inliers {
+                let back = |p: [f32; 2]| {
+                    let q = from_view.apply([p[0] as f64, p[1] as f64]);
+                    [q[0] as f32, q[1] as f32]
+                };
+                r.points1.iter_mut().for_each(|p| *p = back(*p));
+                r.model = r.model.and_then(|m| {
+                    let m = model_in_original(r.model_kind, &nalgebra::Matrix3::from_row_slice(&m), &to_view)?;
+                    Some(std::array::from_fn(|k| m[(k / 3, k % 3)]))
+                });
+                r.retrieval_score = score;
+                r.same_place = self.same_place(config.global, score, r.num_inliers);
+                let mut sparse = fv.sparse;
+                sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
+                (sparse.width, sparse.height, sparse.global) =
+                    (b.sparse.width, b.sparse.height, b.sparse.global.clone());
+                best = ViewMatch { result: r, b: sparse, view: Some(view), ..best };
+            }
+            if config.views == ViewMode::Auto && confident(&best.result) {
+                break;
+            }
+        }
+        best.views_ms = now_ms() - t0;
+        Ok(best)
+    }
+}
+
+/// Keeps the keypoints (with their scores and descriptors) at which `keep` holds.
+fn retain(f: &mut SparseFeatures, keep: impl Fn([f64; 2]) -> bool) {
+    let d = f.descriptor_dim;
+    let kept: Vec<usize> =
+        (0..f.len()).filter(|&i| keep([f.keypoints[i][0] as f64, f.keypoints[i][1] as f64])).collect();
+    f.descriptors = kept.iter().flat_map(|&i| f.descriptors[i * d..(i + 1) * d].to_vec()).collect();
+    f.keypoints = kept.iter().map(|&i| f.keypoints[i]).collect();
+    f.scores = kept.iter().map(|&i| f.scores[i]).collect();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn views_map_the_photo_where_its_pixels_went() {
+        let img = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
+        let config = Config::default();
+        for view in schedule() {
+            let (out, map, view_config) = synthesise(&img, &view, &config).unwrap();
+            // The photo's centre lands inside the view, and the map inverts.
+            let c = map.apply([47.5, 31.5]);
+            assert!(c[0] > 0.0 && c[1] > 0.0 && c[0] < out.width() as f64 && c[1] < out.height() as f64, "{view:?}");
+            let back = map.inverse().unwrap().apply(c);
+            assert!((back[0] - 47.5).abs() < 1e-9 && (back[1] - 31.5).abs() < 1e-9);
+            view_config.validate().unwrap();
+        }
+        let (zoomed, _, c) = synthesise(&img, &View::Zoom { factor: 2.0 }, &config).unwrap();
+        assert_eq!((zoomed.dimensions(), c.max_size), ((192, 128), 192));
+        let (tilted, _, _) = synthesise(&img, &View::Tilt { t: 4.0, degrees: 0.0 }, &config).unwrap();
+        assert_eq!(tilted.dimensions(), (384, 64));
+        let (slanted, map, _) = synthesise(&img, &View::Tilt { t: 2.0, degrees: 90.0 }, &config).unwrap();
+        assert_eq!(slanted.dimensions(), (96, 128));
+        let d = map.apply([10.0, 20.0]);
+        let e = map.apply([10.0, 21.0]);
+        assert!((e[1] - d[1] - 2.0).abs() < 1e-9 && (e[0] - d[0]).abs() < 1e-9, "stretched along y only");
+        let (turned, _, _) = synthesise(&img, &View::Rotate { degrees: 90.0 }, &config).unwrap();
+        assert_eq!(turned.dimensions(), (64, 96));
+        assert!(synthesise(&img, &View::Zoom { factor: f64::NAN }, &config).is_err());
+    }
+}

@@ -1,0 +1,113 @@
+//! Matching under synthesised views of the second photo: turned and slanted copies of an
+//! Oxford photo match once a view undoes the change, with the model carried back to the
+//! copy's own pixels; an easy pair costs no view.
+
+mod common;
+
+use nalgebra::Matrix3;
+use ur2kid::config::{ViewMode, parse_value};
+use ur2kid::geometry::Affine;
+use ur2kid::image::warp::warp_affine;
+use ur2kid::metrics::corner_error;
+use ur2kid::views::{CONFIDENT_INLIERS, View, ViewMatch};
+use ur2kid::{Config, Features, Ur2kid};
+
+fn setup() -> (Ur2kid, Config) {
+    let mut model = common::model();
+    model.configure([("model", parse_value("homography"))]).unwrap();
+    let config = model.config().clone();
+    (model, config)
+}
+
+fn extract(model: &Ur2kid, img: &image::RgbImage) -> Features {
+    pollster::block_on(model.extract(img)).unwrap()
+}
+
+fn homography(rel: &str) -> Matrix3<f64> {
+    let text = std::fs::read_to_string(common::data(rel)).unwrap();
+    Matrix3::from_row_slice(&text.split_whitespace().map(|t| t.parse().unwrap()).collect::<Vec<f64>>())
+}
+
+fn match_views(model: &Ur2kid, a: &Features, b: &image::RgbImage, config: &Config, views: ViewMode) -> ViewMatch {
+    let fb = extract(model, b);
+    // No time budget: what is tried must not depend on the machine's speed.
+    pollster::block_on(model.match_views(a, &fb, b, &Config { views, views_budget: 0.0, ..config.clone() })).unwrap()
+}
+
+/// How far the model's A corners land from where `truth` puts them, in B's pixels.
+fn model_error(vm: &ViewMatch, truth: &Matrix3<f64>, width: u32, height: u32) -> f64 {
+    vm.result.model.map_or(f64::INFINITY, |m| corner_error(&Matrix3::from_row_slice(&m), truth, width, height))
+}
+
+#[test]
+fn an_easy_pair_tries_no_view() {
+    let (model, config) = setup();
+    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let b = common::open("homography/oxford-affine/graf/img2.png");
+    let vm = match_views(&model, &a, &b, &config, ViewMode::Auto);
+    assert!(vm.result.num_inliers >= CONFIDENT_INLIERS, "{} inliers", vm.result.num_inliers);
+    assert_eq!((vm.views_tried, vm.view), (0, None));
+}
+
+#[test]
+fn turned_copies_match_like_the_photo_itself() {
+    let (model, config) = setup();
+    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let b = common::open("homography/oxford-affine/graf/img2.png");
+    let h = homography("homography/oxford-affine/graf/H1to2p");
+    let upright = match_views(&model, &a, &b, &config, ViewMode::Fast).result.num_inliers;
+    for degrees in [90.0, 180.0] {
+        let (turned, to_turned) = warp_affine(&b, &Affine::rotation(degrees)).unwrap();
+        let fast = match_views(&model, &a, &turned, &config, ViewMode::Fast);
+        let auto = match_views(&model, &a, &turned, &config, ViewMode::Auto);
+        let n = auto.result.num_inliers;
+        eprintln!(
+            "graf 1-2 turned {degrees}°: fast {} inliers, auto {n} ({:?} after {} views, {:.0} ms); upright {upright}",
+            fast.result.num_inliers, auto.view, auto.views_tried, auto.views_ms
+        );
+        assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "{degrees}°: fast found {}", fast.result.num_inliers);
+        assert_eq!(auto.view, Some(View::Rotate { degrees: 360.0 - degrees }));
+        assert!(2 * n >= upright, "{degrees}°: {n} inliers against {upright} upright");
+        // The model is in the turned copy's pixels: the truth is the turn after H.
+        let err = model_error(&auto, &(to_turned.matrix() * h), 800, 640);
+        assert!(err < 10.0, "{degrees}°: corners {err:.1} px off");
+        assert!(
+            auto.b
+                .keypoints
+                .iter()
+                .all(|p| p[0] >= 0.0 && p[1] >= 0.0 && p[0] < turned.width() as f32 && p[1] < turned.height() as f32)
+        );
+    }
+}
+
+#[test]
+fn a_slanted_copy_needs_the_thorough_schedule() {
+    // At half size: the whole schedule costs about 20 extractions.
+    let (mut model, _) = setup();
+    model.configure([("maxSize", parse_value("400"))]).unwrap();
+    let config = model.config().clone();
+    let img = image::imageops::resize(
+        &common::open("homography/oxford-affine/graf/img1.png"),
+        400,
+        320,
+        image::imageops::FilterType::Triangle,
+    );
+    let a = extract(&model, &img);
+    // The photo seen at a slant that compresses it 4 times along the diagonal: tilt t = 4.
+    let squeeze = Affine::rotation(-45.0).then(&Affine::scale(0.25, 1.0)).then(&Affine::rotation(45.0));
+    let (slanted, to_slanted) = warp_affine(&img, &squeeze).unwrap();
+    let fast = match_views(&model, &a, &slanted, &config, ViewMode::Fast);
+    let thorough = match_views(&model, &a, &slanted, &config, ViewMode::Thorough);
+    let n = thorough.result.num_inliers;
+    eprintln!(
+        "graf 1 slanted t = 4: fast {} inliers, thorough {n} ({:?}, {} views, {:.0} ms)",
+        fast.result.num_inliers, thorough.view, thorough.views_tried, thorough.views_ms
+    );
+    let truth = to_slanted.matrix();
+    let (fast_error, error) = (model_error(&fast, &truth, 400, 320), model_error(&thorough, &truth, 400, 320));
+    eprintln!("corners: fast {fast_error:.1} px off, thorough {error:.1}");
+    assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
+    assert!(n >= CONFIDENT_INLIERS && n >= 3 * fast.result.num_inliers, "thorough found {n}");
+    assert_eq!(thorough.view, Some(View::Tilt { t: 4.0, degrees: 45.0 }));
+    assert!(error < 5.0, "corners {error:.1} px off");
+}
