@@ -32,8 +32,13 @@ const BORDER_MARGIN: f64 = 8.0;
 pub enum View {
     /// Turned counter-clockwise on screen.
     Rotate { degrees: f64 },
-    /// The network sees the photo `factor` times larger (2: twice the detail, four times the cost).
-    Zoom { factor: f64 },
+    /// The network sees the photo `factor` times larger (2: twice the detail, four times the
+    /// cost), then turned counter-clockwise by `degrees`.
+    Zoom {
+        factor: f64,
+        #[serde(default)]
+        degrees: f64,
+    },
     /// ASIFT's tilt: stretched `t` times along the direction `degrees` counter-clockwise from x,
     /// which undoes a slant that compressed the photo that way (the network's input size then
     /// caps it). Unlike ASIFT's views, it is not left turned: these features are not
@@ -45,20 +50,36 @@ impl View {
     pub fn name(&self) -> String {
         match self {
             View::Rotate { degrees } => format!("rotate {degrees}°"),
-            View::Zoom { factor } => format!("zoom {factor}x"),
+            View::Zoom { factor, degrees: 0.0 } => format!("zoom {factor}x"),
+            View::Zoom { factor, degrees } => format!("zoom {factor}x, rotate {degrees}°"),
             View::Tilt { t, degrees } => format!("tilt {t} at {degrees}°"),
         }
     }
 }
 
-/// The views tried, cheapest and likeliest first: quarter turns, zoom out and in, half-quarter
-/// turns, then ASIFT's tilts t = 2 and 4 along directions 45° and 22.5° apart (ASIFT: 72°/t).
+/// The views tried, cheapest and likeliest first: quarter turns, the other eighth turns, then
+/// ASIFT's tilts t = 2 and 4 along directions 45° and 22.5° apart (ASIFT: 72°/t). After the
+/// turns, [`zoomed_turns`] of the best turn so far (B as it is included) go before the tilts.
 pub fn schedule() -> Vec<View> {
-    let mut views: Vec<View> = [90.0, 180.0, 270.0].map(|degrees| View::Rotate { degrees }).to_vec();
-    views.extend([0.5, 2.0].map(|factor| View::Zoom { factor }));
-    views.extend([45.0, 315.0].map(|degrees| View::Rotate { degrees }));
+    let mut views: Vec<View> =
+        [90.0, 180.0, 270.0, 45.0, 135.0, 225.0, 315.0].map(|degrees| View::Rotate { degrees }).to_vec();
     views.extend([0.0, 45.0, 90.0, 135.0].map(|degrees| View::Tilt { t: 2.0, degrees }));
     views.extend((0..8).map(|k| View::Tilt { t: 4.0, degrees: 22.5 * k as f64 }));
+    views
+}
+
+/// Zoom, and zoom with a turn (Oxford's bark and boat: a quarter of the size, and turned),
+/// which the turns alone only half undo: zoom in at the best turn and without one, zoom out at
+/// the best turn, then zoom in at its neighbours 45° either side.
+pub fn zoomed_turns(best_turn: f64) -> Vec<View> {
+    let turn = |d: f64| (best_turn + d).rem_euclid(360.0);
+    let mut views = vec![View::Zoom { factor: 2.0, degrees: turn(0.0) }, View::Zoom { factor: 2.0, degrees: 0.0 }];
+    views.extend([
+        View::Zoom { factor: 0.5, degrees: turn(0.0) },
+        View::Zoom { factor: 2.0, degrees: turn(45.0) },
+        View::Zoom { factor: 2.0, degrees: turn(-45.0) },
+    ]);
+    views.dedup();
     views
 }
 
@@ -79,13 +100,19 @@ pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbIm
             let (out, turn) = warp_affine(&base, &Affine::rotation(degrees))?;
             Ok((out, shrink.then(&turn), config.clone()))
         }
-        View::Zoom { factor } if valid(factor) => {
+        View::Zoom { factor, degrees } if valid(factor) && degrees.is_finite() => {
             let longer = w.max(h) as f64;
             let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
             let r = target / longer;
             let size = [((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)];
-            let (out, map) = resize(img, size);
+            let (zoomed, map) = resize(img, size);
             let max_size = (target.round() as u32).clamp(32, 8192);
+            let (out, map) = if degrees.rem_euclid(360.0) == 0.0 {
+                (zoomed, map)
+            } else {
+                let (out, turn) = warp_affine(&zoomed, &Affine::rotation(degrees))?;
+                (out, map.then(&turn))
+            };
             Ok((out, map, Config { max_size, ..config.clone() }))
         }
         View::Tilt { t, degrees } if (1.0..=16.0).contains(&t) && degrees.is_finite() => {
@@ -151,7 +178,12 @@ impl Ur2kid {
                 && p[0] <= w - 1.0 - BORDER_MARGIN
                 && p[1] <= h - 1.0 - BORDER_MARGIN
         };
-        for view in schedule() {
+        let mut views = schedule();
+        // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns.
+        let mut turns = vec![(0.0, best.result.num_inliers)];
+        let mut k = 0;
+        while let Some(&view) = views.get(k) {
+            k += 1;
             if config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3 {
                 break;
             }
@@ -162,6 +194,18 @@ impl Ur2kid {
             retain(&mut fv.sparse, |p| inside(from_view.apply(p)));
             let mut r = self.match_with(a, &fv, config).await?;
             best.views_tried += 1;
+            if let View::Rotate { degrees } = view {
+                turns.push((degrees, r.num_inliers));
+                if !views.get(k).is_some_and(|v| matches!(v, View::Rotate { .. })) {
+                    // A turn counts only when it clearly beats B as it is, not by noise.
+                    let (turn, n) = turns.iter().copied().max_by_key(|t| t.1).unwrap_or((0.0, 0));
+                    let best_turn =
+                        if n as f64 >= (1.5 * turns[0].1 as f64).max(turns[0].1 as f64 + 5.0) { turn } else { 0.0 };
+                    let new: Vec<View> =
+                        zoomed_turns(best_turn).into_iter().filter(|v| !views[..k].contains(v)).collect();
+                    views.splice(k..k, new);
+                }
+            }
             if r.num_inliers > best.result.num_inliers {
                 let back = |p: [f32; 2]| {
                     let q = from_view.apply([p[0] as f64, p[1] as f64]);
@@ -207,7 +251,7 @@ mod tests {
     fn views_map_the_photo_where_its_pixels_went() {
         let img = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
         let config = Config::default();
-        for view in schedule() {
+        for view in schedule().into_iter().chain(zoomed_turns(45.0)) {
             let (out, map, view_config) = synthesise(&img, &view, &config).unwrap();
             // The photo's centre lands inside the view, and the map inverts.
             let c = map.apply([47.5, 31.5]);
@@ -216,7 +260,7 @@ mod tests {
             assert!((back[0] - 47.5).abs() < 1e-9 && (back[1] - 31.5).abs() < 1e-9);
             view_config.validate().unwrap();
         }
-        let (zoomed, _, c) = synthesise(&img, &View::Zoom { factor: 2.0 }, &config).unwrap();
+        let (zoomed, _, c) = synthesise(&img, &View::Zoom { factor: 2.0, degrees: 0.0 }, &config).unwrap();
         assert_eq!((zoomed.dimensions(), c.max_size), ((192, 128), 192));
         let (tilted, _, _) = synthesise(&img, &View::Tilt { t: 4.0, degrees: 0.0 }, &config).unwrap();
         assert_eq!(tilted.dimensions(), (384, 64));
@@ -227,6 +271,6 @@ mod tests {
         assert!((e[1] - d[1] - 2.0).abs() < 1e-9 && (e[0] - d[0]).abs() < 1e-9, "stretched along y only");
         let (turned, _, _) = synthesise(&img, &View::Rotate { degrees: 90.0 }, &config).unwrap();
         assert_eq!(turned.dimensions(), (64, 96));
-        assert!(synthesise(&img, &View::Zoom { factor: f64::NAN }, &config).is_err());
+        assert!(synthesise(&img, &View::Zoom { factor: f64::NAN, degrees: 0.0 }, &config).is_err());
     }
 }

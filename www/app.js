@@ -16,7 +16,10 @@ let pageError = null;    // failures outside the worker (sample download, worker
 let progress = null;     // { loaded, total } of the weights download
 let engine = null;       // { backend, adapter }
 const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedAt, numKeypoints, timings, error }
-let match = null;        // { id, result, error, ms }
+let match = null;        // { id, result, error, ms, views }
+// "Try harder": synthesised views of photo B, for at most this many seconds.
+const VIEWS_BUDGET = 10;
+const CONFIDENT_INLIERS = 50;   // as in the library: fewer, and views may help
 let swRegistered = false;
 
 function startWorker() {
@@ -74,7 +77,7 @@ const on = {
   result({ id, result }) {
     if (match?.id !== id) return;
     match.result = result;
-    match.ms = performance.now() - Math.max(photos.a.startedAt, photos.b.startedAt);
+    match.ms = performance.now() - (match.startedAt ?? Math.max(photos.a.startedAt, photos.b.startedAt));
     draw();
   },
   error({ op, id, slot, message }) {
@@ -143,10 +146,25 @@ function currentState() {
   for (const s of SLOTS) {
     if (photos[s] && !photos[s].timings) return ["working", `Finding keypoints in photo ${s.toUpperCase()}…`];
   }
-  if (match && !match.result) return ["working", "Matching…"];
+  if (match && !match.result) {
+    return ["working", match.views ? `Trying photo B turned, zoomed and tilted (up to ${VIEWS_BUDGET} s)…` : "Matching…"];
+  }
   if (match?.result) return ["done", `Done in ${(match.ms / 1000).toFixed(1)} s`];
   if (a || b) return ["ready", `Now pick photo ${a ? "B" : "A"}`];
   return ["ready", "Pick or drop two photos, or use the sample pair"];
+}
+
+function viewName(v) {
+  if (v.kind === "rotate") return `photo B turned ${v.degrees}°`;
+  if (v.kind === "zoom") return `photo B zoomed ${v.factor}x${v.degrees ? `, turned ${v.degrees}°` : ""}`;
+  return `photo B stretched ${v.t}x at ${v.degrees}°`;
+}
+
+function tryHarder() {
+  if (!match?.result) return;
+  match = { id: ++seq, views: "auto", startedAt: performance.now() };
+  worker.postMessage({ type: "match", id: match.id, views: match.views, budget: VIEWS_BUDGET });
+  render();
 }
 
 function render() {
@@ -172,6 +190,10 @@ function render() {
     ? (r.samePlace ? "Yes: the same place" : "No: not the same place, as far as these photos show")
     : "–";
   $("verdict").dataset.samePlace = r ? String(r.samePlace) : "";
+  $("view").textContent = !r ? "–" : r.viewsTried === 0 ? "photo B as it is"
+    : `${r.view ? viewName(r.view) : "photo B as it is (no view did better)"}; ${r.viewsTried} views tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
+  // Offered once per pair, when the match is weak and no view was tried yet.
+  $("try-harder").hidden = !(r && !match.views && (r.numInliers < CONFIDENT_INLIERS || !r.samePlace));
 
   const [ta, tb] = [photos.a?.timings, photos.b?.timings];
   const rows = ["preprocess", "network", "detect", "describe", "total"]
@@ -267,6 +289,8 @@ $("backend-select").addEventListener("change", startMatcher);
 $("detail-select").addEventListener("change", startMatcher);
 $("descriptor-select").addEventListener("change", startMatcher);
 $("show-outliers").addEventListener("change", draw);
+$("try-harder").textContent = `Try harder: photo B turned, zoomed and tilted (up to ${VIEWS_BUDGET} s)`;
+$("try-harder").addEventListener("click", tryHarder);
 let drawnWidth = 0;
 new ResizeObserver(() => {
   const w = $("canvas-box").clientWidth;

@@ -3,8 +3,9 @@
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
-//   { type: "match", id }                     -> { type: "result", id, result } | { type: "error", op: "match", id, message }
-// "match" matches the features last extracted for slots "a" and "b". Messages are handled one
+//   { type: "match", id, views?, budget? }    -> { type: "result", id, result } | { type: "error", op: "match", id, message }
+// "match" matches the features last extracted for slots "a" and "b"; with views ("auto" or
+// "thorough") photo B is also tried turned, zoomed and tilted, for at most `budget` seconds. Messages are handled one
 // at a time, in order, so a "match" always sees the extractions sent before it.
 // The gallery: its own matcher at the fast setting, and an Index (errors: { type: "error", op, id, message }).
 //   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids, workers, warning? }
@@ -32,6 +33,7 @@ const POOL_IDLE_MS = 20000;
 let weights = null;   // kept so that switching backends does not download them again
 let matcher = null;
 const features = {};  // slot -> Features
+const inputs = {};    // slot -> the photo's bytes, for synthesised views
 let backendChoice = "auto";
 let gallery = null;   // { matcher, index, backend }
 const removedSince = new Map();   // key -> when it was last removed
@@ -64,6 +66,7 @@ const handlers = {
     matcher?.free?.();
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
+    for (const k of Object.keys(inputs)) delete inputs[k];
     wasm ??= await init();
     weights ??= await downloadWeights();
     backendChoice = backend;
@@ -74,15 +77,20 @@ const handlers = {
   },
   async extract({ id, slot, bytes }) {
     delete features[slot];
+    delete inputs[slot];
     if (!matcher) throw new Error("the matcher is not ready");
-    const f = await matcher.extract(new Uint8Array(bytes));
+    const input = new Uint8Array(bytes);
+    const f = await matcher.extract(input);
     features[slot] = f;
+    inputs[slot] = input;
     postMessage({ type: "extracted", id, slot, numKeypoints: f.keypoints.length / 2, timings: f.timings });
   },
-  async match({ id }) {
+  async match({ id, views, budget }) {
     if (!matcher) throw new Error("the matcher is not ready");
     if (!features.a || !features.b) throw new Error("both photos must be extracted first");
-    const result = await matcher.match(features.a, features.b);
+    const result = views
+      ? await matcher.match(features.a, inputs.b, { views, viewsBudget: budget })
+      : await matcher.match(features.a, features.b);
     postMessage({ type: "result", id, result });
   },
 };

@@ -147,6 +147,32 @@ async function run() {
     check(Number(fast.inliers) >= minInliers / 2, `fast detail: inliers ${fast.inliers} < ${minInliers / 2}`);
     log(`fast detail: ${fast.inliers} inliers, retrieval ${fast.retrieval}, ${fastSeconds.toFixed(1)} s`);
 
+    // "Try harder": photo B turned a quarter, which the features do not survive; the views do.
+    const turned = await page.evaluate(async (b64) => {
+      const bitmap = await createImageBitmap(new Blob([Uint8Array.from(atob(b64), (c) => c.charCodeAt(0))]));
+      const canvas = new OffscreenCanvas(bitmap.height, bitmap.width);
+      const g = canvas.getContext("2d");
+      g.translate(bitmap.height, 0);
+      g.rotate(Math.PI / 2);
+      g.drawImage(bitmap, 0, 0);
+      return Array.from(new Uint8Array(await (await canvas.convertToBlob({ type: "image/jpeg", quality: 0.92 })).arrayBuffer()));
+    }, fs.readFileSync(photoB).toString("base64"));
+    await page.setInputFiles("#file-b", { name: "turned.jpg", mimeType: "image/jpeg", buffer: Buffer.from(turned) });
+    await waitState(page, "done", MATCH_TIMEOUT);
+    const weak = await figures(page);
+    check(await page.locator('[data-testid="try-harder"]').isVisible(), `no "Try harder" button for a turned photo (${weak.inliers} inliers)`);
+    const tViews = Date.now();
+    await page.click('[data-testid="try-harder"]');
+    await waitState(page, "done", MATCH_TIMEOUT + 30_000);
+    const harder = await figures(page);
+    const view = (await text(page, "view")).trim();
+    log(`turned photo B: ${weak.inliers} inliers, after trying harder ${harder.inliers} (${view}), ${((Date.now() - tViews) / 1000).toFixed(1)} s`);
+    check(view.includes("turned 90°") && Number(harder.inliers) >= Math.max(minInliers / 2, 3 * Number(weak.inliers)),
+      `trying harder did not undo the quarter turn: ${harder.inliers} inliers, ${view}`);
+    check(await page.locator('[data-testid="try-harder"]').isHidden(), "the button stays after trying harder");
+    await page.setInputFiles("#file-b", photoB);
+    await waitState(page, "done", MATCH_TIMEOUT);
+
     // 3. Offline: with the server gone, a reload must come up from the service worker's cache.
     const installed = await page.evaluate(() => Promise.race([
       navigator.serviceWorker.ready.then(() => true),
