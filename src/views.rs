@@ -6,7 +6,8 @@
 //!
 //! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
 //! match is not confident and stops at the first view that is; `thorough` tries them all;
-//! `viewsBudget` bounds the time either spends on views.
+//! `viewsBudget` bounds the time either spends on views (checked before each view). The
+//! same-place verdict follows a view only when the view is confident.
 
 use ::image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -165,7 +166,7 @@ impl Ur2kid {
             ViewMode::Auto => !confident(&first),
             ViewMode::Thorough => true,
         };
-        let score = first.retrieval_score;
+        let (score, verdict) = (first.retrieval_score, first.same_place);
         let mut best = ViewMatch::as_is(first, b.sparse.clone());
         if !wanted {
             return Ok(best);
@@ -217,7 +218,13 @@ impl Ur2kid {
                     Some(std::array::from_fn(|k| m[(k / 3, k % 3)]))
                 });
                 r.retrieval_score = score;
-                r.same_place = self.same_place(config.global, score, r.num_inliers);
+                // The best of many views has more inliers than one try by chance alone: a view
+                // changes the verdict only when it is confident.
+                if r.num_inliers >= CONFIDENT_INLIERS {
+                    r.same_place = self.same_place(config.global, score, r.num_inliers);
+                } else {
+                    r.same_place = verdict;
+                }
                 let mut sparse = fv.sparse;
                 sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
                 (sparse.width, sparse.height, sparse.global) =
