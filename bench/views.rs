@@ -8,7 +8,7 @@
 //! the diagonal), each method's success (the homography's corners within 3 px of the truth) as
 //! a curve against the transform's size.
 //!
-//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves]
+//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves [--only rotation|zoom|tilt] [--per-pair]]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--views-budget 5`).
 
 #[path = "common.rs"]
@@ -45,7 +45,7 @@ fn transformed(img: &image::RgbImage, kind: &str, size: f64) -> (image::RgbImage
     }
 }
 
-fn curves(model: &Ur2kid, base: &Config, mode: ViewMode) {
+fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, per_pair: bool) {
     let sizes: [(&str, &[f64]); 3] = [
         ("rotation", &[30.0, 60.0, 90.0, 120.0, 150.0, 180.0]),
         ("zoom", &[0.3, 0.5, 0.7, 1.5, 2.0, 3.0]),
@@ -73,10 +73,13 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode) {
     );
     println!("|---|---:|---:|---:|---:|");
     for (kind, list) in sizes {
+        if only.as_deref().is_some_and(|o| o != kind) {
+            continue;
+        }
         for &size in list {
             let mut solved = [0usize; 2];
             let (mut tried, mut seconds) = (0, 0.0);
-            for (img, fa) in &photos {
+            for ((img, fa), name) in photos.iter().zip(CURVE_PHOTOS) {
                 let (b, truth) = transformed(img, kind, size);
                 let fb = pollster::block_on(model.extract(&b)).expect("extract");
                 for (k, views) in [ViewMode::Fast, mode].into_iter().enumerate() {
@@ -86,6 +89,10 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode) {
                         corner_error(&Matrix3::from_row_slice(&m), &truth.matrix(), img.width(), img.height())
                     });
                     solved[k] += (error <= 3.0) as usize;
+                    if per_pair {
+                        let view = vm.view.map_or("as it is".into(), |v| v.name());
+                        eprintln!("{name} {kind} {size} {views:?}: {} inliers, corners {error:.1} px, view {view}", vm.result.num_inliers);
+                    }
                     if k == 1 {
                         tried += vm.views_tried;
                         seconds += vm.views_ms / 1e3;
@@ -127,7 +134,7 @@ fn main() {
             base.summary(),
             base.views_budget
         );
-        curves(&model, &base, mode);
+        curves(&model, &base, mode, common::value(&rest, "--only"), rest.iter().any(|a| a == "--per-pair"));
         return;
     }
     let (photos, split) = common::held_out(&model);
