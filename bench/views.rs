@@ -91,7 +91,10 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
                     solved[k] += (error <= 3.0) as usize;
                     if per_pair {
                         let view = vm.view.map_or("as it is".into(), |v| v.name());
-                        eprintln!("{name} {kind} {size} {views:?}: {} inliers, corners {error:.1} px, view {view}", vm.result.num_inliers);
+                        eprintln!(
+                            "{name} {kind} {size} {views:?}: {} inliers, corners {error:.1} px, view {view}",
+                            vm.result.num_inliers
+                        );
                     }
                     if k == 1 {
                         tried += vm.views_tried;
