@@ -71,6 +71,8 @@ pub struct Config {
     pub views: ViewMode,
     /// Seconds the views may take after the first attempt; 0: no limit.
     pub views_budget: f64,
+    /// The views to try, in order; `None`: `crate::views::schedule` and its zoomed turns.
+    pub views_schedule: Option<Vec<crate::views::View>>,
 }
 
 /// Each option's name and what it does, for the CLI's help and the docs.
@@ -99,6 +101,10 @@ pub const OPTIONS: &[(&str, &str)] = &[
         "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident) or thorough (all)",
     ),
     ("viewsBudget", "seconds the views of one match may take, >= 0 (0: no limit)"),
+    (
+        "viewsSchedule",
+        "the views to try, in order, as JSON ([{\"kind\": \"rotate\", \"degrees\": 90}, {\"kind\": \"zoom\", \"factor\": 2, \"degrees\": 45}, {\"kind\": \"tilt\", \"t\": 4, \"degrees\": 45}]); null: the default schedule",
+    ),
 ];
 
 impl Default for Config {
@@ -127,6 +133,7 @@ impl Default for Config {
             threshold: 3.0,
             views: ViewMode::Fast,
             views_budget: 10.0,
+            views_schedule: None,
         }
     }
 }
@@ -162,10 +169,11 @@ pub fn kebab_case(key: &str) -> String {
     out
 }
 
-/// A command-line value as JSON: numbers, booleans and `null` as such, anything else a string.
+/// A command-line value as JSON: numbers, booleans, `null` and arrays as such, anything else a
+/// string.
 pub fn parse_value(text: &str) -> Value {
     match serde_json::from_str::<Value>(text) {
-        Ok(v @ (Value::Number(_) | Value::Bool(_) | Value::Null)) => v,
+        Ok(v @ (Value::Number(_) | Value::Bool(_) | Value::Null | Value::Array(_))) => v,
         _ => Value::String(text.to_string()),
     }
 }
@@ -255,6 +263,11 @@ impl Config {
         if !(finite(self.views_budget) && self.views_budget >= 0.0) {
             return bad("viewsBudget", "a number of seconds >= 0", self.views_budget.to_string());
         }
+        for view in self.views_schedule.iter().flatten() {
+            view.check().map_err(|why| {
+                Error::InvalidArgument(format!("`views-schedule`: {}: {why}", serde_json::json!(view)))
+            })?;
+        }
         Ok(())
     }
 
@@ -328,6 +341,19 @@ mod tests {
             assert!(types.contains(&format!("  {name}?:")), "{name} is missing from the TypeScript Options");
             assert!(readme.contains(&format!("`--{}`", kebab_case(name))), "{name} is missing from the README");
         }
+    }
+
+    #[test]
+    fn a_schedule_of_views_is_parsed_and_checked() {
+        let mut c = Config::default();
+        c.set("views-schedule", parse_value(r#"[{"kind": "rotate", "degrees": 90}, {"kind": "zoom", "factor": 2}]"#))
+            .unwrap();
+        let views = c.views_schedule.clone().unwrap();
+        assert_eq!(views[1], crate::views::View::Zoom { factor: 2.0, degrees: 0.0 });
+        let e = c.set("viewsSchedule", parse_value(r#"[{"kind": "tilt", "t": 40, "degrees": 0}]"#)).unwrap_err();
+        assert!(e.to_string().contains("t in 1..=16"), "{e}");
+        assert!(c.set("viewsSchedule", parse_value(r#"[{"kind": "spin"}]"#)).is_err());
+        assert_eq!(c.views_schedule, Some(views), "a failing set leaves the config as it was");
     }
 
     #[test]

@@ -48,6 +48,22 @@ pub enum View {
 }
 
 impl View {
+    /// Why the view cannot be made, if it cannot.
+    pub fn check(&self) -> std::result::Result<(), &'static str> {
+        match *self {
+            View::Rotate { degrees } if !degrees.is_finite() => Err("the turn must be a number of degrees"),
+            View::Zoom { factor, degrees }
+                if !(factor.is_finite() && (0.1..=8.0).contains(&factor) && degrees.is_finite()) =>
+            {
+                Err("zoom needs a factor in 0.1..=8 and a finite turn")
+            }
+            View::Tilt { t, degrees } if !((1.0..=16.0).contains(&t) && degrees.is_finite()) => {
+                Err("a tilt needs t in 1..=16 and a finite direction")
+            }
+            _ => Ok(()),
+        }
+    }
+
     pub fn name(&self) -> String {
         match self {
             View::Rotate { degrees } => format!("rotate {degrees}°"),
@@ -88,20 +104,19 @@ pub fn zoomed_turns(best_turn: f64) -> Vec<View> {
 /// for the view (zoom changes the network's input size).
 pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbImage, Affine, Config)> {
     let (w, h) = img.dimensions();
-    let bad = |what: String| Error::InvalidArgument(format!("view {}: {what}", view.name()));
-    let valid = |v: f64| v.is_finite() && v > 0.0;
+    view.check().map_err(|why| Error::InvalidArgument(format!("view {}: {why}", view.name())))?;
     // Turns and tilts start from the photo at the network's size: no more detail reaches it.
     let at_network_size = || {
         let r = (config.max_size as f64 / w.max(h) as f64).min(1.0);
         resize(img, [((w as f64 * r).round() as u32).max(1), ((h as f64 * r).round() as u32).max(1)])
     };
     match *view {
-        View::Rotate { degrees } if degrees.is_finite() => {
+        View::Rotate { degrees } => {
             let (base, shrink) = at_network_size();
             let (out, turn) = warp_affine(&base, &Affine::rotation(degrees))?;
             Ok((out, shrink.then(&turn), config.clone()))
         }
-        View::Zoom { factor, degrees } if valid(factor) && degrees.is_finite() => {
+        View::Zoom { factor, degrees } => {
             let longer = w.max(h) as f64;
             let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
             let r = target / longer;
@@ -116,7 +131,7 @@ pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbIm
             };
             Ok((out, map, Config { max_size, ..config.clone() }))
         }
-        View::Tilt { t, degrees } if (1.0..=16.0).contains(&t) && degrees.is_finite() => {
+        View::Tilt { t, degrees } => {
             let (base, shrink) = at_network_size();
             let stretch = Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees));
             let (out, map) = warp_affine(&base, &stretch)?;
@@ -125,7 +140,6 @@ pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbIm
             let max_size = ((config.max_size as f64 * t.sqrt()).round() as u32).min(8192);
             Ok((out, shrink.then(&map), Config { max_size, ..config.clone() }))
         }
-        _ => Err(bad("its parameters are out of range".into())),
     }
 }
 
@@ -179,7 +193,9 @@ impl Ur2kid {
                 && p[0] <= w - 1.0 - BORDER_MARGIN
                 && p[1] <= h - 1.0 - BORDER_MARGIN
         };
-        let mut views = schedule();
+        // A schedule given is tried as it is; the default one grows zoomed turns.
+        let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
+        let adaptive = config.views_schedule.is_none();
         // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns.
         let mut turns = vec![(0.0, best.result.num_inliers)];
         let mut k = 0;
@@ -195,7 +211,7 @@ impl Ur2kid {
             retain(&mut fv.sparse, |p| inside(from_view.apply(p)));
             let mut r = self.match_with(a, &fv, config).await?;
             best.views_tried += 1;
-            if let View::Rotate { degrees } = view {
+            if let (View::Rotate { degrees }, true) = (view, adaptive) {
                 turns.push((degrees, r.num_inliers));
                 if !views.get(k).is_some_and(|v| matches!(v, View::Rotate { .. })) {
                     // A turn counts only when it clearly beats B as it is, not by noise.

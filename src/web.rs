@@ -52,6 +52,8 @@ export interface Options {
   views?: "fast" | "auto" | "thorough";
   /** Seconds the views of one match may take (default 10); 0: no limit. */
   viewsBudget?: number;
+  /** The views to try, in order; null (default): rotations, zoomed turns, then tilts. */
+  viewsSchedule?: View[] | null;
 }
 /** A synthesised view: turned counter-clockwise, zoomed (the network sees it `factor` times larger), or turned by `degrees` and compressed `t` times along x. */
 export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number } | { kind: "tilt"; t: number; degrees: number };

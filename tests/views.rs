@@ -67,6 +67,10 @@ fn turned_copies_match_like_the_photo_itself() {
         );
         assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "{degrees}°: fast found {}", fast.result.num_inliers);
         assert_eq!(auto.view, Some(View::Rotate { degrees: 360.0 - degrees }));
+        // A schedule of one view: just that one.
+        let only = Config { views_schedule: Some(vec![View::Rotate { degrees: 360.0 - degrees }]), ..config.clone() };
+        let one = match_views(&model, &a, &turned, &only, ViewMode::Thorough);
+        assert_eq!((one.views_tried, one.result.num_inliers), (1, n));
         assert!(2 * n >= upright, "{degrees}°: {n} inliers against {upright} upright");
         // The model is in the turned copy's pixels: the truth is the turn after H.
         let err = model_error(&auto, &(to_turned.matrix() * h), 800, 640);
