@@ -3,7 +3,7 @@
 //! alone and with the first K hits re-ranked by verified sparse matches, on UKBench-56 and on
 //! the place photos held out when the heads were trained. Milliseconds per query.
 //!
-//! cargo bench --bench rerank -- [OPTIONS] [--rerank 10,20,50]
+//! cargo bench --bench rerank -- [OPTIONS] [--rerank 10,20,50] [--descriptor-bits 8|4]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value`.
 
 #[path = "common.rs"]
@@ -30,6 +30,7 @@ fn main() {
         .map(|s| s.trim().parse().expect("--rerank"))
         .collect();
     let deepest = depths.iter().copied().max().unwrap_or(0);
+    let bits: u8 = common::value(&rest, "--descriptor-bits").unwrap_or(8);
     let (model, adapter) = common::model(base);
     let (photos, split) = common::held_out(&model);
     let places: Vec<usize> =
@@ -50,7 +51,7 @@ fn main() {
     ];
     let mut sizes = Vec::new();
     for Set { name, photos: set, relevant } in &sets {
-        let mut index = Index::new();
+        let mut index = Index::with_descriptor_bits(bits).unwrap_or_else(|e| panic!("{e}"));
         let mut queries = Vec::new();
         for (k, (path, _)) in set.iter().enumerate() {
             let img = ur2kid::image::open(path).unwrap_or_else(|e| panic!("{e}"));

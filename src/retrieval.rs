@@ -3,9 +3,9 @@
 //!
 //! Per photo the index keeps an id, a stamp (what the CLI uses to skip unchanged files), the
 //! global descriptor and the sparse features: keypoints in f32, scores in f16 and local
-//! descriptors as 8-bit directions, 10 B a keypoint plus 1 B a descriptor dimension. A photo of
-//! 2048 keypoints costs about 330 KB with the 152-d teacher descriptor, 280 KB with the 128-d
-//! student.
+//! descriptors as 8-bit directions (or 4-bit, two to a byte), 10 B a keypoint plus 1 B (or
+//! half a byte) a descriptor dimension. A photo of 2048 keypoints costs about 330 KB with the
+//! 152-d teacher descriptor at 8 bits, 176 KB at 4 bits.
 
 use std::collections::HashMap;
 
@@ -34,6 +34,14 @@ pub struct IndexSettings {
     pub extraction: String,
 }
 
+/// The header: the settings, the bits a descriptor component is kept in, the photo count.
+#[derive(Serialize, Deserialize)]
+struct Header {
+    settings: IndexSettings,
+    descriptor_bits: u8,
+    photos: usize,
+}
+
 struct Entry {
     id: String,
     stamp: u64,
@@ -42,21 +50,39 @@ struct Entry {
     keypoints: Vec<[f32; 2]>,
     scores: Vec<f16>,
     /// Row-major, [`quantise`]d.
-    descriptors: Vec<i8>,
+    descriptors: Vec<u8>,
 }
 
-/// A descriptor as an 8-bit direction: scaled so that its largest component is ±127. Matching
-/// compares unit-length descriptors, so the scale is not kept; [`dequantise`] normalises.
-fn quantise(row: &[f32], out: &mut Vec<i8>) {
+/// Bytes a descriptor of `dim` components takes at `bits` (8, or 4: two to a byte).
+fn row_bytes(dim: usize, bits: u8) -> usize {
+    if bits == 4 { dim.div_ceil(2) } else { dim }
+}
+
+/// A descriptor as a direction in `bits` bits: scaled so that its largest component is ±127
+/// (±7 at 4 bits, stored offset by 8, two to a byte). Matching compares unit-length
+/// descriptors, so the scale is not kept; [`dequantise`] normalises.
+fn quantise(row: &[f32], bits: u8, out: &mut Vec<u8>) {
+    let top = if bits == 4 { 7.0 } else { 127.0 };
     let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let scale = if max > 0.0 { 127.0 / max } else { 0.0 };
-    out.extend(row.iter().map(|v| (v * scale).round() as i8));
+    let scale = if max > 0.0 { top / max } else { 0.0 };
+    let q = row.iter().map(|v| (v * scale).round() as i8);
+    if bits == 4 {
+        let q: Vec<u8> = q.map(|v| (v + 8) as u8).collect();
+        out.extend(q.chunks(2).map(|p| p[0] | p.get(1).map_or(8, |&b| b) << 4));
+    } else {
+        out.extend(q.map(|v| v as u8));
+    }
 }
 
-fn dequantise(row: &[i8], out: &mut Vec<f32>) {
-    let norm = row.iter().map(|&v| (v as f32).powi(2)).sum::<f32>().sqrt();
+fn dequantise(row: &[u8], dim: usize, bits: u8, out: &mut Vec<f32>) {
+    let q: Vec<f32> = if bits == 4 {
+        row.iter().flat_map(|&b| [(b & 15) as f32 - 8.0, (b >> 4) as f32 - 8.0]).take(dim).collect()
+    } else {
+        row.iter().map(|&b| b as i8 as f32).collect()
+    };
+    let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
     let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
-    out.extend(row.iter().map(|&v| v as f32 * inv));
+    out.extend(q.iter().map(|v| v * inv));
 }
 
 /// One search result.
@@ -104,18 +130,49 @@ impl Shortlist {
     }
 }
 
-#[derive(Default)]
 pub struct Index {
     settings: Option<IndexSettings>,
+    descriptor_bits: u8,
     entries: Vec<Entry>,
     /// Row-major, one global descriptor per entry: search is one pass over contiguous memory.
     globals: Vec<f32>,
     positions: HashMap<String, usize>,
 }
 
+impl Default for Index {
+    fn default() -> Self {
+        Index {
+            settings: None,
+            descriptor_bits: 8,
+            entries: Vec::new(),
+            globals: Vec::new(),
+            positions: HashMap::new(),
+        }
+    }
+}
+
 impl Index {
+    /// An empty index keeping descriptors in 8 bits.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An empty index keeping descriptor components in `bits` bits: 8, or 4 (half the size;
+    /// re-ranking the held-out places 0.947 against 0.949 mAP, docs/benchmarks.md).
+    pub fn with_descriptor_bits(bits: u8) -> Result<Self> {
+        Self::check_bits(bits)?;
+        Ok(Index { descriptor_bits: bits, ..Self::default() })
+    }
+
+    fn check_bits(bits: u8) -> Result<()> {
+        match bits {
+            4 | 8 => Ok(()),
+            _ => Err(Error::InvalidArgument(format!("descriptor bits must be 4 or 8, not {bits}"))),
+        }
+    }
+
+    pub fn descriptor_bits(&self) -> u8 {
+        self.descriptor_bits
     }
 
     pub fn len(&self) -> usize {
@@ -155,7 +212,7 @@ impl Index {
         }
         let mut descriptors = Vec::with_capacity(features.descriptors.len());
         for row in features.descriptors.chunks_exact(features.descriptor_dim.max(1)) {
-            quantise(row, &mut descriptors);
+            quantise(row, self.descriptor_bits, &mut descriptors);
         }
         let entry = Entry {
             id: id.to_string(),
@@ -253,8 +310,8 @@ impl Index {
         let (e, g) = (&self.entries[i], self.global_dim());
         let descriptor_dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
         let mut descriptors = Vec::with_capacity(e.descriptors.len());
-        for row in e.descriptors.chunks_exact(descriptor_dim.max(1)) {
-            dequantise(row, &mut descriptors);
+        for row in e.descriptors.chunks_exact(row_bytes(descriptor_dim, self.descriptor_bits).max(1)) {
+            dequantise(row, descriptor_dim, self.descriptor_bits, &mut descriptors);
         }
         Some(SparseFeatures {
             width: e.width,
@@ -291,7 +348,7 @@ impl Index {
     }
 
     /// The versioned binary form: magic, format version, a JSON header, then per photo its
-    /// id, stamp, size, f32 keypoints, f16 scores, 8-bit descriptors and the f32 global
+    /// id, stamp, size, f32 keypoints, f16 scores, 8- or 4-bit descriptors and the f32 global
     /// descriptor (little endian).
     pub fn to_bytes(&self) -> Vec<u8> {
         let settings = self.settings.clone().unwrap_or(IndexSettings {
@@ -299,7 +356,9 @@ impl Index {
             global_dim: 0,
             extraction: String::new(),
         });
-        let header = serde_json::to_vec(&Header { settings, photos: self.len() }).expect("plain header");
+        let header =
+            serde_json::to_vec(&Header { settings, descriptor_bits: self.descriptor_bits, photos: self.len() })
+                .expect("plain header");
         let mut out = Vec::new();
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -319,7 +378,7 @@ impl Index {
             for v in &e.scores {
                 out.extend_from_slice(&v.to_bits().to_le_bytes());
             }
-            out.extend(e.descriptors.iter().map(|&v| v as u8));
+            out.extend_from_slice(&e.descriptors);
             for v in &self.globals[i * g..(i + 1) * g] {
                 out.extend_from_slice(&v.to_le_bytes());
             }
@@ -341,9 +400,13 @@ impl Index {
         let header_len = r.u32()? as usize;
         let header: Header = serde_json::from_slice(r.take(header_len)?)
             .map_err(|e| Error::InvalidArgument(format!("index header: {e}")))?;
+        Self::check_bits(header.descriptor_bits).map_err(|e| Error::InvalidArgument(format!("index header: {e}")))?;
+        let bits = header.descriptor_bits;
         let (d, g) = (header.settings.descriptor_dim, header.settings.global_dim);
+        let row = row_bytes(d, bits);
         let mut index = Index {
             settings: (header.photos > 0).then_some(header.settings),
+            descriptor_bits: bits,
             entries: Vec::new(),
             globals: Vec::new(),
             positions: HashMap::new(),
@@ -355,11 +418,11 @@ impl Index {
             let stamp = u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
             let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
             // Sizes are checked against what is left before anything is allocated.
-            r.ensure(n.saturating_mul(10 + d).saturating_add(4 * g))?;
+            r.ensure(n.saturating_mul(10 + row).saturating_add(4 * g))?;
             let keypoints = r.f32s(2 * n)?.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
             let scores =
                 r.take(2 * n)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect();
-            let descriptors = r.take(n * d)?.iter().map(|&b| b as i8).collect();
+            let descriptors = r.take(n * row)?.to_vec();
             index.globals.extend(r.f32s(g)?);
             if index.positions.insert(id.clone(), index.entries.len()).is_some() {
                 return Err(Error::InvalidArgument(format!("index: photo {id:?} twice")));
@@ -371,12 +434,6 @@ impl Index {
         }
         Ok(index)
     }
-}
-
-#[derive(Serialize, Deserialize)]
-struct Header {
-    settings: IndexSettings,
-    photos: usize,
 }
 
 struct Reader<'a> {

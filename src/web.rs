@@ -103,6 +103,10 @@ export interface MatchResult {
   view: View | null;
   viewsTried: number;
 }
+export interface IndexOptions {
+  /** Bits a descriptor component is kept in: 8 (default) or 4 (half the size, re-ranking a little worse). */
+  descriptorBits?: 4 | 8;
+}
 export interface SearchOptions {
   /** Hits returned, best first (default 10). */
   top?: number;
@@ -231,10 +235,31 @@ impl Matcher {
 
 #[wasm_bindgen]
 impl Matcher {
-    /// An empty photo collection searched with this matcher's features.
+    /// An empty photo collection searched with this matcher's features;
+    /// `{ descriptorBits: 4 }` keeps descriptors in half the space (default 8).
     #[wasm_bindgen(js_name = "createIndex")]
-    pub fn create_index(&self) -> Index {
-        Index { index: Rc::default(), matcher: self.inner.clone() }
+    pub fn create_index(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "IndexOptions | undefined")] options: JsValue,
+    ) -> std::result::Result<Index, JsValue> {
+        let mut bits = 8;
+        let pairs = if options.is_undefined() || options.is_null() {
+            Vec::new()
+        } else {
+            option_pairs(&options, &[]).map_err(js_error)?
+        };
+        for (key, value) in pairs {
+            match (key.as_str(), value.as_u64()) {
+                ("descriptorBits", Some(b)) if b <= 255 => bits = b as u8,
+                _ => {
+                    return Err(js_error(Error::InvalidArgument(format!(
+                        "createIndex: unknown or bad option `{key}`"
+                    ))));
+                }
+            }
+        }
+        let index = retrieval::Index::with_descriptor_bits(bits).map_err(js_error)?;
+        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone() })
     }
 }
 

@@ -64,6 +64,28 @@ fn add_search_remove_save_load() {
 }
 
 #[test]
+fn four_bit_descriptors_take_half_the_space_and_round_trip() {
+    let config = Config::default();
+    let (mut eight, mut four) = (Index::new(), Index::with_descriptor_bits(4).unwrap());
+    assert!(Index::with_descriptor_bits(5).is_err());
+    // An odd dimension: the last byte of a row holds one component.
+    let mut odd = features(1, 40);
+    odd.descriptor_dim = 5;
+    odd.descriptors = (0..40).flat_map(|k| unit((0..5).map(|j| ((k + 2 * j) % 6) as f32 - 2.5).collect())).collect();
+    eight.add("a", &odd, 1, &config).unwrap();
+    four.add("a", &odd, 1, &config).unwrap();
+    let (b8, b4) = (eight.to_bytes(), four.to_bytes());
+    assert_eq!(b8.len() - b4.len(), 40 * 2, "5 bytes a keypoint against 3");
+    let loaded = Index::from_bytes(&b4).unwrap();
+    assert_eq!((loaded.descriptor_bits(), loaded.to_bytes()), (4, b4));
+    let back = loaded.features("a").unwrap();
+    for (a, b) in back.descriptors.chunks(5).zip(odd.descriptors.chunks(5)) {
+        let cos: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        assert!(cos > 0.98, "{a:?} {b:?}");
+    }
+}
+
+#[test]
 fn a_failing_add_leaves_the_index_unchanged() {
     let config = Config::default();
     let mut index = Index::new();

@@ -274,7 +274,8 @@ async fn blob_image_bitmap_and_image_data_work_like_bytes() {
 async fn index_adds_searches_reranks_and_round_trips() {
     use ur2kid::web::Index;
     let m = matcher("cpu").await.expect("create");
-    let index = m.create_index();
+    let index = m.create_index(JsValue::UNDEFINED).expect("an index");
+    assert!(m.create_index(options(&[("descriptorBits", 5.into())])).is_err(), "5-bit descriptors");
     let extract = |f| JsFuture::from(m.extract(fixture(f)));
     let (a, b, u) =
         (extract(fixtures::PHOTO_A).await, extract(fixtures::PHOTO_B).await, extract(fixtures::UNRELATED).await);

@@ -76,6 +76,9 @@ enum Command {
         dirs: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+        /// Bits a descriptor component is kept in: 8, or 4 (half the size); a new index only.
+        #[arg(long)]
+        descriptor_bits: Option<u8>,
     },
     /// Search an index with a photo: global descriptor, then the best hits re-ranked by
     /// verified local matches.
@@ -228,15 +231,22 @@ fn photos_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path) -> Result<()> {
+fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Result<()> {
     use ur2kid::retrieval::Index;
     let mut index = match std::fs::read(out) {
         Ok(bytes) => {
             Index::from_bytes(&bytes).map_err(|e| Error::InvalidArgument(format!("{}: {e}", out.display())))?
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Index::new(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Index::with_descriptor_bits(bits.unwrap_or(8))?,
         Err(e) => return Err(Error::io(out, e)),
     };
+    if let Some(bits) = bits.filter(|&b| b != index.descriptor_bits()) {
+        return Err(Error::InvalidArgument(format!(
+            "{} keeps {}-bit descriptors, not {bits}: write a new index to change them",
+            out.display(),
+            index.descriptor_bits()
+        )));
+    }
     let mut files = Vec::new();
     for dir in dirs {
         photos_under(dir, &mut files)?;
@@ -360,7 +370,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
                 canvas.save(path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
             }
         }
-        Command::Index { dirs, out } => index(&load(&cli, &pairs)?, dirs, out)?,
+        Command::Index { dirs, out, descriptor_bits } => index(&load(&cli, &pairs)?, dirs, out, *descriptor_bits)?,
         Command::Search { index, query, top, rerank, json } => {
             let model = load(&cli, &pairs)?;
             let index = ur2kid::retrieval::Index::from_bytes(&read(index)?)
