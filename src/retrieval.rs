@@ -5,7 +5,7 @@
 //! global descriptor and the sparse features: keypoints in f32, scores in f16 and local
 //! descriptors as 8-bit directions (or 4-bit, two to a byte), 10 B a keypoint plus 1 B (or
 //! half a byte) a descriptor dimension. A photo of 2048 keypoints costs about 330 KB with the
-//! 152-d teacher descriptor at 8 bits, 176 KB at 4 bits.
+//! 152-d teacher descriptor at 8 bits, 178 KB at 4 bits.
 
 use std::collections::HashMap;
 
