@@ -65,24 +65,26 @@ fn quantise(row: &[f32], bits: u8, out: &mut Vec<u8>) {
     let top = if bits == 4 { 7.0 } else { 127.0 };
     let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     let scale = if max > 0.0 { top / max } else { 0.0 };
-    let q = row.iter().map(|v| (v * scale).round() as i8);
+    let q = |v: f32| (v * scale).round() as i8;
     if bits == 4 {
-        let q: Vec<u8> = q.map(|v| (v + 8) as u8).collect();
-        out.extend(q.chunks(2).map(|p| p[0] | p.get(1).map_or(8, |&b| b) << 4));
+        let nibble = |v: Option<&f32>| v.map_or(8, |&v| (q(v) + 8) as u8);
+        out.extend(row.chunks(2).map(|p| nibble(p.first()) | nibble(p.get(1)) << 4));
     } else {
-        out.extend(q.map(|v| v as u8));
+        out.extend(row.iter().map(|&v| q(v) as u8));
     }
 }
 
 fn dequantise(row: &[u8], dim: usize, bits: u8, out: &mut Vec<f32>) {
-    let q: Vec<f32> = if bits == 4 {
-        row.iter().flat_map(|&b| [(b & 15) as f32 - 8.0, (b >> 4) as f32 - 8.0]).take(dim).collect()
+    let start = out.len();
+    if bits == 4 {
+        out.extend(row.iter().flat_map(|&b| [(b & 15) as f32 - 8.0, (b >> 4) as f32 - 8.0]).take(dim));
     } else {
-        row.iter().map(|&b| b as i8 as f32).collect()
-    };
+        out.extend(row.iter().map(|&b| b as i8 as f32));
+    }
+    let q = &mut out[start..];
     let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
     let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
-    out.extend(q.iter().map(|v| v * inv));
+    q.iter_mut().for_each(|v| *v *= inv);
 }
 
 /// One search result.

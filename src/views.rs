@@ -9,6 +9,8 @@
 //! `viewsBudget` bounds the time either spends on views (checked before each view). The
 //! same-place verdict follows a view only when the view is confident.
 
+use std::borrow::Cow;
+
 use ::image::RgbImage;
 use serde::{Deserialize, Serialize};
 
@@ -100,45 +102,63 @@ pub fn zoomed_turns(best_turn: f64) -> Vec<View> {
     views
 }
 
-/// A photo under `view`, the map from its pixels to the view's, and the extraction settings
-/// for the view (zoom changes the network's input size).
-pub fn synthesise(img: &RgbImage, view: &View, config: &Config) -> Result<(RgbImage, Affine, Config)> {
-    let (w, h) = img.dimensions();
-    view.check().map_err(|why| Error::InvalidArgument(format!("view {}: {why}", view.name())))?;
-    // Turns and tilts start from the photo at the network's size: no more detail reaches it.
-    let at_network_size = || {
-        let r = (config.max_size as f64 / w.max(h) as f64).min(1.0);
-        resize(img, [((w as f64 * r).round() as u32).max(1), ((h as f64 * r).round() as u32).max(1)])
-    };
-    match *view {
-        View::Rotate { degrees } => {
-            let (base, shrink) = at_network_size();
-            let (out, turn) = warp_affine(&base, &Affine::rotation(degrees))?;
-            Ok((out, shrink.then(&turn), config.clone()))
-        }
-        View::Zoom { factor, degrees } => {
-            let longer = w.max(h) as f64;
-            let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
-            let r = target / longer;
-            let size = [((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)];
-            let (zoomed, map) = resize(img, size);
-            let max_size = (target.round() as u32).clamp(32, 8192);
-            let (out, map) = if degrees.rem_euclid(360.0) == 0.0 {
-                (zoomed, map)
-            } else {
-                let (out, turn) = warp_affine(&zoomed, &Affine::rotation(degrees))?;
-                (out, map.then(&turn))
-            };
-            Ok((out, map, Config { max_size, ..config.clone() }))
-        }
-        View::Tilt { t, degrees } => {
-            let (base, shrink) = at_network_size();
-            let stretch = Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees));
-            let (out, map) = warp_affine(&base, &stretch)?;
-            // A larger input keeps the photo's detail at about the scale it had (at sqrt(t) the
-            // cost; up to t for axis-aligned tilts).
-            let max_size = ((config.max_size as f64 * t.sqrt()).round() as u32).min(8192);
-            Ok((out, shrink.then(&map), Config { max_size, ..config.clone() }))
+/// A photo to synthesise views of: zoom reads the original's detail; turns and tilts start
+/// from its copy at the network's size (no more detail reaches the network), made once.
+pub struct ViewSource<'a> {
+    original: &'a RgbImage,
+    base: Cow<'a, RgbImage>,
+    to_base: Affine,
+}
+
+impl<'a> ViewSource<'a> {
+    pub fn new(img: &'a RgbImage, max_size: u32) -> Self {
+        let (w, h) = img.dimensions();
+        let r = (max_size as f64 / w.max(h) as f64).min(1.0);
+        let size = [((w as f64 * r).round() as u32).max(1), ((h as f64 * r).round() as u32).max(1)];
+        let (base, to_base) = if size == [w, h] {
+            (Cow::Borrowed(img), Affine::IDENTITY)
+        } else {
+            let (small, map) = resize(img, size);
+            (Cow::Owned(small), map)
+        };
+        ViewSource { original: img, base, to_base }
+    }
+
+    /// The photo under `view`, the map from its pixels to the view's, and the extraction
+    /// settings for the view (zoom and tilts change the network's input size).
+    pub fn synthesise(&self, view: &View, config: &Config) -> Result<(RgbImage, Affine, Config)> {
+        let img = self.original;
+        let (w, h) = img.dimensions();
+        view.check().map_err(|why| Error::InvalidArgument(format!("view {}: {why}", view.name())))?;
+        match *view {
+            View::Rotate { degrees } => {
+                let (out, turn) = warp_affine(&self.base, &Affine::rotation(degrees))?;
+                Ok((out, self.to_base.then(&turn), config.clone()))
+            }
+            View::Zoom { factor, degrees } => {
+                let longer = w.max(h) as f64;
+                let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
+                let r = target / longer;
+                let size =
+                    [((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)];
+                let (zoomed, map) = resize(img, size);
+                let max_size = (target.round() as u32).clamp(32, 8192);
+                let (out, map) = if degrees.rem_euclid(360.0) == 0.0 {
+                    (zoomed, map)
+                } else {
+                    let (out, turn) = warp_affine(&zoomed, &Affine::rotation(degrees))?;
+                    (out, map.then(&turn))
+                };
+                Ok((out, map, Config { max_size, ..config.clone() }))
+            }
+            View::Tilt { t, degrees } => {
+                let stretch = Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees));
+                let (out, map) = warp_affine(&self.base, &stretch)?;
+                // A larger input keeps the photo's detail at about the scale it had (at sqrt(t)
+                // the cost; up to t for axis-aligned tilts).
+                let max_size = ((config.max_size as f64 * t.sqrt()).round() as u32).min(8192);
+                Ok((out, self.to_base.then(&map), Config { max_size, ..config.clone() }))
+            }
         }
     }
 }
@@ -181,6 +201,7 @@ impl Ur2kid {
             ViewMode::Thorough => true,
         };
         let (score, verdict) = (first.retrieval_score, first.same_place);
+        let source = ViewSource::new(b_image, config.max_size);
         let mut best = ViewMatch::as_is(first, b.sparse.clone());
         if !wanted {
             return Ok(best);
@@ -204,7 +225,7 @@ impl Ur2kid {
             if config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3 {
                 break;
             }
-            let (img, to_view, view_config) = synthesise(b_image, &view, config)?;
+            let (img, to_view, view_config) = source.synthesise(&view, config)?;
             let from_view =
                 to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
             let mut fv = self.extract_with(&img, &view_config).await?;
@@ -236,11 +257,8 @@ impl Ur2kid {
                 r.retrieval_score = score;
                 // The best of many views has more inliers than one try by chance alone: a view
                 // changes the verdict only when it is confident.
-                if r.num_inliers >= CONFIDENT_INLIERS {
-                    r.same_place = self.same_place(config.global, score, r.num_inliers);
-                } else {
-                    r.same_place = verdict;
-                }
+                r.same_place =
+                    if confident(&r) { self.same_place(config.global, score, r.num_inliers) } else { verdict };
                 let mut sparse = fv.sparse;
                 sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
                 (sparse.width, sparse.height, sparse.global) =
@@ -274,8 +292,10 @@ mod tests {
     fn views_map_the_photo_where_its_pixels_went() {
         let img = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
         let config = Config::default();
+        let source = ViewSource::new(&img, config.max_size);
+        let synthesise = |view: &View, config: &Config| source.synthesise(view, config);
         for view in schedule().into_iter().chain(zoomed_turns(45.0)) {
-            let (out, map, view_config) = synthesise(&img, &view, &config).unwrap();
+            let (out, map, view_config) = synthesise(&view, &config).unwrap();
             // The photo's centre lands inside the view, and the map inverts.
             let c = map.apply([47.5, 31.5]);
             assert!(c[0] > 0.0 && c[1] > 0.0 && c[0] < out.width() as f64 && c[1] < out.height() as f64, "{view:?}");
@@ -283,17 +303,17 @@ mod tests {
             assert!((back[0] - 47.5).abs() < 1e-9 && (back[1] - 31.5).abs() < 1e-9);
             view_config.validate().unwrap();
         }
-        let (zoomed, _, c) = synthesise(&img, &View::Zoom { factor: 2.0, degrees: 0.0 }, &config).unwrap();
+        let (zoomed, _, c) = synthesise(&View::Zoom { factor: 2.0, degrees: 0.0 }, &config).unwrap();
         assert_eq!((zoomed.dimensions(), c.max_size), ((192, 128), 192));
-        let (tilted, _, _) = synthesise(&img, &View::Tilt { t: 4.0, degrees: 0.0 }, &config).unwrap();
+        let (tilted, _, _) = synthesise(&View::Tilt { t: 4.0, degrees: 0.0 }, &config).unwrap();
         assert_eq!(tilted.dimensions(), (384, 64));
-        let (slanted, map, _) = synthesise(&img, &View::Tilt { t: 2.0, degrees: 90.0 }, &config).unwrap();
+        let (slanted, map, _) = synthesise(&View::Tilt { t: 2.0, degrees: 90.0 }, &config).unwrap();
         assert_eq!(slanted.dimensions(), (96, 128));
         let d = map.apply([10.0, 20.0]);
         let e = map.apply([10.0, 21.0]);
         assert!((e[1] - d[1] - 2.0).abs() < 1e-9 && (e[0] - d[0]).abs() < 1e-9, "stretched along y only");
-        let (turned, _, _) = synthesise(&img, &View::Rotate { degrees: 90.0 }, &config).unwrap();
+        let (turned, _, _) = synthesise(&View::Rotate { degrees: 90.0 }, &config).unwrap();
         assert_eq!(turned.dimensions(), (64, 96));
-        assert!(synthesise(&img, &View::Zoom { factor: f64::NAN, degrees: 0.0 }, &config).is_err());
+        assert!(synthesise(&View::Zoom { factor: f64::NAN, degrees: 0.0 }, &config).is_err());
     }
 }

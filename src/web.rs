@@ -55,7 +55,7 @@ export interface Options {
   /** The views to try, in order; null (default): rotations, zoomed turns, then tilts. */
   viewsSchedule?: View[] | null;
 }
-/** A synthesised view: turned counter-clockwise, zoomed (the network sees it `factor` times larger), or turned by `degrees` and compressed `t` times along x. */
+/** A synthesised view: turned counter-clockwise by `degrees`; zoomed (the network sees it `factor` times larger), then turned; or stretched `t` times along the direction `degrees`. */
 export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number } | { kind: "tilt"; t: number; degrees: number };
 export interface CreateOptions extends Options {
   /** The weights file: bytes or a URL. */
@@ -370,6 +370,11 @@ impl Index {
     }
 }
 
+/// Whether a value is a features object (from `extract`) rather than an image.
+fn is_features(value: &JsValue) -> bool {
+    value.is_object() && Reflect::has(value, &"descriptors".into()).unwrap_or(false)
+}
+
 fn id_of(id: &JsValue) -> Result<String> {
     id.as_string()
         .filter(|s| !s.is_empty())
@@ -412,7 +417,7 @@ impl Inner {
 
     /// Features given as a plain object, or extracted here from an image.
     async fn features(&self, value: &JsValue, config: &Config) -> Result<(Features, bool)> {
-        if value.is_object() && Reflect::has(value, &"descriptors".into()).unwrap_or(false) {
+        if is_features(value) {
             Ok((features_from_js(value)?, false))
         } else {
             Ok((self.extract(value, config).await?, true))
@@ -426,7 +431,6 @@ impl Inner {
             config.apply(pairs.iter().map(|(k, v)| (k.as_str(), v.clone())))?;
         }
         let (fa, extracted_a) = self.features(a, &config).await?;
-        let is_features = |v: &JsValue| v.is_object() && Reflect::has(v, &"descriptors".into()).unwrap_or(false);
         let (fb, vm) = if is_features(b) {
             if config.views != ViewMode::Fast {
                 return Err(Error::InvalidArgument(
