@@ -49,6 +49,8 @@ pub enum DetectionKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "camelCase", deny_unknown_fields, default)]
 pub struct Config {
+    /// Decoded pixels accepted, checked on the file's header before decoding.
+    pub max_pixels: u64,
     pub max_size: u32,
     pub max_keypoints: usize,
     pub local_stride: usize,
@@ -77,6 +79,10 @@ pub struct Config {
 
 /// Each option's name and what it does, for the CLI's help and the docs.
 pub const OPTIONS: &[(&str, &str)] = &[
+    (
+        "maxPixels",
+        "decoded pixels accepted (width x height), 1024..=268435456; larger photos are refused before decoding",
+    ),
     ("maxSize", "longer side of the network input, 32..=8192 (larger photos are downscaled)"),
     ("maxKeypoints", "keypoints kept per photo, 1..=65536"),
     ("localStride", "grid of the local features: 16 (undilated), 8 (dilated, the paper's) or 4"),
@@ -111,6 +117,7 @@ impl Default for Config {
     fn default() -> Self {
         let refine = RefineConfig::default();
         Self {
+            max_pixels: crate::image::DEFAULT_MAX_PIXELS,
             max_size: 1024,
             max_keypoints: 2048,
             local_stride: 16,
@@ -222,6 +229,9 @@ impl Config {
             Err(Error::InvalidArgument(format!("`{}` is {value}; it must be {rule}", kebab_case(key))))
         };
         let finite = |v: f64| v.is_finite();
+        if !(1024..=1 << 28).contains(&self.max_pixels) {
+            return bad("maxPixels", "in 1024..=268435456", self.max_pixels.to_string());
+        }
         if !(32..=8192).contains(&self.max_size) {
             return bad("maxSize", "in 32..=8192", self.max_size.to_string());
         }

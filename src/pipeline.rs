@@ -45,6 +45,73 @@ impl SparseFeatures {
     pub fn descriptor(&self, i: usize) -> &[f32] {
         &self.descriptors[i * self.descriptor_dim..(i + 1) * self.descriptor_dim]
     }
+
+    /// Refuses features that were not made by an extractor: sizes that disagree, values that
+    /// are not finite, a missing global descriptor.
+    pub fn check(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidArgument(format!("features: {m}")));
+        let n = self.len();
+        if self.width == 0 || self.height == 0 {
+            return bad(format!("the photo's size is {}x{}", self.width, self.height));
+        }
+        if !(1..=Self::MAX_DIM).contains(&self.descriptor_dim) || self.descriptors.len() != n * self.descriptor_dim {
+            return bad(format!(
+                "{} descriptor values for {n} keypoints of dimension {} (1..={})",
+                self.descriptors.len(),
+                self.descriptor_dim,
+                Self::MAX_DIM
+            ));
+        }
+        if self.scores.len() != n {
+            return bad(format!("{} scores for {n} keypoints", self.scores.len()));
+        }
+        if !(1..=Self::MAX_DIM).contains(&self.global.len()) {
+            return bad(format!("a global descriptor of {} values", self.global.len()));
+        }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        if !(finite(self.keypoints.as_flattened())
+            && finite(&self.scores)
+            && finite(&self.descriptors)
+            && finite(&self.global))
+        {
+            return bad("values that are not finite numbers".into());
+        }
+        Ok(())
+    }
+
+    /// Descriptors longer than this are no extractor's.
+    pub const MAX_DIM: usize = 4096;
+
+    /// Reads the JSON that `ur2kid extract` writes (`keypoints` as `[x, y]` pairs,
+    /// `descriptors` one array a keypoint), checked with [`SparseFeatures::check`].
+    pub fn from_json(text: &[u8]) -> Result<Self> {
+        #[derive(Deserialize)]
+        struct Json {
+            width: u32,
+            height: u32,
+            keypoints: Vec<[f32; 2]>,
+            scores: Vec<f32>,
+            descriptors: Vec<Vec<f32>>,
+            global: Vec<f32>,
+        }
+        let j: Json =
+            serde_json::from_slice(text).map_err(|e| Error::InvalidArgument(format!("features JSON: {e}")))?;
+        let descriptor_dim = j.descriptors.first().map_or(1, |d| d.len());
+        if j.descriptors.iter().any(|d| d.len() != descriptor_dim) {
+            return Err(Error::InvalidArgument("features JSON: descriptors of different lengths".into()));
+        }
+        let features = Self {
+            width: j.width,
+            height: j.height,
+            keypoints: j.keypoints,
+            scores: j.scores,
+            descriptors: j.descriptors.concat(),
+            descriptor_dim,
+            global: j.global,
+        };
+        features.check()?;
+        Ok(features)
+    }
 }
 
 /// A photo's features: the sparse part, and the dense maps for match-time refinement (the
@@ -141,7 +208,7 @@ impl Ur2kid {
         let (backbone, variant) = weights::load_backbone(bytes, &device)?;
         let mut model = Self { backbone, variant, heads: None, device, config: Config::default() };
         match crate::heads::shipped(variant) {
-            Some(heads) => model.set_heads(heads)?,
+            Some(heads) => model.install_heads(Heads::from_shipped(heads, &model.device)?)?,
             None => {
                 model.config.descriptor = LocalHead::Teacher;
                 model.config.detect_on = LocalHead::Teacher;
@@ -153,7 +220,11 @@ impl Ur2kid {
 
     /// Replaces the heads with those of a heads file (from `ur2kid train`).
     pub fn set_heads(&mut self, bytes: &[u8]) -> Result<()> {
-        let (heads, info) = Heads::from_bytes(bytes, &self.device)?;
+        let heads = Heads::from_bytes(bytes, &self.device)?;
+        self.install_heads(heads)
+    }
+
+    fn install_heads(&mut self, (heads, info): (Heads, HeadsInfo)) -> Result<()> {
         if info.config.variant != self.variant {
             return Err(Error::Weights(format!(
                 "heads file was trained on {}, the backbone is {}",
@@ -290,6 +361,7 @@ impl Ur2kid {
             }
         };
         let global = readback::floats(global).await?;
+        check_finite(&global)?;
         let t2 = now_ms();
 
         let c3 = if undilated { local::upsample2_aligned(stages.c3) } else { stages.c3 };
@@ -303,7 +375,7 @@ impl Ur2kid {
         };
         let det = config.detector();
         let mut raw = None;
-        let grid = match det.detection {
+        let mut grid = match det.detection {
             Detection::GcDad { groups } => {
                 let responses = readback::floats(local::group_responses(&detect_map, groups)).await?;
                 let n = responses.len() / (h * w);
@@ -317,6 +389,12 @@ impl Ur2kid {
                 grid
             }
         };
+        let contrast = crate::image::Contrast::new(&input);
+        let step = stride as f64;
+        grid.retain(|kp| {
+            let (x, y) = (step * kp.x as f64 + step - 1.0, step * kp.y as f64 + step - 1.0);
+            contrast.std_around(x, y, stride) >= crate::image::Contrast::FLAT
+        });
         let soft = match soft_scores {
             false => None,
             true => {
@@ -334,6 +412,7 @@ impl Ur2kid {
         // Channels last, so that sampling a point reads contiguous memory.
         let hwc = |t: Tensor<4>| t.permute([0, 2, 3, 1]);
         let desc_map = readback::floats(hwc(teacher)).await?;
+        check_finite(&desc_map)?;
         let mut samples = vec![0f32; grid.len() * c];
         for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
             local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
@@ -488,6 +567,14 @@ impl Ur2kid {
 
 /// A cell of a stride-`s` map sits at network pixel `s*g + s - 1`: each stride-2 layer with
 /// "same" padding on even input centres output `j` on input `2j + 1`.
+/// Damaged weights can pass every shape check and still turn the network's output to NaN.
+fn check_finite(values: &[f32]) -> Result<()> {
+    match values.iter().all(|v| v.is_finite()) {
+        true => Ok(()),
+        false => Err(Error::Weights("the network gave non-finite values: the weights file is damaged".into())),
+    }
+}
+
 pub fn grid_to_original(input: &NetInput, kp: &GridKeypoint, stride: usize) -> [f64; 2] {
     let s = stride as f64;
     input.to_original(s * kp.x as f64 + s - 1.0, s * kp.y as f64 + s - 1.0)

@@ -2,7 +2,12 @@
 
 use ::image::{Rgb, RgbImage, imageops};
 
-/// Both photos scaled to the same height, side by side; inliers green, outliers red.
+/// The drawing's widest side: a long strip of a photo is drawn smaller, not as a canvas of
+/// gigabytes.
+pub const MAX_WIDTH: u32 = 4096;
+
+/// Both photos scaled to the same height (at most `height`, less when the two would be wider
+/// than [`MAX_WIDTH`]), side by side; inliers green, outliers red.
 pub fn draw_matches(
     a: &RgbImage,
     b: &RgbImage,
@@ -10,6 +15,8 @@ pub fn draw_matches(
     height: u32,
     show_outliers: bool,
 ) -> RgbImage {
+    let aspect = a.width() as f64 / a.height() as f64 + b.width() as f64 / b.height() as f64;
+    let height = height.min((MAX_WIDTH as f64 / aspect).floor().max(1.0) as u32);
     let sa = height as f32 / a.height() as f32;
     let sb = height as f32 / b.height() as f32;
     let wa = (a.width() as f32 * sa).round().max(1.0) as u32;

@@ -22,6 +22,8 @@ const TYPES: &str = r#"
 export type ImageInput = Uint8Array | ArrayBuffer | Blob | ImageData | ImageBitmap;
 /** The options of `ur2kid::Config` (README: Options); each is checked as the CLI checks it. */
 export interface Options {
+  /** Decoded pixels accepted (width x height), 1024..=268435456 (default 64000000); larger photos are refused before decoding. */
+  maxPixels?: number;
   /** Longer side of the network input, 32..=8192 (default 1024). */
   maxSize?: number;
   /** Keypoints kept per photo, 1..=65536 (default 2048). */
@@ -145,6 +147,22 @@ fn start() {
     run_constructors_once();
     // Only diagnostics: every expected failure is returned as an Error, not a panic.
     console_error_panic_hook::set_once();
+}
+
+/// `probeImage(bytes, maxPixels?)`: the format and size of an encoded photo from its header
+/// alone, or an exception saying why it would be refused (unknown format, too small, more
+/// pixels than `maxPixels`), so that a page can refuse a decompression bomb before the
+/// browser decodes it.
+#[wasm_bindgen(js_name = probeImage, unchecked_return_type = "{ format: string; width: number; height: number }")]
+pub fn probe_image(bytes: &[u8], max_pixels: Option<f64>) -> std::result::Result<JsValue, JsValue> {
+    let max_pixels = max_pixels.map_or(crate::image::DEFAULT_MAX_PIXELS, |m| m.max(0.0) as u64);
+    let (format, width, height) = crate::image::probe(bytes).map_err(js_error)?;
+    crate::image::check_size(width, height, max_pixels).map_err(js_error)?;
+    let o = Object::new();
+    set(&o, "format", format!("{format:?}").to_lowercase());
+    set(&o, "width", width);
+    set(&o, "height", height);
+    Ok(o.into())
 }
 
 /// Extracts features from photos and matches them, on WebGPU or the CPU.
@@ -411,7 +429,7 @@ fn hit_to_js(h: &Hit) -> JsValue {
 
 impl Inner {
     async fn extract(&self, image: &JsValue, config: &Config) -> Result<Features> {
-        let img = decode(image).await?;
+        let img = decode(image, config.max_pixels).await?;
         self.engine.extract_with(&img, config).await
     }
 
@@ -442,7 +460,7 @@ impl Inner {
             let sparse = fb.sparse.clone();
             (fb, ViewMatch::as_is(result, sparse))
         } else {
-            let img = decode(b).await?;
+            let img = decode(b, config.max_pixels).await?;
             let fb = self.engine.extract_with(&img, &config).await?;
             let vm = self.engine.match_views(&fa, &fb, &img, &config).await?;
             (fb, vm)
@@ -523,32 +541,30 @@ fn bytes_of(value: &JsValue) -> Option<Vec<u8>> {
     None
 }
 
-async fn decode(value: &JsValue) -> Result<::image::RgbImage> {
+async fn decode(value: &JsValue, max_pixels: u64) -> Result<::image::RgbImage> {
     if let Some(bytes) = bytes_of(value) {
-        return crate::image::decode(&bytes);
+        return crate::image::decode_with(&bytes, max_pixels);
     }
     if let Some(blob) = value.dyn_ref::<web_sys::Blob>() {
         let buf = JsFuture::from(blob.array_buffer())
             .await
             .map_err(|e| Error::Decode(format!("cannot read the Blob: {}", describe(&e))))?;
-        return crate::image::decode(&Uint8Array::new(&buf).to_vec());
+        return crate::image::decode_with(&Uint8Array::new(&buf).to_vec(), max_pixels);
     }
     if let Some(data) = value.dyn_ref::<web_sys::ImageData>() {
-        return crate::image::from_rgba(data.width(), data.height(), &data.data());
+        return crate::image::from_rgba(data.width(), data.height(), &data.data(), max_pixels);
     }
     if let Some(bitmap) = value.dyn_ref::<web_sys::ImageBitmap>() {
-        return bitmap_pixels(bitmap);
+        return bitmap_pixels(bitmap, max_pixels);
     }
     Err(Error::InvalidArgument(
         "image: expected encoded bytes (Uint8Array, ArrayBuffer, Blob), ImageData or ImageBitmap".into(),
     ))
 }
 
-fn bitmap_pixels(bitmap: &web_sys::ImageBitmap) -> Result<::image::RgbImage> {
+fn bitmap_pixels(bitmap: &web_sys::ImageBitmap, max_pixels: u64) -> Result<::image::RgbImage> {
     let (w, h) = (bitmap.width(), bitmap.height());
-    if w == 0 || h == 0 {
-        return Err(Error::ImageTooSmall { width: w, height: h, min: 1 });
-    }
+    crate::image::check_size(w, h, max_pixels)?;
     let fail = |e: JsValue| Error::Decode(format!("ImageBitmap: {}", describe(&e)));
     let canvas = web_sys::OffscreenCanvas::new(w, h).map_err(fail)?;
     let ctx: web_sys::OffscreenCanvasRenderingContext2d = canvas
@@ -558,7 +574,7 @@ fn bitmap_pixels(bitmap: &web_sys::ImageBitmap) -> Result<::image::RgbImage> {
         .unchecked_into();
     ctx.draw_image_with_image_bitmap(bitmap, 0.0, 0.0).map_err(fail)?;
     let data = ctx.get_image_data(0.0, 0.0, w as f64, h as f64).map_err(fail)?;
-    crate::image::from_rgba(w, h, &data.data())
+    crate::image::from_rgba(w, h, &data.data(), max_pixels)
 }
 
 fn set(obj: &Object, key: &str, value: impl Into<JsValue>) {
@@ -681,6 +697,7 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
         descriptor_dim,
         global: get_f32s(o, "global")?,
     };
+    sparse.check()?;
     Ok(Features { sparse, dense, timings: ExtractTimings::default() })
 }
 

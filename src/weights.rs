@@ -18,7 +18,45 @@ pub fn classifier_file(variant: Variant) -> String {
     format!("ur2kid-{}-classifier.bpk", variant.name())
 }
 
+/// Every weights and heads file this crate writes ends with this tag and a hash of the bytes
+/// before it: a damaged file is refused, where it would otherwise load and give NaN or
+/// garbage features.
+const SEAL: &[u8; 8] = b"UR2KSEAL";
+
+/// 64-bit FNV-1a: catches flipped and missing bytes; not meant to resist forgery.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// Appends the seal to a file's bytes.
+pub fn seal(mut bytes: Vec<u8>) -> Vec<u8> {
+    let hash = fnv1a(&bytes);
+    bytes.extend_from_slice(SEAL);
+    bytes.extend_from_slice(&hash.to_le_bytes());
+    bytes
+}
+
+pub fn is_sealed(bytes: &[u8]) -> bool {
+    bytes.len() >= 16 && &bytes[bytes.len() - 16..bytes.len() - 8] == SEAL
+}
+
+/// The bytes of a sealed file without its seal, once the hash is checked.
+pub fn unseal(bytes: &[u8]) -> Result<&[u8]> {
+    let n = bytes.len();
+    if !is_sealed(bytes) {
+        return Err(Error::Weights(
+            "not a ur2kid weights file, or one cut short (convert it again: scripts/fetch-weights)".into(),
+        ));
+    }
+    let stored = u64::from_le_bytes(bytes[n - 8..].try_into().expect("8 bytes"));
+    if fnv1a(&bytes[..n - 16]) != stored {
+        return Err(Error::Weights("the file is damaged: its checksum does not match (fetch it again)".into()));
+    }
+    Ok(&bytes[..n - 16])
+}
+
 fn load_into<M: Module>(mut module: M, bytes: &[u8]) -> Result<M> {
+    let bytes = unseal(bytes)?;
     let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes.to_vec())))
         .with_from_adapter(FloatCastAdapter::to(DType::F32));
     let result = module.load_from(&mut store).map_err(|e| Error::Weights(format!("{e}")))?;
@@ -49,12 +87,12 @@ pub fn load_classifier(bytes: &[u8], variant: Variant, device: &Device) -> Resul
     load_into(Classifier::zeros(variant, device), bytes)
 }
 
-/// Serialises a module as burnpack bytes with fp16 weights.
+/// Serialises a module as sealed burnpack bytes with fp16 weights.
 pub fn to_bytes<M: Module>(module: &M) -> Result<Vec<u8>> {
     let mut store = BurnpackStore::from_bytes(None).with_to_adapter(FloatCastAdapter::to(DType::F16));
     module.save_into(&mut store).map_err(|e| Error::Weights(format!("{e}")))?;
     let bytes = store.get_bytes().map_err(|e| Error::Weights(format!("{e}")))?;
-    Ok(bytes.to_vec())
+    Ok(seal(bytes.to_vec()))
 }
 
 #[cfg(feature = "native")]

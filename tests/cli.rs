@@ -176,11 +176,11 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     let first = ur2kid(&args);
     let stderr = String::from_utf8_lossy(&first.stderr);
     assert!(first.status.success(), "{stderr}");
-    assert!(stderr.contains("skipped: ") && stderr.contains("notes.txt"), "{stderr}");
-    assert!(String::from_utf8_lossy(&first.stdout).contains("3 photos (3 added, 1 skipped)"));
+    assert!(stderr.contains("skipped, not a photo: ") && stderr.contains("notes.txt"), "{stderr}");
+    assert!(String::from_utf8_lossy(&first.stdout).contains("3 photos (3 added, 0 bad, 1 not photos)"));
     // Nothing changed: only the file that is not a photo is tried again.
     let again = ur2kid(&args);
-    assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 1 skipped)"), "{again:?}");
+    assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 0 bad, 1 not photos)"), "{again:?}");
 
     let json = tmp("search.json");
     let query = common::data("pairs/sacre_coeur1.jpg");

@@ -62,6 +62,7 @@ enum Command {
     },
     /// Match two photos: matches, inliers, model, retrieval score, timings.
     Match {
+        /// A photo, or the JSON `extract` wrote of one.
         a: PathBuf,
         b: PathBuf,
         #[arg(long)]
@@ -109,25 +110,52 @@ enum Command {
     },
 }
 
+/// Exit codes (README): 0 done; 2 an error, told in one line on stderr; 3 a batch
+/// (`extract --out-dir`, `index`) finished its good inputs but some were bad, each told.
+const EXIT_ERROR: u8 = 2;
+const EXIT_SOME_BAD: u8 = 3;
+
 fn main() -> ExitCode {
     ur2kid::backend::retain_freed_memory();
     std::panic::set_hook(Box::new(|info| {
         eprintln!("ur2kid: internal error: {info}");
     }));
-    let matches = with_config_flags(<Cli as clap::CommandFactory>::command()).get_matches();
+    let matches = match with_config_flags(<Cli as clap::CommandFactory>::command()).try_get_matches() {
+        Ok(m) => m,
+        Err(e) => return usage_error(e),
+    };
     let cli = match <Cli as clap::FromArgMatches>::from_arg_matches(&matches) {
         Ok(cli) => cli,
-        Err(e) => e.exit(),
+        Err(e) => return usage_error(e),
     };
     let pairs = config_pairs(&matches);
     match std::panic::catch_unwind(|| run(cli, pairs)) {
-        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Ok(0)) => ExitCode::SUCCESS,
+        Ok(Ok(bad)) => {
+            eprintln!("ur2kid: {bad} input{} could not be used (see above)", if bad == 1 { "" } else { "s" });
+            ExitCode::from(EXIT_SOME_BAD)
+        }
         Ok(Err(e)) => {
             eprintln!("ur2kid: {e}");
-            ExitCode::from(2)
+            ExitCode::from(EXIT_ERROR)
         }
-        Err(_) => ExitCode::from(2),
+        Err(_) => ExitCode::from(EXIT_ERROR),
     }
+}
+
+/// Help and version as clap prints them; a wrong command line in one line, not a page of usage.
+fn usage_error(e: clap::Error) -> ExitCode {
+    use clap::error::ErrorKind;
+    if matches!(
+        e.kind(),
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    ) {
+        e.exit();
+    }
+    let text = e.render().to_string();
+    let first = text.lines().next().unwrap_or_default().trim_start_matches("error: ");
+    eprintln!("ur2kid: {first} (ur2kid --help)");
+    ExitCode::from(EXIT_ERROR)
 }
 
 fn device(cli: &Cli) -> Result<burn::tensor::Device> {
@@ -153,7 +181,40 @@ fn weights_path(cli: &Cli, file: &str) -> PathBuf {
 }
 
 fn read(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    ur2kid::image::read_file(path, ur2kid::image::MAX_FILE_BYTES)
+}
+
+/// Writes into a temporary file beside `path`, then renames it: a failing write (a full
+/// disk, a missing folder, an interrupted run) leaves any file already at `path` as it was.
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let name =
+        path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{}: not a file name", path.display())))?;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    });
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::write(path, e)
+    })
+}
+
+/// Refuses an output that is one of the inputs (`extract IMG IMG`).
+fn check_output(output: &Path, inputs: &[&Path]) -> Result<()> {
+    let Ok(out) = output.canonicalize() else { return Ok(()) };
+    match inputs.iter().any(|i| i.canonicalize().is_ok_and(|i| i == out)) {
+        true => Err(Error::InvalidArgument(format!("{} is an input; it would be overwritten", output.display()))),
+        false => Ok(()),
+    }
+}
+
+/// Errors that concern one input of a batch, which the batch reports and goes past.
+fn is_per_input(e: &Error) -> bool {
+    matches!(e, Error::File { .. } | Error::Io { .. } | Error::Write { .. })
 }
 
 fn load(cli: &Cli, pairs: &[(&str, serde_json::Value)]) -> Result<Ur2kid> {
@@ -200,15 +261,32 @@ fn extract_json(f: &Features) -> ExtractJson<'_> {
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string(value).map_err(|e| Error::InvalidArgument(e.to_string()))?;
-    std::fs::write(path, text).map_err(|e| Error::io(path, e))
+    write_file(path, text.as_bytes())
 }
 
 fn extract(model: &Ur2kid, path: &Path) -> Result<(Features, image::RgbImage)> {
-    let img = ur2kid::image::open(path).map_err(|e| match e {
-        Error::Decode(m) => Error::Decode(format!("{}: {m}", path.display())),
-        other => other,
-    })?;
+    let img = ur2kid::image::open_with(path, model.config().max_pixels)?;
     Ok((pollster::block_on(model.extract(&img))?, img))
+}
+
+/// A photo's features: read from `extract`'s JSON (then with no photo, so no refinement,
+/// views or drawing), or extracted from the photo.
+fn features_of(model: &Ur2kid, path: &Path) -> Result<(Features, Option<image::RgbImage>)> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        let sparse = ur2kid::SparseFeatures::from_json(&read(path)?).map_err(|e| e.in_file(path))?;
+        return Ok((sparse.into(), None));
+    }
+    extract(model, path).map(|(f, img)| (f, Some(img)))
+}
+
+/// Names that announce a photo: such a file that cannot be decoded is a bad input, any other
+/// file in an indexed folder is passed over with a note.
+fn looks_like_photo(path: &Path) -> bool {
+    const EXTENSIONS: &[&str] = &[
+        "jpg", "jpeg", "jpe", "jfif", "png", "webp", "gif", "bmp", "pnm", "ppm", "pgm", "pbm", "tif", "tiff", "heic",
+        "heif", "avif",
+    ];
+    path.extension().is_some_and(|e| EXTENSIONS.contains(&e.to_string_lossy().to_ascii_lowercase().as_str()))
 }
 
 /// Size and modification time: a file whose stamp is unchanged is not extracted again.
@@ -231,14 +309,11 @@ fn photos_under(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Result<()> {
+fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Result<usize> {
     use ur2kid::retrieval::Index;
-    let mut index = match std::fs::read(out) {
-        Ok(bytes) => {
-            Index::from_bytes(&bytes).map_err(|e| Error::InvalidArgument(format!("{}: {e}", out.display())))?
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Index::with_descriptor_bits(bits.unwrap_or(8))?,
-        Err(e) => return Err(Error::io(out, e)),
+    let mut index = match out.exists() {
+        true => Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?,
+        false => Index::with_descriptor_bits(bits.unwrap_or(8))?,
     };
     if let Some(bits) = bits.filter(|&b| b != index.descriptor_bits()) {
         return Err(Error::InvalidArgument(format!(
@@ -251,6 +326,8 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
     for dir in dirs {
         photos_under(dir, &mut files)?;
     }
+    let own = out.canonicalize().ok();
+    files.retain(|p| p.canonicalize().ok() != own);
     let todo: Vec<(PathBuf, u64)> = files
         .into_iter()
         .filter_map(|p| {
@@ -260,18 +337,20 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
         .collect();
     eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
     let started = std::time::Instant::now();
-    let (mut added, mut skipped) = (0, 0);
+    let (mut added, mut passed, mut bad) = (0, 0, 0);
     for (k, (path, s)) in todo.iter().enumerate() {
         match extract(model, path) {
             Ok((f, _)) => {
                 index.add(&path.display().to_string(), &f.sparse, *s, model.config())?;
                 added += 1;
             }
-            Err(
-                e @ (Error::Decode(_) | Error::ImageTooSmall { .. } | Error::ImageTooLarge { .. } | Error::Io { .. }),
-            ) => {
-                eprintln!("\rskipped: {e}");
-                skipped += 1;
+            Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
+                eprintln!("\rskipped, not a photo: {}", path.display());
+                passed += 1;
+            }
+            Err(e) if is_per_input(&e) => {
+                eprintln!("\rur2kid: {e}");
+                bad += 1;
             }
             Err(e) => return Err(e),
         }
@@ -279,13 +358,13 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
         eprint!("\rindexing {}/{} ({rate:.1} photos/s)   ", k + 1, todo.len());
         // Written as it goes, so that an interrupted run resumes where it stopped.
         if (k + 1) % 50 == 0 {
-            std::fs::write(out, index.to_bytes()).map_err(|e| Error::io(out, e))?;
+            write_file(out, &index.to_bytes())?;
         }
     }
-    std::fs::write(out, index.to_bytes()).map_err(|e| Error::io(out, e))?;
+    write_file(out, &index.to_bytes())?;
     eprintln!();
-    println!("{}: {} photos ({added} added, {skipped} skipped)", out.display(), index.len());
-    Ok(())
+    println!("{}: {} photos ({added} added, {bad} bad, {passed} not photos)", out.display(), index.len());
+    Ok(bad)
 }
 
 #[derive(Serialize)]
@@ -301,33 +380,55 @@ struct MatchJson<'a> {
     views_ms: f64,
 }
 
-fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
+/// Runs a command; returns how many inputs of a batch were bad.
+fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
     match &cli.command {
-        Command::Extract { paths, out_dir } => {
+        Command::Extract { paths, out_dir: Some(dir) } => {
+            let outputs = batch_outputs(paths, dir)?;
             let model = load(&cli, &pairs)?;
-            match out_dir {
-                Some(dir) => {
-                    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-                    for p in paths {
-                        let (f, _) = extract(&model, p)?;
-                        let name = p.file_stem().unwrap_or_default().to_string_lossy();
-                        write_json(&dir.join(format!("{name}.json")), &extract_json(&f))?;
+            std::fs::create_dir_all(dir).map_err(|e| Error::write(dir, e))?;
+            let mut bad = 0;
+            for (p, out) in paths.iter().zip(&outputs) {
+                match extract(&model, p).and_then(|(f, _)| write_json(out, &extract_json(&f))) {
+                    Ok(()) => {}
+                    Err(e) if is_per_input(&e) => {
+                        eprintln!("ur2kid: {e}");
+                        bad += 1;
                     }
-                }
-                None => {
-                    let [img, out] = paths.as_slice() else {
-                        return Err(Error::InvalidArgument("expected IMG OUT.json, or --out-dir DIR IMG...".into()));
-                    };
-                    let (f, _) = extract(&model, img)?;
-                    write_json(out, &extract_json(&f))?;
+                    Err(e) => return Err(e),
                 }
             }
+            return Ok(bad);
+        }
+        Command::Extract { paths, out_dir: None } => {
+            let [img, out] = paths.as_slice() else {
+                return Err(Error::InvalidArgument("expected IMG OUT.json, or --out-dir DIR IMG...".into()));
+            };
+            check_output(out, &[img])?;
+            let model = load(&cli, &pairs)?;
+            let (f, _) = extract(&model, img)?;
+            write_json(out, &extract_json(&f))?;
         }
         Command::Match { a, b, json, viz } => {
+            for out in json.iter().chain(viz) {
+                check_output(out, &[a, b])?;
+            }
             let model = load(&cli, &pairs)?;
-            let (fa, ia) = extract(&model, a)?;
-            let (fb, ib) = extract(&model, b)?;
-            let vm = pollster::block_on(model.match_views(&fa, &fb, &ib, model.config()))?;
+            let (fa, ia) = features_of(&model, a)?;
+            let (fb, ib) = features_of(&model, b)?;
+            let vm = match &ib {
+                Some(ib) => pollster::block_on(model.match_views(&fa, &fb, ib, model.config()))?,
+                None if model.config().views != ur2kid::config::ViewMode::Fast => {
+                    return Err(Error::InvalidArgument(format!(
+                        "--views needs {} as a photo: features cannot be turned or tilted",
+                        b.display()
+                    )));
+                }
+                None => ur2kid::views::ViewMatch::as_is(
+                    pollster::block_on(model.match_features(&fa, &fb))?,
+                    fb.sparse.clone(),
+                ),
+            };
             let r = &vm.result;
             println!(
                 "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
@@ -359,6 +460,9 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
                 write_json(path, &out)?;
             }
             if let Some(path) = viz {
+                let (Some(ia), Some(ib)) = (&ia, &ib) else {
+                    return Err(Error::InvalidArgument("--viz needs both photos, not features".into()));
+                };
                 let lines: Vec<_> = r
                     .matches
                     .iter()
@@ -366,15 +470,25 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
                     .zip(&r.inliers)
                     .map(|((&[i, _], &q), &inl)| (fa.sparse.keypoints[i as usize], q, inl))
                     .collect();
-                let canvas = ur2kid::viz::draw_matches(&ia, &ib, &lines, ia.height().max(ib.height()).min(800), false);
-                canvas.save(path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
+                let canvas = ur2kid::viz::draw_matches(ia, ib, &lines, ia.height().max(ib.height()).min(800), false);
+                let format = image::ImageFormat::from_path(path)
+                    .map_err(|_| Error::InvalidArgument(format!("{}: name a .png or .jpg file", path.display())))?;
+                let mut encoded = std::io::Cursor::new(Vec::new());
+                canvas
+                    .write_to(&mut encoded, format)
+                    .map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
+                write_file(path, encoded.get_ref())?;
             }
         }
-        Command::Index { dirs, out, descriptor_bits } => index(&load(&cli, &pairs)?, dirs, out, *descriptor_bits)?,
+        Command::Index { dirs, out, descriptor_bits } => {
+            return index(&load(&cli, &pairs)?, dirs, out, *descriptor_bits);
+        }
         Command::Search { index, query, top, rerank, json } => {
+            if let Some(out) = json {
+                check_output(out, &[index, query])?;
+            }
+            let index = ur2kid::retrieval::Index::from_bytes(&read(index)?).map_err(|e| e.in_file(index))?;
             let model = load(&cli, &pairs)?;
-            let index = ur2kid::retrieval::Index::from_bytes(&read(index)?)
-                .map_err(|e| Error::InvalidArgument(format!("{}: {e}", index.display())))?;
             let (q, _) = extract(&model, query)?;
             let hits = pollster::block_on(index.search_and_rerank(&model, &q.sparse, *top, *rerank))?;
             let mut results = Vec::new();
@@ -394,7 +508,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
             let head_path = weights_path(&cli, &weights::classifier_file(model.variant()))
                 .with_file_name(weights::classifier_file(model.variant()));
             let head = weights::load_classifier(&read(&head_path)?, model.variant(), model.device())?;
-            let img = ur2kid::image::open(image)?;
+            let img = ur2kid::image::open_with(image, model.config().max_pixels)?;
             let top = pollster::block_on(ur2kid::classify::top_k(&model, &head, &img, 5))?;
             for (class, p) in top {
                 println!("{class}\t{p:.3}");
@@ -412,16 +526,37 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<()> {
             let variant = Variant::parse(variant)
                 .ok_or_else(|| Error::InvalidArgument(format!("unknown variant {variant:?} (lite0, lite1, lite2)")))?;
             let (backbone, classifier) = weights::convert_pytorch(checkpoint, variant, &burn::tensor::Device::flex())?;
-            std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+            std::fs::create_dir_all(out_dir).map_err(|e| Error::write(out_dir, e))?;
             for (file, bytes) in [
                 (weights::backbone_file(variant), weights::to_bytes(&backbone)?),
                 (weights::classifier_file(variant), weights::to_bytes(&classifier)?),
             ] {
                 let path = out_dir.join(&file);
-                std::fs::write(&path, &bytes).map_err(|e| Error::io(&path, e))?;
+                write_file(&path, &bytes)?;
                 println!("{} ({:.2} MB)", path.display(), bytes.len() as f64 / 1e6);
             }
         }
     }
-    Ok(())
+    Ok(0)
+}
+
+/// DIR/<photo name>.json for each photo; two photos that would write the same file are an
+/// error before any work.
+fn batch_outputs(paths: &[PathBuf], dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut seen = std::collections::HashMap::new();
+    let mut outputs = Vec::with_capacity(paths.len());
+    for p in paths {
+        let name = p.file_stem().unwrap_or_default().to_string_lossy();
+        let out = dir.join(format!("{name}.json"));
+        if let Some(first) = seen.insert(out.clone(), p) {
+            return Err(Error::InvalidArgument(format!(
+                "{} and {} would both write {}",
+                first.display(),
+                p.display(),
+                out.display()
+            )));
+        }
+        outputs.push(out);
+    }
+    Ok(outputs)
 }

@@ -44,9 +44,11 @@ impl Fpn {
         let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
         let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
+            // A stage narrower than the pool (a strip of a photo) stays as it is.
+            let [_, _, h, w] = c.dims();
             let c = match self.pool {
-                0 | 1 => c.clone(),
-                p => avg_pool2d(c.clone(), AvgPoolOptions::new([p, p])),
+                p if p > 1 && h >= p && w >= p => avg_pool2d(c.clone(), AvgPoolOptions::new([p, p])),
+                _ => c.clone(),
             };
             let lateral = conv2d(c, self.weights[i].val(), Some(self.biases[i].val()), options.clone());
             let f = match out.last() {

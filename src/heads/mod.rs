@@ -121,8 +121,22 @@ impl Heads {
         }
     }
 
-    /// Reads a heads file: its metadata first, then the tensors into heads of that shape.
+    /// Reads a heads file (sealed, as [`Heads::to_bytes`] writes it): its metadata first,
+    /// then the tensors into heads of that shape.
     pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {
+        Self::parse(crate::weights::unseal(bytes).map_err(|e| Error::Weights(format!("heads {e}")))?, device)
+    }
+
+    /// The heads embedded in the library at build time ([`shipped`]): the committed file
+    /// predates the seal, which a retrained one has.
+    pub fn from_shipped(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {
+        match crate::weights::is_sealed(bytes) {
+            true => Self::from_bytes(bytes, device),
+            false => Self::parse(bytes, device),
+        }
+    }
+
+    fn parse(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {
         let bad = |m: String| Error::Weights(format!("heads file: {m}"));
         let reader =
             burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(bytes.to_vec())).map_err(|e| bad(format!("{e}")))?;
@@ -150,7 +164,7 @@ impl Heads {
             .metadata(METADATA_KEY, text)
             .with_to_adapter(FloatCastAdapter::to(DType::F16));
         self.save_into(&mut store).map_err(|e| Error::Weights(format!("{e}")))?;
-        Ok(store.get_bytes().map_err(|e| Error::Weights(format!("{e}")))?.to_vec())
+        Ok(crate::weights::seal(store.get_bytes().map_err(|e| Error::Weights(format!("{e}")))?.to_vec()))
     }
 }
 
