@@ -2,6 +2,7 @@
 // Everything shown is derived from the variables below by render() and draw(); every message
 // carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
 import { createGallery } from "./gallery.js";
+import initWasm, { probeImage } from "./pkg/ur2kid.js";
 
 const $ = (id) => document.getElementById(id);
 const SLOTS = ["a", "b"];
@@ -21,6 +22,9 @@ let match = null;        // { id, result, error, ms, views }
 const VIEWS_BUDGET = 10;
 const CONFIDENT_INLIERS = 50;   // as in the library: fewer, and views may help
 let swRegistered = false;
+// The module here only reads photo headers (probeImage): a decompression bomb is refused
+// before the browser decodes it for the preview.
+const wasmReady = initWasm();
 
 function startWorker() {
   worker = new Worker("worker.js", { type: "module" });
@@ -57,7 +61,7 @@ const on = {
     if (id !== initId) return;
     ready = true;
     engine = { backend, adapter };
-    for (const slot of SLOTS) if (photos[slot]) extract(slot);
+    for (const slot of SLOTS) if (photos[slot] && !photos[slot].error) extract(slot);
     // Registering only now lets the service worker's copy of the weights come from the HTTP
     // cache instead of competing with the first download.
     if (!swRegistered && "serviceWorker" in navigator) {
@@ -104,11 +108,23 @@ async function extract(slot) {
   render();
 }
 
-function choose(slot, file) {
+async function choose(slot, file) {
   pageError = null;
   const p = photos[slot] = { file, bitmap: null, noPreview: false, id: 0 };
   match = null;
   $(`name-${slot}`).textContent = `${file.name} (${(file.size / 1e6).toFixed(1)} MB)`;
+  render(); draw();
+  try {
+    await wasmReady;
+    probeImage(new Uint8Array(await file.arrayBuffer()));
+  } catch (e) {
+    if (photos[slot] !== p) return;
+    p.error = `Photo ${slot.toUpperCase()} (${file.name}): ${e.message}`;
+    p.noPreview = true;
+    render(); draw();
+    return;
+  }
+  if (photos[slot] !== p) return;
   // The engine honours EXIF orientation too, so keypoints line up with this bitmap.
   createImageBitmap(file, { imageOrientation: "from-image" }).then(
     (bitmap) => { if (photos[slot] === p) { p.bitmap = bitmap; draw(); } else bitmap.close(); },

@@ -1,7 +1,7 @@
 // Makes the demo work offline after its first load. Network first, refreshing the cache, so a
 // new build is never mixed with a cached one (ur2kid.js and ur2kid_bg.wasm go together);
 // the cache answers only when the network does not.
-const VERSION = "v4";
+const VERSION = "v5";
 const CACHE = `ur2kid-${VERSION}`;
 const FILES = [
   "./", "index.html", "style.css", "app.js", "gallery.js", "worker.js", "extractor.js", "photo.js",

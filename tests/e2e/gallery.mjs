@@ -96,7 +96,9 @@ async function run() {
     });
     const t0 = Date.now();
     const files = names.map((n) => path.join(ukbench, "images", n));
-    await page.setInputFiles('[data-testid="gallery-input"]', [...files.slice(0, 2), broken, notes, ...files.slice(2)]);
+    // A decompression bomb of the bad-input corpus (tests/corpus), refused from its header.
+    const bomb = path.join(root, "tests/corpus/out/bomb-16000-png.png");
+    await page.setInputFiles('[data-testid="gallery-input"]', [...files.slice(0, 2), broken, notes, bomb, ...files.slice(2)]);
     await galleryState(page, "indexing", 10_000, "adding");
     await galleryState(page, "ready", INDEX_TIMEOUT, "indexing");
     const seconds = (Date.now() - t0) / 1000;
@@ -104,6 +106,8 @@ async function run() {
     const indexed = await paths(page, "gallery-item");
     check(indexed.length === count && names.every((n) => indexed.includes(n)), `indexed ${indexed.length} photos, expected ${count}: ${indexed}`);
     const warnings = await page.locator("#gallery-warnings li").allTextContents();
+    check(warnings.some((w) => w.includes("bomb-16000-png.png") && w.includes("max-pixels")),
+      `the decompression bomb was not refused for its size: ${JSON.stringify(warnings)}`);
     check(warnings.some((w) => w.includes("broken.jpg")) && warnings.some((w) => w.includes("notes.txt")),
       `the broken JPEG and the text file were not reported as skipped: ${JSON.stringify(warnings)}`);
     check(gap < MAX_GAP_MS, `the page froze: longest main-thread gap ${gap.toFixed(0)} ms while indexing (limit ${MAX_GAP_MS} ms)`);

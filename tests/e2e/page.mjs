@@ -17,6 +17,7 @@ const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
 const photoA = path.join(data, "pairs/dsc_0410.jpg");
 const photoB = path.join(data, "pairs/dsc_0411.jpg");
 const minInliers = Number(process.env.E2E_MIN_INLIERS ?? 100);
+const corpus = path.join(root, "tests/corpus/out");
 const shot = path.resolve(root, process.env.E2E_OUT || "target/e2e/page.png");
 const phoneShot = shot.replace(/(\.png)?$/i, "-phone.png");
 const MATCH_TIMEOUT = 240_000;  // CPU wasm on 2 cores
@@ -132,6 +133,15 @@ async function run() {
     const message = (await text(page, "error")).trim();
     check(await page.locator("#error").isVisible() && message.length > 0, "no visible error message for a non-image file");
     log(`error shown for a non-image file: ${message}`);
+    // Cases of the bad-input corpus (tests/corpus, written by scripts/test-web): a
+    // decompression bomb is refused from its header, before the browser decodes it.
+    for (const [name, reason] of [["bomb-65535-png.png", "at most 16384"], ["bomb-16000-gif.gif", "max-pixels"],
+      ["tiny-1x5000.png", "at least 32x32"], ["truncated-50pct-png.png", "unexpected end of file"]]) {
+      await page.setInputFiles("#file-a", path.join(corpus, name));
+      await waitState(page, "error", 60_000);
+      const said = (await text(page, "error")).trim();
+      check(said.includes(name) && said.includes(reason), `${name}: the page said "${said}", not "${reason}"`);
+    }
     await page.setInputFiles("#file-a", photoA);
     await waitState(page, "done", MATCH_TIMEOUT);
     check(await page.locator("#error").isHidden(), "the error message stayed after a good photo replaced the bad one");
