@@ -22,6 +22,9 @@ let match = null;        // { id, result, error, ms, views }
 const VIEWS_BUDGET = 10;
 const CONFIDENT_INLIERS = 50;   // as in the library: fewer, and views may help
 let swRegistered = false;
+let everReady = false;   // a matcher has started in this page: a worker error now is a crash
+let restarts = [];       // when the worker was last restarted
+let notice = null;       // a fault the page recovered from, shown until the next photo
 // The module here only reads photo headers (probeImage): a decompression bomb is refused
 // before the browser decodes it for the preview.
 const wasmReady = initWasm();
@@ -36,12 +39,33 @@ function startWorker() {
     on[data.type](data);
     render();
   };
-  // A module worker that fails to load (missing pkg/, syntax error) only gets a bare event.
+  // A module worker that fails to load (missing pkg/, syntax error) only gets a bare event;
+  // one that was running has crashed, and is started again.
   worker.onerror = (e) => {
     e.preventDefault();
-    initError = `The matcher could not be loaded (${e.message || "worker.js or pkg/ur2kid.js failed to load"}).`;
+    if (everReady) restartWorker(`The matcher stopped (${e.message || "the worker failed"}) and was restarted.`);
+    else initError = `The matcher could not be loaded (${e.message || "worker.js or pkg/ur2kid.js failed to load"}).`;
     render();
   };
+}
+
+// A new worker after a fault; the photos are extracted again and the collection reopened.
+// More than three restarts in a minute is a fault that restarting does not cure.
+function restartWorker(why, { cpu = false } = {}) {
+  const now = performance.now();
+  restarts = restarts.filter((t) => now - t < 60_000).concat(now);
+  worker.onmessage = worker.onerror = null;
+  worker.terminate();
+  if (restarts.length > 3) {
+    initError = `The matcher keeps failing (${why}); reload the page.`;
+    render();
+    return;
+  }
+  if (cpu) $("backend-select").value = "cpu";
+  notice = why;
+  startWorker();
+  startMatcher();
+  gallery.restart();
 }
 
 function startMatcher() {
@@ -60,6 +84,7 @@ const on = {
   ready({ id, backend, adapter }) {
     if (id !== initId) return;
     ready = true;
+    everReady = true;
     engine = { backend, adapter };
     for (const slot of SLOTS) if (photos[slot] && !photos[slot].error) extract(slot);
     // Registering only now lets the service worker's copy of the weights come from the HTTP
@@ -84,7 +109,15 @@ const on = {
     match.ms = performance.now() - (match.startedAt ?? Math.max(photos.a.startedAt, photos.b.startedAt));
     draw();
   },
-  error({ op, id, slot, message }) {
+  error({ op, id, slot, message, fatal, gpu }) {
+    if (gpu) {
+      restartWorker(`WebGPU failed (${message}); the matcher now runs on the CPU.`, { cpu: true });
+      return;
+    }
+    if (fatal) {
+      restartWorker(`The matcher failed (${message}) and was restarted.`);
+      return;
+    }
     if (op === "init" && id === initId) initError = `The matcher could not start: ${message}`;
     const p = photos[slot];
     if (op === "extract" && p?.id === id) p.error = `Photo ${slot.toUpperCase()} (${p.file.name}): ${message}`;
@@ -110,6 +143,7 @@ async function extract(slot) {
 
 async function choose(slot, file) {
   pageError = null;
+  notice = null;
   const p = photos[slot] = { file, bitmap: null, noPreview: false, id: 0 };
   match = null;
   $(`name-${slot}`).textContent = `${file.name} (${(file.size / 1e6).toFixed(1)} MB)`;
@@ -189,6 +223,8 @@ function render() {
   $("status-text").textContent = text;
   $("error").textContent = error || "";
   $("error").hidden = !error;
+  $("notice").textContent = notice || "";
+  $("notice").hidden = !notice;
   const bar = $("progress");
   if (state === "loading" && progress?.total) bar.value = progress.loaded / progress.total;
   else bar.removeAttribute("value");  // indeterminate: it keeps moving while the worker is busy
@@ -334,6 +370,9 @@ function showView() {
   else draw();
 }
 window.addEventListener("hashchange", showView);
+
+// For the page's tests (tests/e2e/page.mjs): faults the page must survive.
+window.ur2kidTest = { fault: (kind) => worker.postMessage({ type: "debug-fault", kind }) };
 
 startWorker();
 startMatcher();

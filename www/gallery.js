@@ -129,7 +129,7 @@ export function createGallery({ post, openPair, onChange }) {
     while (g.queue.length && g.inflight.size <= g.parallel) {
       const next = g.queue.shift();
       const id = nextId();
-      g.inflight.set(id, { key: next.key, name: next.name });
+      g.inflight.set(id, next);
       post({ type: "gallery-add", id, key: next.key, blob: next.blob });
     }
     if (!g.queue.length && !g.inflight.size && g.batch && !g.batch.finishedAt) {
@@ -359,5 +359,16 @@ export function createGallery({ post, openPair, onChange }) {
     if (!g.items.size || confirm(`Remove all ${g.items.size} photos from this browser?`)) clear();
   });
 
-  return { open, on, isGalleryMessage: (type) => type in on };
+  // After the worker was restarted (it crashed, or WebGPU failed): its index is gone, so the
+  // collection is opened again from storage and the photos it was adding are added again.
+  function restart() {
+    if (g.state === "closed") return;
+    g.queue.unshift(...g.inflight.values());
+    g.inflight.clear();
+    g.search = null;
+    g.state = "closed";
+    open();
+  }
+
+  return { open, restart, on, isGalleryMessage: (type) => type in on };
 }

@@ -20,6 +20,8 @@
 //                                                (query: { key } of an indexed photo, or { blob })
 //   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
 //   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
+// Errors may carry `fatal` (a wasm trap) or `gpu` (WebGPU failed): the page then starts a new
+// worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
 import init, { Index, Matcher } from "./pkg/ur2kid.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
 
@@ -41,8 +43,8 @@ let wasm = null;      // the module's exports, for its memory size
 
 const messageOf = (e) => (e && e.message) || String(e);
 
-async function downloadWeights() {
-  const res = await fetch(WEIGHTS_URL);
+async function downloadWeights(fresh) {
+  const res = await fetch(WEIGHTS_URL, fresh ? { cache: "reload" } : {});
   if (!res.ok) throw new Error(`could not download the weights ${WEIGHTS_URL}: HTTP ${res.status} ${res.statusText}`);
   const total = Number(res.headers.get("Content-Length")) || 0;
   const reader = res.body.getReader();
@@ -61,6 +63,29 @@ async function downloadWeights() {
   return bytes;
 }
 
+// Runs `use(weights)`; a download that breaks off or weights that fail their checksum are
+// fetched once more, past every cache (the service worker's copy is dropped first), so that a
+// damaged copy is never used twice.
+async function withWeights(use) {
+  for (let attempt = 0; ; attempt++) {
+    let stage = "download";
+    try {
+      weights ??= await downloadWeights(attempt > 0);
+      stage = "load";
+      return await use(weights);
+    } catch (e) {
+      const damaged = stage === "download" || messageOf(e).startsWith("weights:");
+      if (!damaged || attempt > 0) {
+        throw damaged ? new Error(`${messageOf(e)} (tried twice: check the connection, then reload)`) : e;
+      }
+      weights = null;
+      for (const key of await caches.keys().catch(() => [])) {
+        if (key.startsWith("ur2kid-")) await (await caches.open(key)).delete(WEIGHTS_URL);
+      }
+    }
+  }
+}
+
 const handlers = {
   async init({ id, backend, detail, descriptor }) {
     matcher?.free?.();
@@ -68,9 +93,8 @@ const handlers = {
     for (const k of Object.keys(features)) delete features[k];
     for (const k of Object.keys(inputs)) delete inputs[k];
     wasm ??= await init();
-    weights ??= await downloadWeights();
     backendChoice = backend;
-    matcher = await Matcher.create({ ...DETAIL[detail], descriptor, weights, backend });
+    matcher = await withWeights((w) => Matcher.create({ ...DETAIL[detail], descriptor, weights: w, backend }));
     // The collection stays; only its matcher follows a new backend.
     if (gallery && gallery.backend !== backend) await openGallery(gallery.index.toBytes());
     postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter });
@@ -253,9 +277,33 @@ Object.assign(handlers, {
   },
 });
 
+// Faults the page recovers from by starting a new worker: a trap leaves the wasm module in an
+// unknown state (fatal), and an error on WebGPU (a lost device, a failing adapter) is tried
+// again on the CPU (gpu).
+let testFault = null;   // set by "debug-fault", for the page's tests
+function classify(e) {
+  const fatal = e instanceof WebAssembly.RuntimeError;
+  const onGpu = matcher?.backend === "webgpu" || e?.testGpu;
+  return { fatal, gpu: Boolean(onGpu && (fatal || e?.testGpu || /device|lost|gpu|adapter|wgpu/i.test(messageOf(e)))) };
+}
+handlers["debug-fault"] = ({ kind }) => {
+  // "crash": an uncaught error, as a bug in this script would throw; "trap", "gpu-lost": the
+  // next extraction fails as a wasm trap or a lost WebGPU device would make it.
+  if (kind === "crash") setTimeout(() => { throw new Error("worker crashed (test fault)"); });
+  else testFault = kind;
+};
+const extractHandler = handlers.extract;
+handlers.extract = async (data) => {
+  const fault = testFault;
+  testFault = null;
+  if (fault === "trap") throw new WebAssembly.RuntimeError("unreachable (test fault)");
+  if (fault === "gpu-lost") throw Object.assign(new Error("the GPU device was lost (test fault)"), { testGpu: true });
+  return extractHandler(data);
+};
+
 let queue = Promise.resolve();
 onmessage = ({ data }) => {
   queue = queue.then(() => handlers[data.type](data)).catch((e) => {
-    postMessage({ type: "error", op: data.type, id: data.id, slot: data.slot, message: messageOf(e) });
+    postMessage({ type: "error", op: data.type, id: data.id, slot: data.slot, message: messageOf(e), ...classify(e) });
   });
 };

@@ -82,9 +82,22 @@ async function run() {
     page.on("pageerror", (e) => log("page error:", e.message));
     page.on("console", (m) => { if (m.type() === "error" || m.type() === "warning") log(`console ${m.type()}:`, m.text()); });
 
+    // The first download of the weights arrives damaged (bytes flipped): the page must fetch
+    // them again by itself, never start on the damaged copy, and come up ready.
+    let weightRequests = 0;
+    await context.route("**/weights/ur2kid-lite0.bpk", async (route) => {
+      if (++weightRequests > 1) return route.continue();
+      const real = await route.fetch();
+      const body = Buffer.from(await real.body());
+      for (let i = 1000; i < body.length; i += 100_000) body[i] ^= 0x40;
+      await route.fulfill({ response: real, body });
+    });
     const url = server.url;
     await page.goto(url);
     await waitState(page, "ready", 120_000);
+    check(weightRequests >= 2, `damaged weights: ${weightRequests} download, no retry`);
+    await context.unroute("**/weights/ur2kid-lite0.bpk");
+    log("damaged weights on the first download: fetched again, matcher ready");
     if (process.env.E2E_BACKEND) {
       await page.selectOption("#backend-select", process.env.E2E_BACKEND);
       await waitState(page, "ready", 120_000);
@@ -156,6 +169,19 @@ async function run() {
     const fast = await figures(page);
     check(Number(fast.inliers) >= minInliers / 2, `fast detail: inliers ${fast.inliers} < ${minInliers / 2}`);
     log(`fast detail: ${fast.inliers} inliers, retrieval ${fast.retrieval}, ${fastSeconds.toFixed(1)} s`);
+
+    // Faults: a worker that crashes, a wasm trap, a lost WebGPU device (made by the page's test
+    // hook): the page says so, starts a new matcher (on the CPU after WebGPU) and matches again.
+    for (const [kind, says] of [["crash", "stopped"], ["trap", "failed"], ["gpu-lost", "WebGPU failed"]]) {
+      await page.evaluate((k) => window.ur2kidTest.fault(k), kind);
+      if (kind !== "crash") await page.setInputFiles("#file-a", photoA);   // the next extraction meets the fault
+      await page.waitForFunction((s) => document.getElementById("notice").textContent.includes(s), says, { timeout: 60_000 });
+      await waitState(page, "done", MATCH_TIMEOUT);
+      const after = await figures(page);
+      check(Number(after.inliers) >= minInliers / 2, `after the ${kind} fault: ${after.inliers} inliers`);
+      log(`${kind}: "${(await text(page, "notice")).trim()}"; matched again, ${after.inliers} inliers`);
+    }
+    check(await page.$eval("#backend-select", (s) => s.value) === "cpu", "after WebGPU failed the backend is not the CPU");
 
     // "Try harder": photo B turned a quarter, which the features do not survive; the views do.
     const turned = await page.evaluate(async (b64) => {
