@@ -5,14 +5,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn ur2kid(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ur2kid"))
-        .args(args)
-        .arg("--weights")
-        .arg(common::weights_dir().join("ur2kid-lite0.bpk"))
-        .output()
-        .expect("run ur2kid")
-}
+use common::ur2kid;
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("ur2kid-cli-{}", std::process::id()));

@@ -8,6 +8,8 @@ mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
+use common::ur2kid;
 use std::sync::OnceLock;
 
 use cases::{Case, Expect};
@@ -25,15 +27,6 @@ fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("ur2kid-corpus-out-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
-}
-
-fn ur2kid(args: &[&std::ffi::OsStr]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ur2kid"))
-        .args(args)
-        .arg("--weights")
-        .arg(common::weights_dir().join("ur2kid-lite0.bpk"))
-        .output()
-        .expect("run ur2kid")
 }
 
 fn stderr(out: &Output) -> String {
@@ -157,6 +150,16 @@ fn a_bad_input_fails_in_one_line_and_leaves_the_output_alone() {
             "{}: the existing output is intact",
             input.display()
         );
+    }
+    // `match` with a bad second photo: the same line, and no JSON written.
+    let good = dir.join("photo-jpg.jpg");
+    for input in bad.iter().take(4) {
+        std::fs::write(&out, "good").unwrap();
+        let run = ur2kid(&["match".as_ref(), good.as_os_str(), input.as_os_str(), "--json".as_ref(), out.as_os_str()]);
+        let err = stderr(&run);
+        assert_eq!((run.status.code(), err.trim().lines().count()), (Some(2), 1), "match {}: {err}", input.display());
+        assert!(err.contains(&input.display().to_string()), "match {}: names the file: {err}", input.display());
+        assert_eq!(std::fs::read_to_string(&out).unwrap(), "good");
     }
     // A photo never becomes its own output, and a write into a missing folder fails cleanly.
     let photo = tmp("photo.jpg");

@@ -35,6 +35,16 @@ pub fn model() -> Ur2kid {
     Ur2kid::from_bytes(&bytes, burn::tensor::Device::flex()).expect("load weights")
 }
 
+/// Runs the `ur2kid` binary with the converted weights.
+pub fn ur2kid<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_ur2kid"))
+        .args(args)
+        .arg("--weights")
+        .arg(weights_dir().join("ur2kid-lite0.bpk"))
+        .output()
+        .expect("run ur2kid")
+}
+
 pub fn open(rel: &str) -> image::RgbImage {
     ur2kid::image::open(data(rel)).expect("decode test image")
 }
