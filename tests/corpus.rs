@@ -111,6 +111,13 @@ fn extract_into_a_folder_finishes_the_good_photos_and_reports_each_bad_one() {
     assert!(peak < 1 << 30, "the batch peaked at {} MB (budget 1 GB)", peak >> 20);
 }
 
+/// A 600 MB file that takes no disk: larger than any photo is read.
+fn sparse_file() -> PathBuf {
+    let path = tmp("sparse.jpg");
+    std::fs::File::create(&path).unwrap().set_len(600 << 20).unwrap();
+    path
+}
+
 #[test]
 fn a_bad_input_fails_in_one_line_and_leaves_the_output_alone() {
     let (dir, _) = corpus();
@@ -129,7 +136,7 @@ fn a_bad_input_fails_in_one_line_and_leaves_the_output_alone() {
     ]
     .iter()
     .map(|n| dir.join(n))
-    .chain([fifo, PathBuf::from("/dev/zero"), dir.clone()])
+    .chain([fifo, PathBuf::from("/dev/zero"), dir.clone(), sparse_file()])
     .collect();
     let out = tmp("kept.json");
     for input in &bad {
@@ -183,6 +190,13 @@ fn a_bad_input_fails_in_one_line_and_leaves_the_output_alone() {
     ]);
     assert!(stderr(&run).contains("would both write"), "{}", stderr(&run));
     assert!(!tmp("alike").join("photo-jpg.json").exists());
+    // A drawing of a 16384x32 strip stays small.
+    let viz = tmp("strip.png");
+    let strip = dir.join("strip-16384x32.png");
+    let run = ur2kid(&["match".as_ref(), strip.as_os_str(), good.as_os_str(), "--viz".as_ref(), viz.as_os_str()]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let (w, h) = image::image_dimensions(&viz).unwrap();
+    assert!(w <= ur2kid::viz::MAX_WIDTH && h >= 1, "{w}x{h}");
     // Option values and unknown flags: one line each.
     for args in [["--threshold", "NaN"], ["--ratio", "2"], ["--max-pixels", "0"], ["--bogus", "1"]] {
         let mut all: Vec<&std::ffi::OsStr> = vec!["extract".as_ref(), photo.as_os_str(), out.as_os_str()];
