@@ -6,6 +6,7 @@
 mod cases;
 mod common;
 
+use std::os::unix::fs::FileTypeExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -178,6 +179,24 @@ fn a_bad_input_fails_in_one_line_and_leaves_the_output_alone() {
     let run = ur2kid(&["extract".as_ref(), photo.as_os_str(), missing.as_os_str()]);
     assert!(stderr(&run).starts_with("ur2kid: cannot write"), "{}", stderr(&run));
     assert_eq!(run.status.code(), Some(2));
+    // A full disk (/dev/full) is an error that says so; a device such as /dev/stdout is
+    // written as it is, not replaced.
+    let run = ur2kid(&["extract".as_ref(), photo.as_os_str(), "/dev/full".as_ref()]);
+    assert_eq!(run.status.code(), Some(2), "{}", stderr(&run));
+    assert!(stderr(&run).starts_with("ur2kid: cannot write /dev/full: No space left"), "{}", stderr(&run));
+    let run = ur2kid(&["extract".as_ref(), photo.as_os_str(), "/dev/stdout".as_ref()]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).expect("the features JSON on stdout");
+    assert_eq!(v["width"].as_u64(), Some(640));
+    assert!(std::fs::symlink_metadata("/dev/full").unwrap().file_type().is_char_device());
+    // A link to a file: the file gets the JSON, the link stays.
+    let (file, link) = (tmp("linked.json"), tmp("link.json"));
+    let _ = std::fs::remove_file(&link);
+    std::fs::write(&file, "old").unwrap();
+    std::os::unix::fs::symlink(&file, &link).unwrap();
+    assert!(ur2kid(&["extract".as_ref(), photo.as_os_str(), link.as_os_str()]).status.success());
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert!(std::fs::read_to_string(&file).unwrap().starts_with("{\"width\":640"));
     // Two photos that would write the same file: an error before any work.
     let alike = tmp("photo-jpg.png");
     std::fs::copy(dir.join("photo-jpg.jpg"), &alike).unwrap();
@@ -230,10 +249,12 @@ fn index_and_search_go_past_bad_photos() {
     let good = cases.iter().filter(|c| matches!(c.expect, Expect::Ok { .. })).count();
     assert!(index.len() >= good, "{} of {good} good photos indexed", index.len());
 
-    let bad_query = dir.join("truncated-50pct-png.png");
-    let run = ur2kid(&["search".as_ref(), idx.as_os_str(), bad_query.as_os_str()]);
-    assert_eq!(run.status.code(), Some(2), "{}", stderr(&run));
-    assert!(stderr(&run).contains("truncated-50pct-png.png"), "{}", stderr(&run));
+    for name in ["truncated-50pct-png.png", "bomb-65535-jpg.jpg", "empty.jpg", "tiny-31x33.png", "phone.heic"] {
+        let run = ur2kid(&["search".as_ref(), idx.as_os_str(), dir.join(name).as_os_str()]);
+        let err = stderr(&run);
+        assert_eq!((run.status.code(), err.trim().lines().count()), (Some(2), 1), "search {name}: {err}");
+        assert!(err.contains(name), "search {name}: names the file: {err}");
+    }
     let damaged = tmp("damaged.idx");
     let bytes = std::fs::read(&idx).unwrap();
     std::fs::write(&damaged, &bytes[..bytes.len() / 3]).unwrap();

@@ -188,14 +188,31 @@ fn read(path: &Path) -> Result<Vec<u8>> {
 /// disk, a missing folder, an interrupted run) leaves any file already at `path` as it was.
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
+    // Through a symbolic link to the file it names, so that the link stays a link.
+    let linked = std::fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink());
+    let resolved = if linked { path.canonicalize().ok() } else { None };
+    let target = resolved.as_deref().unwrap_or(path);
+    // A device or a pipe (/dev/stdout, /dev/full) is written as it is: a rename would replace it.
+    if let Ok(meta) = std::fs::metadata(target)
+        && !meta.is_file()
+    {
+        if meta.is_dir() {
+            return Err(Error::Write { path: path.display().to_string(), message: "is a folder".into() });
+        }
+        return std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .and_then(|mut f| f.write_all(bytes))
+            .map_err(|e| Error::write(path, e));
+    }
     let name =
         path.file_name().ok_or_else(|| Error::InvalidArgument(format!("{}: not a file name", path.display())))?;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = target.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
     let written = std::fs::File::create(&tmp).and_then(|mut f| {
         f.write_all(bytes)?;
         f.sync_all()?;
-        std::fs::rename(&tmp, path)
+        std::fs::rename(&tmp, target)
     });
     written.map_err(|e| {
         let _ = std::fs::remove_file(&tmp);

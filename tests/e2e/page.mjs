@@ -98,6 +98,21 @@ async function run() {
     check(weightRequests >= 2, `damaged weights: ${weightRequests} download, no retry`);
     await context.unroute("**/weights/ur2kid-lite0.bpk");
     log("damaged weights on the first download: fetched again, matcher ready");
+    // A download that breaks off, in a fresh browser (no service worker yet): fetched again too.
+    {
+      const other = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS });
+      try {
+        const fresh = await other.newPage();
+        let tries = 0;
+        await fresh.route("**/weights/ur2kid-lite0.bpk", (route) => (++tries > 1 ? route.continue() : route.abort("connectionreset")));
+        await fresh.goto(url);
+        await waitState(fresh, "ready", 120_000);
+        check(tries >= 2, `an interrupted download was not tried again (${tries})`);
+        log("weights download broken off: fetched again, matcher ready");
+      } finally {
+        await other.close();
+      }
+    }
     if (process.env.E2E_BACKEND) {
       await page.selectOption("#backend-select", process.env.E2E_BACKEND);
       await waitState(page, "ready", 120_000);
@@ -206,8 +221,13 @@ async function run() {
     check(view.includes("turned 90°") && Number(harder.inliers) >= Math.max(minInliers / 2, 3 * Number(weak.inliers)),
       `trying harder did not undo the quarter turn: ${harder.inliers} inliers, ${view}`);
     check(await page.locator('[data-testid="try-harder"]').isHidden(), "the button stays after trying harder");
+    // A new photo while the last one is still being matched: only the newest pair is shown.
+    await page.setInputFiles("#file-b", { name: "turned-again.jpg", mimeType: "image/jpeg", buffer: Buffer.from(turned) });
     await page.setInputFiles("#file-b", photoB);
     await waitState(page, "done", MATCH_TIMEOUT);
+    const newest = await figures(page);
+    check(Number(newest.inliers) >= minInliers && (await text(page, "name-b")).includes(path.basename(photoB)),
+      `two photos B in a row: ${newest.inliers} inliers shown for ${await text(page, "name-b")}`);
 
     // 3. Offline: with the server gone, a reload must come up from the service worker's cache.
     const installed = await page.evaluate(() => Promise.race([
