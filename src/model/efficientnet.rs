@@ -7,7 +7,7 @@
 
 use burn::module::{Module, Param};
 use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
+use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
@@ -138,18 +138,29 @@ impl ConvBn {
             let y = self.weight.val().reshape([cout, cin]).matmul(x.reshape([cin, h * w]));
             return (y + self.bias.val().reshape([cout, 1])).reshape([1, cout, h, w]);
         }
-        let span = (self.kernel() - 1) * dilation + 1;
+        let k = self.kernel();
+        let span = (k - 1) * dilation + 1;
         let pad = |n: usize| -> (usize, usize) {
             let total = ((n.div_ceil(stride) - 1) * stride + span).saturating_sub(n);
             (total / 2, total - total / 2)
         };
-        let options = ConvOptions {
+        let (ph, pw) = (pad(h), pad(w));
+        let options = |padding| ConvOptions {
             stride: [stride, stride],
-            padding: [pad(h), pad(w)],
+            padding,
             dilation: [dilation, dilation],
             groups: self.groups,
         };
-        conv2d(x, self.weight.val(), Some(self.bias.val()), options)
+        // "Same" padding at stride 2 on an even side is one short at the start, (k/2 - 1, k/2).
+        // burn pads such a map explicitly, a copy that cost more than the convolution on flex;
+        // the kernel with a row (column) of zeros in front, padded (k/2, k/2), computes the same.
+        if ops.symmetric_stride2 && stride == 2 && dilation == 1 && k % 2 == 1 && (ph.0 != ph.1 || pw.0 != pw.1) {
+            let half = k / 2;
+            let grow = |p: (usize, usize)| usize::from(p.0 != p.1);
+            let weight = self.weight.val().pad([(grow(ph), 0), (grow(pw), 0)], PadMode::Constant(0.0));
+            return conv2d(x, weight, Some(self.bias.val()), options([(half, half), (half, half)]));
+        }
+        conv2d(x, self.weight.val(), Some(self.bias.val()), options([ph, pw]))
     }
 }
 
@@ -158,12 +169,15 @@ impl ConvBn {
 /// one-sided clamps (4x faster); wgpu has one `clamp` kernel but builds each one-sided clamp
 /// from a mask and a fill. `pointwise`: ndarray's convolution is a direct loop outside its SIMD
 /// path, and as a `matmul` its 1x1 convolutions run 3x faster in wasm (the browser's CPU pair
-/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul. An autodiff device decides as
-/// the backend under it.
+/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul. `symmetric_stride2`: flex
+/// runs a stride-2 "same" convolution faster with a zero-extended kernel than with the
+/// asymmetric padding burn would materialise (`ConvBn::forward`). An autodiff device decides
+/// as the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     one_sided_relu6: bool,
     pointwise_matmul: bool,
+    symmetric_stride2: bool,
 }
 
 impl Ops {
@@ -174,7 +188,7 @@ impl Ops {
         let one_sided_relu6 = *device == Device::flex();
         #[cfg(not(feature = "native"))]
         let one_sided_relu6 = false;
-        Self { one_sided_relu6, pointwise_matmul: *device == Device::ndarray() }
+        Self { one_sided_relu6, pointwise_matmul: *device == Device::ndarray(), symmetric_stride2: one_sided_relu6 }
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
@@ -330,6 +344,25 @@ mod tests {
     fn max_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
         assert_eq!(a.dims(), b.dims());
         (a - b).abs().max().into_scalar()
+    }
+
+    #[test]
+    fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
+        let device = Device::flex();
+        let asymmetric = Ops { one_sided_relu6: true, pointwise_matmul: false, symmetric_stride2: false };
+        let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
+        for (k, groups, cin, cout, h, w) in
+            [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]
+        {
+            let weight =
+                Tensor::random([cout, cin / groups, k, k], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let bias = Tensor::random([cout], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let conv = ConvBn { weight: Param::from_tensor(weight), bias: Param::from_tensor(bias), groups };
+            let x = Tensor::<4>::random([1, cin, h, w], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let (a, b) = (conv.forward(x.clone(), 2, 1, asymmetric), conv.forward(x, 2, 1, symmetric));
+            assert_eq!(a.dims(), [1, cout, h.div_ceil(2), w.div_ceil(2)]);
+            assert!(max_diff(a, b) < 1e-4, "k {k}, {h}x{w}");
+        }
     }
 
     #[test]
