@@ -206,14 +206,10 @@ impl Index {
             global_dim: features.global.len(),
             extraction: extraction.summary(),
         };
-        self.check(features, &settings)?;
-        if features.descriptors.len() != features.len() * features.descriptor_dim
-            || features.scores.len() != features.len()
-        {
-            return Err(Error::InvalidArgument(format!("features of {id:?} do not match their keypoint count")));
-        }
+        features.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
+        self.check(&settings)?;
         let mut descriptors = Vec::with_capacity(features.descriptors.len());
-        for row in features.descriptors.chunks_exact(features.descriptor_dim.max(1)) {
+        for row in features.descriptors.chunks_exact(features.descriptor_dim) {
             quantise(row, self.descriptor_bits, &mut descriptors);
         }
         let entry = Entry {
@@ -246,10 +242,7 @@ impl Index {
     }
 
     /// Whether `features` fit this index (always, when it is empty).
-    fn check(&self, features: &SparseFeatures, settings: &IndexSettings) -> Result<()> {
-        if settings.global_dim == 0 || features.global.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidArgument("features without a finite global descriptor".into()));
-        }
+    fn check(&self, settings: &IndexSettings) -> Result<()> {
         match &self.settings {
             Some(s) if (s.descriptor_dim, s.global_dim) != (settings.descriptor_dim, settings.global_dim) => {
                 Err(Error::InvalidArgument(format!(

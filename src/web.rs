@@ -655,16 +655,8 @@ fn features_from_js(o: &JsValue) -> Result<Features> {
     let n = keypoints.len();
     let descriptor_dim = get_u32(o, "descriptorDim")? as usize;
     let descriptors = get_f32s(o, "descriptors")?;
-    if descriptors.len() != n * descriptor_dim || (n > 0 && descriptor_dim == 0) {
-        return Err(bad(format!(
-            "{} descriptor values for {n} keypoints of dimension {descriptor_dim}",
-            descriptors.len()
-        )));
-    }
+    // Sizes and values are checked by `SparseFeatures::check` below.
     let scores = get_f32s(o, "scores").unwrap_or_else(|_| vec![0.0; n]);
-    if scores.len() != n {
-        return Err(bad(format!("{} scores for {n} keypoints", scores.len())));
-    }
     let mut dense = Vec::new();
     if let Ok(levels) = Reflect::get(o, &"dense".into())
         && !levels.is_undefined()

@@ -100,6 +100,7 @@ const handlers = {
     postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter });
   },
   async extract({ id, slot, bytes }) {
+    throwTestFault();
     delete features[slot];
     delete inputs[slot];
     if (!matcher) throw new Error("the matcher is not ready");
@@ -283,8 +284,8 @@ Object.assign(handlers, {
 let testFault = null;   // set by "debug-fault", for the page's tests
 function classify(e) {
   const fatal = e instanceof WebAssembly.RuntimeError;
-  const onGpu = matcher?.backend === "webgpu" || e?.testGpu;
-  return { fatal, gpu: Boolean(onGpu && (fatal || e?.testGpu || /device|lost|gpu|adapter|wgpu/i.test(messageOf(e)))) };
+  const gpuFailed = matcher?.backend === "webgpu" && (fatal || /device|lost|gpu|adapter|wgpu/i.test(messageOf(e)));
+  return { fatal, gpu: Boolean(e?.testGpu || gpuFailed) };
 }
 handlers["debug-fault"] = ({ kind }) => {
   // "crash": an uncaught error, as a bug in this script would throw; "trap", "gpu-lost": the
@@ -292,14 +293,12 @@ handlers["debug-fault"] = ({ kind }) => {
   if (kind === "crash") setTimeout(() => { throw new Error("worker crashed (test fault)"); });
   else testFault = kind;
 };
-const extractHandler = handlers.extract;
-handlers.extract = async (data) => {
+function throwTestFault() {
   const fault = testFault;
   testFault = null;
   if (fault === "trap") throw new WebAssembly.RuntimeError("unreachable (test fault)");
   if (fault === "gpu-lost") throw Object.assign(new Error("the GPU device was lost (test fault)"), { testGpu: true });
-  return extractHandler(data);
-};
+}
 
 let queue = Promise.resolve();
 onmessage = ({ data }) => {

@@ -50,7 +50,7 @@ pub fn probe(bytes: &[u8]) -> Result<(ImageFormat, u32, u32)> {
     if bytes.is_empty() {
         return Err(Error::Decode("empty file".into()));
     }
-    let reader =
+    let mut reader =
         ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| Error::Decode(e.to_string()))?;
     let format = reader.format().ok_or_else(|| Error::Decode("unknown file format".into()))?;
     // Read directly: in 32-bit wasm the PNG decoder's buffer size for a huge header overflows
@@ -59,7 +59,6 @@ pub fn probe(bytes: &[u8]) -> Result<(ImageFormat, u32, u32)> {
         let side = |at: usize| u32::from_be_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
         return Ok((format, side(16), side(20)));
     }
-    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     // The header only: sizes are judged by `check_size`, with a message that says which.
     let mut header_limits = Limits::no_limits();
     header_limits.max_alloc = Some(64 << 20);
