@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::features::refine::RefineConfig;
 use crate::readback;
+use rayon::prelude::*;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MatchConfig {
@@ -43,21 +44,15 @@ pub async fn mutual_nearest(
     let ta = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [na, dim]), device);
     let tb = Tensor::<2>::from_data(TensorData::new(b.to_vec(), [nb, dim]), device);
     let sim = ta.matmul(tb.transpose());
-    let (best, best_j) = sim.clone().max_dim_with_indices(1);
-    let best_i = sim.clone().argmax(0);
-    let second = match config.ratio {
-        Some(_) if nb > 1 => {
-            let is_best = sim.clone().equal(best.clone().expand([na, nb]));
-            Some(readback::floats(sim.mask_fill(is_best, -2.0).max_dim(1)).await?)
-        }
-        _ => None,
+    let want_second = config.ratio.is_some() && nb > 1;
+    let nearest = match on_cpu(device) {
+        true => nearest_on_cpu(&readback::floats(sim).await?, nb, want_second),
+        false => nearest_on_device(sim, want_second).await?,
     };
-    let best = readback::floats(best).await?;
-    let best_j = readback::ints(best_j).await?;
-    let best_i = readback::ints(best_i).await?;
+    let Nearest { best, best_j, best_i, second } = nearest;
     let mut out = Correspondences::default();
     for (i, (&j, &s)) in best_j.iter().zip(&best).enumerate() {
-        if best_i[j as usize] as usize != i {
+        if best_i[j as usize] != i as u32 {
             continue;
         }
         if let (Some(ratio), Some(second)) = (config.ratio, &second) {
@@ -67,8 +62,140 @@ pub async fn mutual_nearest(
                 continue;
             }
         }
-        out.pairs.push([i as u32, j as u32]);
+        out.pairs.push([i as u32, j]);
         out.similarity.push(s);
     }
     Ok(out)
+}
+
+/// Per row of the similarity matrix its best value, that value's column and (for the ratio
+/// test) the second best; per column the row of its best value. Ties go to the first index.
+struct Nearest {
+    best: Vec<f32>,
+    best_j: Vec<u32>,
+    best_i: Vec<u32>,
+    second: Option<Vec<f32>>,
+}
+
+#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
+fn on_cpu(device: &Device) -> bool {
+    let device = device.clone().without_autodiff();
+    #[cfg(feature = "native")]
+    if device == Device::flex() {
+        return true;
+    }
+    device == Device::ndarray()
+}
+
+/// The reductions as tensor operations, where the matrix stays on the GPU.
+async fn nearest_on_device(sim: Tensor<2>, want_second: bool) -> Result<Nearest> {
+    let [na, nb] = sim.dims();
+    let (best, best_j) = sim.clone().max_dim_with_indices(1);
+    let best_i = sim.clone().argmax(0);
+    let second = match want_second {
+        true => {
+            let is_best = sim.clone().equal(best.clone().expand([na, nb]));
+            Some(readback::floats(sim.mask_fill(is_best, -2.0).max_dim(1)).await?)
+        }
+        false => None,
+    };
+    let index = |v: Vec<i64>| v.into_iter().map(|k| k as u32).collect();
+    Ok(Nearest {
+        best: readback::floats(best).await?,
+        best_j: index(readback::ints(best_j).await?),
+        best_i: index(readback::ints(best_i).await?),
+        second,
+    })
+}
+
+/// The reductions over the matrix in memory, blocks of rows in parallel: the backend's column
+/// reduction walks it a row's stride apart, several times slower. The loops are branch-free so
+/// that they vectorise.
+fn nearest_on_cpu(sim: &[f32], nb: usize, want_second: bool) -> Nearest {
+    const ROWS: usize = 64;
+    struct Block {
+        rows: Vec<(f32, u32, f32)>,
+        column_best: Vec<f32>,
+        column_row: Vec<u32>,
+    }
+    let blocks: Vec<Block> = sim
+        .par_chunks(ROWS * nb)
+        .enumerate()
+        .map(|(b, chunk)| {
+            let mut column_best = vec![f32::NEG_INFINITY; nb];
+            let mut column_row = vec![0u32; nb];
+            let rows = chunk
+                .chunks_exact(nb)
+                .enumerate()
+                .map(|(r, row)| {
+                    let i = (b * ROWS + r) as u32;
+                    for ((best, at), &v) in column_best.iter_mut().zip(column_row.iter_mut()).zip(row) {
+                        let better = v > *best;
+                        *best = if better { v } else { *best };
+                        *at = if better { i } else { *at };
+                    }
+                    let best = max_where(row, |_| true);
+                    let j = row.iter().position(|&v| v == best).unwrap_or(0) as u32;
+                    let second = match want_second {
+                        true => max_where(row, |v| v < best),
+                        false => f32::NEG_INFINITY,
+                    };
+                    (best, j, second)
+                })
+                .collect();
+            Block { rows, column_best, column_row }
+        })
+        .collect();
+    // Blocks in row order, so a tie keeps the first row.
+    let (mut column_best, mut best_i) = (vec![f32::NEG_INFINITY; nb], vec![0u32; nb]);
+    for block in &blocks {
+        for j in 0..nb {
+            if block.column_best[j] > column_best[j] {
+                column_best[j] = block.column_best[j];
+                best_i[j] = block.column_row[j];
+            }
+        }
+    }
+    let rows = blocks.iter().flat_map(|b| &b.rows);
+    Nearest {
+        best: rows.clone().map(|r| r.0).collect(),
+        best_j: rows.clone().map(|r| r.1).collect(),
+        best_i,
+        second: want_second.then(|| rows.map(|r| r.2).collect()),
+    }
+}
+
+/// The largest of the values that pass `keep`, in eight lanes, as float max does not
+/// reassociate and one running maximum stays scalar.
+fn max_where(v: &[f32], keep: impl Fn(f32) -> bool) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    let mut chunks = v.chunks_exact(8);
+    for chunk in &mut chunks {
+        for (m, &x) in lanes.iter_mut().zip(chunk) {
+            *m = if keep(x) && x > *m { x } else { *m };
+        }
+    }
+    let rest = chunks.remainder().iter().copied().filter(|&x| keep(x));
+    lanes.into_iter().chain(rest).fold(f32::NEG_INFINITY, f32::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[allow(deprecated)]
+    fn the_one_pass_reduction_agrees_with_the_tensor_one() {
+        let device = Device::ndarray();
+        let (na, nb) = (150, 97);
+        let mut rng = crate::rng::Rng(3);
+        let sim: Vec<f32> = (0..na * nb).map(|_| rng.below(1 << 20) as f32 / (1 << 20) as f32).collect();
+        let tensor = Tensor::<2>::from_data(TensorData::new(sim.clone(), [na, nb]), &device);
+        let cpu = nearest_on_cpu(&sim, nb, true);
+        let gpu = pollster::block_on(nearest_on_device(tensor, true)).unwrap();
+        assert_eq!(cpu.best, gpu.best);
+        assert_eq!(cpu.second, gpu.second);
+        assert_eq!(cpu.best_i, gpu.best_i);
+        assert_eq!(cpu.best_j, gpu.best_j);
+    }
 }

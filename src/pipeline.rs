@@ -17,6 +17,7 @@ use crate::matching;
 use crate::model::{Backbone, Stages, Variant};
 use crate::timing::now_ms;
 use crate::{readback, weights};
+use rayon::prelude::*;
 
 /// What is kept and sent of a photo: keypoints in original pixels (x right, y down, origin
 /// at the centre of the top-left pixel), their descriptors and the global descriptor.
@@ -482,9 +483,11 @@ impl Ur2kid {
         let corr = matching::mutual_nearest(&sa.descriptors, &sb.descriptors, dim, &matching, &self.device).await?;
         let t1 = now_ms();
         let refine = matching.refine.as_ref().filter(|_| !a.dense.is_empty() && !b.dense.is_empty());
+        // Points refine independently: in parallel where rayon has threads (natively; wasm
+        // runs them on its one thread).
         let mut points1: Vec<[f32; 2]> = corr
             .pairs
-            .iter()
+            .par_iter()
             .map(|&[i, j]| {
                 let (p, q) = (sa.keypoints[i as usize], sb.keypoints[j as usize]);
                 match refine {
@@ -508,13 +511,21 @@ impl Ur2kid {
             let (in_src, in_dst): (Vec<_>, Vec<_>) =
                 (0..src.len()).filter(|&k| first.inliers[k]).map(|k| (src[k], dst[k])).unzip();
             let reach = GUIDED_REACH * verify.threshold_px;
-            for (k, &[i, _]) in corr.pairs.iter().enumerate() {
-                if verify.model.error(&first.model, src[k], dst[k]) > reach {
-                    continue;
-                }
-                if let Some(m) = local_affine(&in_src, &in_dst, src[k], GUIDED_NEIGHBOURS) {
-                    points1[k] = refine_point(&a.dense, sa.keypoints[i as usize], &b.dense, points1[k], cfg, Some(m));
-                    dst[k] = to64(points1[k]);
+            let again: Vec<Option<[f32; 2]>> = (0..corr.pairs.len())
+                .into_par_iter()
+                .map(|k| {
+                    if verify.model.error(&first.model, src[k], dst[k]) > reach {
+                        return None;
+                    }
+                    let m = local_affine(&in_src, &in_dst, src[k], GUIDED_NEIGHBOURS)?;
+                    let i = corr.pairs[k][0] as usize;
+                    Some(refine_point(&a.dense, sa.keypoints[i], &b.dense, points1[k], cfg, Some(m)))
+                })
+                .collect();
+            for (k, q) in again.into_iter().enumerate() {
+                if let Some(q) = q {
+                    points1[k] = q;
+                    dst[k] = to64(q);
                 }
             }
             fit = ransac.fit(&src, &dst);

@@ -17,6 +17,7 @@ pub fn group_responses(features: &Tensor<4>, groups: usize) -> Tensor<3> {
 }
 
 /// Bilinear sample of an HWC (channels-last) map at (x, y) in cell units, clamped to the map.
+#[inline(always)] // into refinement's AVX2 build
 pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32, out: &mut [f32]) {
     let x = x.clamp(0.0, (w - 1) as f32);
     let y = y.clamp(0.0, (h - 1) as f32);
@@ -24,22 +25,20 @@ pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
     let weights = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
-    let cells = [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1].map(|i| &map[i * c..(i + 1) * c]);
-    let out = &mut out[..c];
-    out.fill(0.0);
-    for (cell, wt) in cells.iter().zip(weights) {
-        for (o, v) in out.iter_mut().zip(cell.iter()) {
-            *o += v * wt;
-        }
+    let [tl, tr, bl, br] = [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1].map(|i| &map[i * c..(i + 1) * c]);
+    for ((((o, tl), tr), bl), br) in out[..c].iter_mut().zip(tl).zip(tr).zip(bl).zip(br) {
+        *o = tl * weights[0] + tr * weights[1] + bl * weights[2] + br * weights[3];
     }
 }
 
+#[inline(always)] // into refinement's AVX2 build
 pub fn normalize(v: &mut [f32]) {
-    let n = dot(v, v).sqrt().max(1e-12);
-    v.iter_mut().for_each(|x| *x /= n);
+    let inverse = 1.0 / dot(v, v).sqrt().max(1e-12);
+    v.iter_mut().for_each(|x| *x *= inverse);
 }
 
 /// Eight partial sums, as float addition does not reassociate and one sum stays scalar.
+#[inline(always)] // into refinement's AVX2 build
 pub fn dot(u: &[f32], v: &[f32]) -> f32 {
     let n = u.len().min(v.len());
     let mut acc = [0f32; 8];

@@ -99,6 +99,7 @@ impl FineMap {
     }
 
     /// The unit-length bilinear sample at `cell`, written into `out` (`channels` long).
+    #[inline(always)]
     fn sample_into(&self, cell: [f32; 2], out: &mut [f32]) {
         sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], out);
         normalize(out);
@@ -109,6 +110,37 @@ impl FineMap {
 /// around `p` correlate best. `affine` (A pixels -> B pixels, row-major 2x2), when known, maps
 /// A's patch onto B, so that rotated or rescaled patches still line up.
 pub fn refine_point(
+    a: &[FineMap],
+    p: [f32; 2],
+    b: &[FineMap],
+    q: [f32; 2],
+    config: &RefineConfig,
+    affine: Option<Linear2>,
+) -> [f32; 2] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2.
+        return unsafe { refine_point_avx2(a, p, b, q, config, affine) };
+    }
+    refine_point_portable(a, p, b, q, config, affine)
+}
+
+/// The same code with 8-wide vectors (no FMA, so the sums round as the portable build's).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn refine_point_avx2(
+    a: &[FineMap],
+    p: [f32; 2],
+    b: &[FineMap],
+    q: [f32; 2],
+    config: &RefineConfig,
+    affine: Option<Linear2>,
+) -> [f32; 2] {
+    refine_point_portable(a, p, b, q, config, affine)
+}
+
+#[inline(always)]
+fn refine_point_portable(
     a: &[FineMap],
     p: [f32; 2],
     b: &[FineMap],
@@ -142,6 +174,7 @@ fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: Linear2) -> Option<[f32; 4]> {
 /// sampled where `warp` (B cell offsets -> A cell offsets) puts each of B's patch cells, so B
 /// keeps one lattice for every candidate and its patch. Returns `q` unchanged when the window
 /// is off the map.
+#[inline(always)]
 fn refine_level(
     a: &FineMap,
     p: [f32; 2],
