@@ -99,6 +99,10 @@ pub struct TrainConfig {
     /// projection that keeps the most of the teacher's inner products) or at random (`random`).
     #[arg(long, default_value = "pca")]
     pub student_init: String,
+    /// Whitening of the principal start: direction k is scaled by `(λ_k / λ_1)^(-β/2)`, so
+    /// 0 keeps the teacher's inner products and 1 whitens fully (each direction weighs alike).
+    #[arg(long, default_value_t = 0.0)]
+    pub student_whiten: f64,
     /// Longer side at which the teacher's keypoints and descriptors are extracted.
     #[arg(long, default_value_t = 640)]
     pub local_size: u32,
@@ -209,7 +213,7 @@ impl Trainer {
             heads.fpn = principal_fpn(&heads.fpn, cache, photos, &device);
         }
         if config.student_init == "pca" && !photos.is_empty() {
-            heads.student = principal_student(&heads.student, cache, photos, &device);
+            heads.student = principal_student(&heads.student, cache, photos, config.student_whiten, &device);
         }
         let heads = heads.train();
         Self { heads, optim: adam(config), config: config.clone(), device, rng: Rng(config.seed ^ 0xd1ce) }
@@ -462,8 +466,9 @@ impl ValidationSets {
 }
 
 /// The student projecting each teacher block onto its top eigenvectors of the teacher
-/// descriptors' second moment (uncentred: the projection that best keeps inner products).
-fn principal_student(student: &Student, cache: &[Cached], photos: &[usize], device: &Device) -> Student {
+/// descriptors' second moment (uncentred: at `whiten` 0, the projection that best keeps inner
+/// products), direction k scaled by `(λ_k / λ_1)^(-whiten/2)`.
+fn principal_student(student: &Student, cache: &[Cached], photos: &[usize], whiten: f64, device: &Device) -> Student {
     let mut start = 0;
     let projections = student
         .block_sizes()
@@ -485,10 +490,13 @@ fn principal_student(student: &Student, cache: &[Cached], photos: &[usize], devi
             let eig = nalgebra::SymmetricEigen::new(nalgebra::DMatrix::from_row_slice(cin, cin, &moment));
             let mut order: Vec<usize> = (0..cin).collect();
             order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+            let top = eig.eigenvalues[order[0]].max(f64::MIN_POSITIVE);
+            let scale: Vec<f64> =
+                order.iter().map(|&k| (eig.eigenvalues[k].max(top * 1e-6) / top).powf(-whiten / 2.0)).collect();
             // [in, out]: column k is the k-th direction.
             let w: Vec<f32> = (0..cin)
                 .flat_map(|ch| (0..cout).map(move |k| (ch, k)))
-                .map(|(ch, k)| if k < cin { eig.eigenvectors[(ch, order[k])] as f32 } else { 0.0 })
+                .map(|(ch, k)| if k < cin { (eig.eigenvectors[(ch, order[k])] * scale[k]) as f32 } else { 0.0 })
                 .collect();
             Param::from_tensor(Tensor::from_data(TensorData::new(w, [cin, cout]), device))
         })
