@@ -24,7 +24,12 @@ Protocol (shared with the Rust benchmark):
     default thread count; one untimed warm-up call per method). Each image is
     detected once and reused across its pairs.
 
-Usage: python3 bench/opencv_baseline.py [--json OUT]
+With --curves DIR: the synthetic curves instead (turns, zoom, tilts of Oxford
+photos, written by `cargo bench --bench views -- --curves --save DIR`): per
+transform and size, the share of pairs whose homography's corners are within
+3 px of the truth (HA@3 of that group), the same success as the Rust bench's.
+
+Usage: python3 bench/opencv_baseline.py [--json OUT] [--curves DIR]
 """
 import argparse
 import json
@@ -107,10 +112,34 @@ def evaluate(method, pairs):
     }
 
 
+def curves(folder):
+    """{(transform, size): [(img1_path, copy_path, H_true), ...]} in the file's order."""
+    groups = {}
+    lines = (folder / "curves.tsv").read_text().splitlines()
+    for line in lines[1:]:
+        _, kind, size, path, *h = line.split("\t")
+        pair = (Path(_), folder / path, np.float64(h).reshape(3, 3))
+        groups.setdefault((kind, size), []).append(pair)
+    return groups
+
+
+def print_curves(folder):
+    groups = curves(folder)
+    print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads; success: corners within 3 px\n")
+    print("| transform | size | SIFT | ORB |")
+    print("|---|---:|---:|---:|")
+    for (kind, size), pairs in groups.items():
+        success = [evaluate(m, pairs)["ha"][3] for m in ("SIFT", "ORB")]
+        print(f"| {kind} | {size} | " + " | ".join(f"{v:.2f}" for v in success) + " |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", metavar="OUT", help="write all numbers (full MMA@1..10 curve) here")
+    ap.add_argument("--curves", metavar="DIR", type=Path, help="the synthetic curves written by bench/views.rs")
     args = ap.parse_args()
+    if args.curves:
+        return print_curves(args.curves)
     data = datasets()
     results = {m: {name: evaluate(m, pairs) for name, pairs in data.items()} for m in ("SIFT", "ORB")}
 

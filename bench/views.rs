@@ -8,7 +8,12 @@
 //! the diagonal), each method's success (the homography's corners within 3 px of the truth) as
 //! a curve against the transform's size.
 //!
-//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves [--only rotation|zoom|tilt] [--per-pair]]
+//! With `--curves --save DIR`: only writes that set (`DIR/<photo>-<transform>-<size>.png` and
+//! `DIR/curves.tsv`, each copy's path and the true map from img1's pixels to it as a row-major
+//! 3x3 matrix) for `bench/opencv_baseline.py --curves DIR`, which puts SIFT and ORB on the
+//! same curves.
+//!
+//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves [--only rotation|zoom|tilt] [--per-pair] [--save DIR]]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--views-budget 5`).
 
 #[path = "common.rs"]
@@ -45,12 +50,36 @@ fn transformed(img: &image::RgbImage, kind: &str, size: f64) -> (image::RgbImage
     }
 }
 
+const CURVE_SIZES: [(&str, &[f64]); 3] = [
+    ("rotation", &[30.0, 60.0, 90.0, 120.0, 150.0, 180.0]),
+    ("zoom", &[0.3, 0.5, 0.7, 1.5, 2.0, 3.0]),
+    ("tilt", &[2.0, 3.0, 4.0, 6.0]),
+];
+
+/// Writes the curves' transformed copies and their true maps (see the top of the file).
+fn save_curves(out: &std::path::Path) {
+    std::fs::create_dir_all(out).unwrap_or_else(|e| panic!("{}: {e}", out.display()));
+    let dir = common::data_dir().join("homography/oxford-affine");
+    let mut tsv = String::from("photo\ttransform\tsize\tpath\th00\th01\th02\th10\th11\th12\th20\th21\th22\n");
+    for name in CURVE_PHOTOS {
+        let img1 = dir.join(name).join("img1.png");
+        let img = ur2kid::image::open(&img1).unwrap_or_else(|e| panic!("{e}"));
+        for (kind, list) in CURVE_SIZES {
+            for &size in list {
+                let (b, truth) = transformed(&img, kind, size);
+                let file = format!("{name}-{kind}-{size}.png");
+                b.save(out.join(&file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+                let m = truth.matrix();
+                let h: Vec<String> = (0..9).map(|k| format!("{:.12}", m[(k / 3, k % 3)])).collect();
+                tsv += &format!("{}\t{kind}\t{size}\t{file}\t{}\n", img1.display(), h.join("\t"));
+            }
+        }
+    }
+    std::fs::write(out.join("curves.tsv"), tsv).expect("curves.tsv");
+    println!("wrote the curves' copies and curves.tsv to {}", out.display());
+}
+
 fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, per_pair: bool) {
-    let sizes: [(&str, &[f64]); 3] = [
-        ("rotation", &[30.0, 60.0, 90.0, 120.0, 150.0, 180.0]),
-        ("zoom", &[0.3, 0.5, 0.7, 1.5, 2.0, 3.0]),
-        ("tilt", &[2.0, 3.0, 4.0, 6.0]),
-    ];
     let homography = Config { model: ur2kid::geometry::GeometryModel::Homography, ..base.clone() };
     let dir = common::data_dir().join("homography/oxford-affine");
     let photos: Vec<(image::RgbImage, Features)> = CURVE_PHOTOS
@@ -72,7 +101,7 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
 | transform | size | fast | {mode:?} | {mode:?}: views tried, s per pair |"
     );
     println!("|---|---:|---:|---:|---:|");
-    for (kind, list) in sizes {
+    for (kind, list) in CURVE_SIZES {
         if only.as_deref().is_some_and(|o| o != kind) {
             continue;
         }
@@ -129,6 +158,9 @@ fn main() {
         common::value::<String>(&rest, "--mode").unwrap_or_else(|| "auto".into()),
     ))
     .expect("--mode fast|auto|thorough");
+    if let (true, Some(out)) = (rest.iter().any(|a| a == "--curves"), common::value::<String>(&rest, "--save")) {
+        return save_curves(std::path::Path::new(&out));
+    }
     let (model, adapter) = common::model(base.clone());
     if rest.iter().any(|a| a == "--curves") {
         println!(

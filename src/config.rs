@@ -28,7 +28,7 @@ pub enum GlobalHead {
 }
 
 /// Whether a match may try synthesised views of the second photo (`crate::views`): never,
-/// when the first attempt is not confident, or the whole schedule.
+/// when the first attempt is not confident or finds B turned or zoomed, or the whole schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ViewMode {
@@ -104,7 +104,7 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("threshold", "RANSAC inlier threshold in pixels, (0, 100]"),
     (
         "views",
-        "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident) or thorough (all)",
+        "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident, or finds B turned or zoomed) or thorough (all)",
     ),
     ("viewsBudget", "seconds the views of one match may take, >= 0 (0: no limit)"),
     (

@@ -5,7 +5,9 @@
 //! and model carried back to B's own pixels. One code path for native and wasm.
 //!
 //! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
-//! match is not confident and stops at the first view that is; `thorough` tries them all;
+//! match is not confident and stops at the first view that is, or, when it is confident but
+//! its inliers say B is turned or zoomed against A, tries the one view that undoes that
+//! ([`undoing_view`]); `thorough` tries them all, that view first;
 //! `viewsBudget` bounds the time either spends on views (checked before each view). The
 //! same-place verdict follows a view only when the view is confident.
 
@@ -16,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, ViewMode};
 use crate::error::{Error, Result};
-use crate::geometry::{Affine, model_in_original};
+use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
 use crate::image::MIN_SIDE;
 use crate::image::warp::{resize, warp_affine};
 use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
@@ -25,6 +27,13 @@ use crate::timing::now_ms;
 /// Inliers above which a match needs no other view: unrelated photos reach 20-30 with the
 /// fundamental matrix.
 pub const CONFIDENT_INLIERS: usize = 50;
+/// Turns and scale changes (B against A) that a confident match leaves as they are: beyond
+/// them ImageNet features still match, but less precisely (a photo matched with itself turned
+/// 90° keeps 69-170 inliers with its corners 8-13 px off). The scales are where `fast` still
+/// solves the zoom curve of `bench/views.rs` (B at half size: all four photos; twice: one).
+const UPRIGHT_DEGREES: f64 = 30.0;
+const SCALES_KEPT: std::ops::RangeInclusive<f64> = 0.5..=1.5;
+
 /// Keypoints of a view closer than this to B's border (in B's pixels) are dropped: the black
 /// canvas around a turned or tilted photo makes edges that are not in the photo.
 const BORDER_MARGIN: f64 = 8.0;
@@ -85,6 +94,62 @@ pub fn schedule() -> Vec<View> {
     views.extend([0.0, 45.0, 90.0, 135.0].map(|degrees| View::Tilt { t: 2.0, degrees }));
     views.extend((0..8).map(|k| View::Tilt { t: 4.0, degrees: 22.5 * k as f64 }));
     views
+}
+
+/// The view of B that undoes the turn and scale of `m` (A pixels -> B pixels as the network
+/// saw them, the linear part of a match's affine fit), when `current` (the view that gave the
+/// match; `None`: B as it is) leaves more of them than a confident match should keep. `None`
+/// as well after a tilt, which is no similarity to undo.
+pub fn undoing_view(m: Linear2, current: Option<&View>) -> Option<View> {
+    let [a, b, c, d] = m;
+    // The closest similarity [k cos, k sin; -k sin, k cos]: B is A turned counter-clockwise
+    // by `turn` and `scale` times larger.
+    let turn = (b - c).atan2(a + d).to_degrees();
+    let scale = (a * d - b * c).abs().sqrt();
+    if !(turn.is_finite() && scale.is_finite() && scale > 0.0) {
+        return None;
+    }
+    let (view_turn, view_scale) = match current {
+        None => (0.0, 1.0),
+        Some(View::Rotate { degrees }) => (*degrees, 1.0),
+        Some(View::Zoom { factor, degrees }) => (*degrees, *factor),
+        Some(View::Tilt { .. }) => return None,
+    };
+    let left_turn = (turn + view_turn + 180.0).rem_euclid(360.0) - 180.0;
+    let left_scale = scale * view_scale;
+    let turned = left_turn.abs() > UPRIGHT_DEGREES;
+    let rescaled = !SCALES_KEPT.contains(&left_scale);
+    let degrees = (-turn).round().rem_euclid(360.0);
+    match (turned, rescaled) {
+        (_, true) => Some(View::Zoom { factor: ((1.0 / scale).clamp(1.0 / 3.0, 3.0) * 4.0).round() / 4.0, degrees }),
+        (true, false) if SCALES_KEPT.contains(&scale) => Some(View::Rotate { degrees }),
+        // A turn at the current zoom.
+        (true, false) => Some(View::Zoom { factor: view_scale, degrees }),
+        (false, false) => None,
+    }
+}
+
+/// The affine fit to the inliers of `r` (A's keypoints `a` -> B's matched points, in B's own
+/// pixels) as a view that undoes it, if the match is confident and leaves B turned or zoomed
+/// as the network saw the two (each photo scaled to at most `max_size`) and `current` made it.
+fn view_undoing_match(
+    r: &MatchResult,
+    a: &SparseFeatures,
+    b_size: [u32; 2],
+    max_size: u32,
+    current: Option<&View>,
+) -> Option<View> {
+    if r.num_inliers < CONFIDENT_INLIERS {
+        return None;
+    }
+    let pairs = r.matches.iter().zip(&r.points1).zip(&r.inliers).filter(|(_, inlier)| **inlier);
+    let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
+    let (src, dst): (Vec<_>, Vec<_>) = pairs.map(|((m, q), _)| (to64(a.keypoints[m[0] as usize]), to64(*q))).unzip();
+    let n = src.len() as f64;
+    let centre = src.iter().fold([0.0, 0.0], |c, p| [c[0] + p[0] / n, c[1] + p[1] / n]);
+    let to_network = |w: u32, h: u32| (max_size as f64 / w.max(h).max(1) as f64).min(1.0);
+    let k = to_network(b_size[0], b_size[1]) / to_network(a.width, a.height);
+    undoing_view(local_affine(&src, &dst, centre, src.len())?.map(|v| v * k), current)
 }
 
 /// Zoom, and zoom with a turn (Oxford's bark and boat: a quarter of the size, and turned),
@@ -195,9 +260,16 @@ impl Ur2kid {
     ) -> Result<ViewMatch> {
         let first = self.match_with(a, b, config).await?;
         let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
+        let b_size = [b_image.width(), b_image.height()];
+        let undoing =
+            |r: &MatchResult, view: Option<&View>| view_undoing_match(r, &a.sparse, b_size, config.max_size, view);
+        let undo = match config.views {
+            ViewMode::Fast => None,
+            _ => undoing(&first, None),
+        };
         let wanted = match config.views {
             ViewMode::Fast => false,
-            ViewMode::Auto => !confident(&first),
+            ViewMode::Auto => !confident(&first) || undo.is_some(),
             ViewMode::Thorough => true,
         };
         let (score, verdict) = (first.retrieval_score, first.same_place);
@@ -216,6 +288,11 @@ impl Ur2kid {
         };
         // A schedule given is tried as it is; the default one grows zoomed turns.
         let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
+        if let Some(view) = undo {
+            // First; `auto` stops after it, the first match being confident already.
+            views.retain(|v| *v != view);
+            views.insert(0, view);
+        }
         let adaptive = config.views_schedule.is_none();
         // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns.
         let mut turns = vec![(0.0, best.result.num_inliers)];
@@ -264,6 +341,13 @@ impl Ur2kid {
                 (sparse.width, sparse.height, sparse.global) =
                     (b.sparse.width, b.sparse.height, b.sparse.global.clone());
                 best = ViewMatch { result: r, b: sparse, view: Some(view), ..best };
+                // A confident view can still leave B turned (a photo turned 180° against
+                // another keeps 100-170 inliers): then the view that undoes the rest comes next.
+                if let Some(next) = undoing(&best.result, Some(&view)).filter(|v| !views[..k].contains(v)) {
+                    views.retain(|v| *v != next);
+                    views.insert(k, next);
+                    continue;
+                }
             }
             if config.views == ViewMode::Auto && confident(&best.result) {
                 break;
@@ -287,6 +371,46 @@ fn retain(f: &mut SparseFeatures, keep: impl Fn([f64; 2]) -> bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_undoing_view_turns_and_zooms_b_back() {
+        let linear = |m: Affine| [m.0[0], m.0[1], m.0[3], m.0[4]];
+        // B is A turned counter-clockwise by 90°: B is turned back by 270°.
+        let quarter = linear(Affine::rotation(90.0));
+        assert_eq!(undoing_view(quarter, None), Some(View::Rotate { degrees: 270.0 }));
+        assert_eq!(undoing_view(linear(Affine::rotation(-135.0)), None), Some(View::Rotate { degrees: 135.0 }));
+        // At 0.6 of A's size only the turn is undone; at a third, turned 40°: zoomed in 3x too.
+        let turned = Affine::rotation(40.0).then(&Affine::scale(0.6, 0.6));
+        assert_eq!(undoing_view(linear(turned), None), Some(View::Rotate { degrees: 320.0 }));
+        let small = Affine::rotation(40.0).then(&Affine::scale(1.0 / 3.0, 1.0 / 3.0));
+        let undo = Some(View::Zoom { factor: 3.0, degrees: 320.0 });
+        assert_eq!(undoing_view(linear(small), None), undo);
+        assert_eq!(undoing_view(linear(Affine::scale(2.0, 2.0)), None), Some(View::Zoom { factor: 0.5, degrees: 0.0 }));
+        // Nearly upright and at A's scale: nothing to undo.
+        assert_eq!(undoing_view(linear(Affine::rotation(20.0).then(&Affine::scale(1.2, 1.3))), None), None);
+        assert_eq!(undoing_view([0.0; 4], None), None);
+        // A view that undid most of it leaves nothing; one that turned the wrong way, the rest.
+        assert_eq!(undoing_view(quarter, Some(&View::Rotate { degrees: 290.0 })), None);
+        assert_eq!(undoing_view(linear(small), undo.as_ref()), None);
+        assert_eq!(undoing_view(quarter, Some(&View::Rotate { degrees: 90.0 })), Some(View::Rotate { degrees: 270.0 }));
+        assert_eq!(undoing_view(quarter, Some(&View::Tilt { t: 2.0, degrees: 0.0 })), None);
+    }
+
+    /// The view undoes the map: B's view under it is A again, up to a shift.
+    #[test]
+    fn the_undoing_view_composes_to_a_shift() {
+        let config = Config::default();
+        let img = RgbImage::new(64, 48);
+        let source = ViewSource::new(&img, config.max_size);
+        let a_to_b = Affine::rotation(-90.0).then(&Affine::scale(0.4, 0.4));
+        let view = undoing_view([a_to_b.0[0], a_to_b.0[1], a_to_b.0[3], a_to_b.0[4]], None).unwrap();
+        let (_, b_to_view, _) = source.synthesise(&view, &config).unwrap();
+        let m = a_to_b.then(&b_to_view).0;
+        // The zoom rounds 2.5 to a quarter and keeps the photo's size up to a pixel.
+        let k = (m[0] * m[4] - m[1] * m[3]).sqrt();
+        assert!(m[1].abs() < 1e-9 && m[3].abs() < 1e-9 && m[0] > 0.0 && (m[0] - m[4]).abs() < 0.05, "{m:?}");
+        assert!((k - 1.0).abs() < 0.05, "scale {k}");
+    }
 
     #[test]
     fn views_map_the_photo_where_its_pixels_went() {

@@ -85,6 +85,29 @@ fn turned_copies_match_like_the_photo_itself() {
 }
 
 #[test]
+fn a_turned_copy_that_verifies_anyway_is_turned_back() {
+    // The photo against itself turned 180°: enough inliers to be confident as it is, but
+    // imprecise ones; their affine fit says B is turned, so `auto` tries the one view that
+    // undoes it.
+    let (model, config) = setup();
+    let img = common::open("homography/oxford-affine/graf/img1.png");
+    let a = extract(&model, &img);
+    let (turned, to_turned) = warp_affine(&img, &Affine::rotation(180.0)).unwrap();
+    let fast = match_views(&model, &a, &turned, &config, ViewMode::Fast);
+    let auto = match_views(&model, &a, &turned, &config, ViewMode::Auto);
+    let truth = to_turned.matrix();
+    let (fast_error, error) = (model_error(&fast, &truth, 800, 640), model_error(&auto, &truth, 800, 640));
+    eprintln!(
+        "graf 1 turned 180°: fast {} inliers, corners {fast_error:.1} px off; auto {} ({:?}, {} views), {error:.1} px",
+        fast.result.num_inliers, auto.result.num_inliers, auto.view, auto.views_tried
+    );
+    assert!(fast.result.num_inliers >= CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
+    assert_eq!((auto.view, auto.views_tried), (Some(View::Rotate { degrees: 180.0 }), 1));
+    assert!(auto.result.num_inliers >= 5 * fast.result.num_inliers, "auto found {}", auto.result.num_inliers);
+    assert!(error < 1.0 && error < fast_error, "corners {error:.1} px off, fast {fast_error:.1}");
+}
+
+#[test]
 fn a_slanted_copy_needs_the_thorough_schedule() {
     // At half size: the whole schedule costs about 20 extractions.
     let (mut model, _) = setup();
