@@ -85,12 +85,14 @@ impl View {
     }
 }
 
-/// The views tried, cheapest and likeliest first: quarter turns, the other eighth turns, then
-/// ASIFT's tilts t = 2 and 4 along directions 45° and 22.5° apart (ASIFT: 72°/t). After the
-/// turns, [`zoomed_turns`] of the best turn so far (B as it is included) go before the tilts.
+/// The views tried, cheapest and likeliest first: quarter turns, B at half size (a quarter of
+/// an extraction: a close-up of what A shows from afar), the other eighth turns, then ASIFT's
+/// tilts t = 2 and 4 along directions 45° and 22.5° apart (ASIFT: 72°/t). After the last turn,
+/// [`zoomed_turns`] of the best turn so far (B as it is included) go before the tilts.
 pub fn schedule() -> Vec<View> {
-    let mut views: Vec<View> =
-        [90.0, 180.0, 270.0, 45.0, 135.0, 225.0, 315.0].map(|degrees| View::Rotate { degrees }).to_vec();
+    let mut views: Vec<View> = [90.0, 180.0, 270.0].map(|degrees| View::Rotate { degrees }).to_vec();
+    views.push(View::Zoom { factor: 0.5, degrees: 0.0 });
+    views.extend([45.0, 135.0, 225.0, 315.0].map(|degrees| View::Rotate { degrees }));
     views.extend([0.0, 45.0, 90.0, 135.0].map(|degrees| View::Tilt { t: 2.0, degrees }));
     views.extend((0..8).map(|k| View::Tilt { t: 4.0, degrees: 22.5 * k as f64 }));
     views
@@ -311,7 +313,7 @@ impl Ur2kid {
             best.views_tried += 1;
             if let (View::Rotate { degrees }, true) = (view, adaptive) {
                 turns.push((degrees, r.num_inliers));
-                if !views.get(k).is_some_and(|v| matches!(v, View::Rotate { .. })) {
+                if !views[k..].iter().any(|v| matches!(v, View::Rotate { .. })) {
                     // A turn counts only when it clearly beats B as it is, not by noise.
                     let (turn, n) = turns.iter().copied().max_by_key(|t| t.1).unwrap_or((0.0, 0));
                     let best_turn =
