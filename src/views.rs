@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Config, ViewMode};
 use crate::error::{Error, Result};
 use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
-use crate::image::MIN_SIDE;
 use crate::image::warp::{resize, warp_affine};
+use crate::image::{MIN_SIDE, NetInput};
 use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
 use crate::timing::now_ms;
 
@@ -147,11 +147,9 @@ fn view_undoing_match(
     let pairs = r.matches.iter().zip(&r.points1).zip(&r.inliers).filter(|(_, inlier)| **inlier);
     let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
     let (src, dst): (Vec<_>, Vec<_>) = pairs.map(|((m, q), _)| (to64(a.keypoints[m[0] as usize]), to64(*q))).unzip();
-    let n = src.len() as f64;
-    let centre = src.iter().fold([0.0, 0.0], |c, p| [c[0] + p[0] / n, c[1] + p[1] / n]);
-    let to_network = |w: u32, h: u32| (max_size as f64 / w.max(h).max(1) as f64).min(1.0);
-    let k = to_network(b_size[0], b_size[1]) / to_network(a.width, a.height);
-    undoing_view(local_affine(&src, &dst, centre, src.len())?.map(|v| v * k), current)
+    let k = NetInput::scale_for(b_size[0], b_size[1], max_size) / NetInput::scale_for(a.width, a.height, max_size);
+    // A fit to all the inliers: the query point that picks the nearest ones does not matter.
+    undoing_view(local_affine(&src, &dst, src[0], src.len())?.map(|v| v * k), current)
 }
 
 /// Zoom, and zoom with a turn (Oxford's bark and boat: a quarter of the size, and turned),
@@ -180,7 +178,7 @@ pub struct ViewSource<'a> {
 impl<'a> ViewSource<'a> {
     pub fn new(img: &'a RgbImage, max_size: u32) -> Self {
         let (w, h) = img.dimensions();
-        let r = (max_size as f64 / w.max(h) as f64).min(1.0);
+        let r = NetInput::scale_for(w, h, max_size);
         let size = [((w as f64 * r).round() as u32).max(1), ((h as f64 * r).round() as u32).max(1)];
         let (base, to_base) = if size == [w, h] {
             (Cow::Borrowed(img), Affine::IDENTITY)

@@ -201,11 +201,17 @@ impl NetInput {
     pub const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
     pub const STD: [f32; 3] = [0.229, 0.224, 0.225];
 
+    /// How much a `w` x `h` photo is scaled for the network: its longer side to at most
+    /// `max_size`, never up (before each side is rounded to a multiple of 32).
+    pub fn scale_for(w: u32, h: u32, max_size: u32) -> f64 {
+        (max_size as f64 / w.max(h).max(1) as f64).min(1.0)
+    }
+
     /// Downscales so the longer side is at most `max_size` (never upscales) and rounds each
     /// side to a multiple of 32.
     pub fn new(img: &RgbImage, max_size: u32) -> Self {
         let (w, h) = img.dimensions();
-        let factor = (max_size as f64 / w.max(h) as f64).min(1.0);
+        let factor = Self::scale_for(w, h, max_size);
         let align = |v: u32| -> u32 {
             let a = Self::ALIGN as f64;
             ((v as f64 * factor / a).round() as u32).max(1) * Self::ALIGN
