@@ -23,6 +23,9 @@ pub enum Error {
     InvalidArgument(String),
     #[error("backend: {0}")]
     Backend(String),
+    /// A progress callback asked to stop, or failed.
+    #[error("stopped: {0}")]
+    Stopped(String),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

@@ -248,6 +248,22 @@ impl ViewMatch {
     }
 }
 
+/// Where [`Ur2kid::match_views_reporting`] stands as it starts a view.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "camelCase")]
+pub struct ViewProgress {
+    /// The view about to be tried.
+    pub view: View,
+    /// Its place in the schedule, from 1.
+    pub index: usize,
+    /// The schedule's length as it stands (zoomed turns and undoing views may still be added;
+    /// `auto` stops at the first confident view).
+    pub planned: usize,
+    /// Inliers of the best match so far (B as it is included).
+    pub best_inliers: usize,
+    pub elapsed_ms: f64,
+}
+
 impl Ur2kid {
     /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
     /// as `config.views` says, with synthesised views of B ([`schedule`]).
@@ -257,6 +273,19 @@ impl Ur2kid {
         b: &Features,
         b_image: &RgbImage,
         config: &Config,
+    ) -> Result<ViewMatch> {
+        self.match_views_reporting(a, b, b_image, config, |_| Ok(())).await
+    }
+
+    /// [`Self::match_views`], telling `on_view` before each view; an error from it ends the
+    /// match with that error.
+    pub async fn match_views_reporting(
+        &self,
+        a: &Features,
+        b: &Features,
+        b_image: &RgbImage,
+        config: &Config,
+        mut on_view: impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<ViewMatch> {
         let first = self.match_with(a, b, config).await?;
         let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
@@ -302,6 +331,13 @@ impl Ur2kid {
             if config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3 {
                 break;
             }
+            on_view(&ViewProgress {
+                view,
+                index: k,
+                planned: views.len(),
+                best_inliers: best.result.num_inliers,
+                elapsed_ms: now_ms() - t0,
+            })?;
             let (img, to_view, view_config) = source.synthesise(&view, config)?;
             let from_view =
                 to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;

@@ -14,7 +14,7 @@ use crate::config::ViewMode;
 use crate::features::refine::FineMap;
 use crate::pipeline::{ExtractTimings, Features, SparseFeatures, Ur2kid};
 use crate::retrieval::{self, DEFAULT_RERANK, DEFAULT_TOP, Hit};
-use crate::views::ViewMatch;
+use crate::views::{ViewMatch, ViewProgress};
 use crate::{Config, Error, Result};
 
 #[wasm_bindgen(typescript_custom_section)]
@@ -82,7 +82,21 @@ export interface Features {
   dense?: { data: Float32Array; channels: number; height: number; width: number; stride: number; scale: Float64Array }[];
 }
 /** Options for this call on top of the matcher's (those of extraction apply to images passed here). */
-export type MatchOptions = Options;
+export interface MatchOptions extends Options {
+  /** Called as each synthesised view starts; an exception thrown here stops the match with it. */
+  onView?: (progress: ViewProgress) => void;
+}
+/** Where a match with views stands as it starts a view. */
+export interface ViewProgress {
+  view: View;
+  /** The view's place in the schedule, from 1. */
+  index: number;
+  /** The schedule's length as it stands: it may still grow, and "auto" stops at the first confident view. */
+  planned: number;
+  /** Inliers of the best match so far (the photo as it is included). */
+  bestInliers: number;
+  elapsedMs: number;
+}
 export interface MatchResult {
   width0: number; height0: number; width1: number; height1: number;
   keypoints0: Float32Array;
@@ -444,9 +458,17 @@ impl Inner {
 
     async fn match_pair(&self, a: &JsValue, b: &JsValue, options: &JsValue) -> Result<JsValue> {
         let mut config = self.engine.config().clone();
+        let mut on_view = None;
         if !(options.is_undefined() || options.is_null()) {
-            let pairs = option_pairs(options, &[])?;
+            let pairs = option_pairs(options, &["onView"])?;
             config.apply(pairs.iter().map(|(k, v)| (k.as_str(), v.clone())))?;
+            let f = Reflect::get(options, &"onView".into()).unwrap_or(JsValue::UNDEFINED);
+            if !f.is_undefined() {
+                on_view = Some(
+                    f.dyn_into::<js_sys::Function>()
+                        .map_err(|_| Error::InvalidArgument("`onView` must be a function".into()))?,
+                );
+            }
         }
         let (fa, extracted_a) = self.features(a, &config).await?;
         let (fb, vm) = if is_features(b) {
@@ -462,7 +484,14 @@ impl Inner {
         } else {
             let img = decode(b, config.max_pixels).await?;
             let fb = self.engine.extract_with(&img, &config).await?;
-            let vm = self.engine.match_views(&fa, &fb, &img, &config).await?;
+            let report = |p: &ViewProgress| -> Result<()> {
+                let Some(f) = &on_view else { return Ok(()) };
+                let value = serde_wasm_bindgen::to_value(p).unwrap_or(JsValue::NULL);
+                f.call1(&JsValue::NULL, &value)
+                    .map(drop)
+                    .map_err(|e| Error::Stopped(format!("onView: {}", describe(&e))))
+            };
+            let vm = self.engine.match_views_reporting(&fa, &fb, &img, &config, report).await?;
             (fb, vm)
         };
         Ok(match_to_js(&fa, &fb, &vm, extracted_a, !is_features(b)).into())

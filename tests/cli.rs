@@ -204,3 +204,22 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     assert_clean_failure(&broken, "truncated index");
     assert!(String::from_utf8_lossy(&broken.stderr).contains("truncated"));
 }
+
+#[test]
+fn match_with_views_says_which_view_runs() {
+    let a = common::data("homography/oxford-affine/graf/img1.png");
+    let b = common::data("homography/oxford-affine/graf/img2.png");
+    let schedule = r#"[{"kind":"rotate","degrees":90},{"kind":"zoom","factor":0.5}]"#;
+    let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
+    let args = ["match", a, b, "--max-size", "320", "--views", "thorough", "--views-budget", "0"];
+    let run = ur2kid(&[&args[..], &["--views-schedule", schedule]].concat());
+    let (stdout, stderr) = (String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(run.status.success(), "{stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("view ")).collect();
+    assert_eq!(lines.len(), 2, "{stderr}");
+    assert!(
+        lines[0].starts_with("view 1/2: rotate 90° (") && lines[1].starts_with("view 2/2: zoom 0.5x ("),
+        "{stderr}"
+    );
+    assert!(stdout.contains("views: 2 tried"), "{stdout}");
+}

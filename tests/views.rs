@@ -9,7 +9,7 @@ use ur2kid::config::{ViewMode, parse_value};
 use ur2kid::geometry::Affine;
 use ur2kid::image::warp::warp_affine;
 use ur2kid::metrics::corner_error;
-use ur2kid::views::{CONFIDENT_INLIERS, View, ViewMatch};
+use ur2kid::views::{CONFIDENT_INLIERS, View, ViewMatch, ViewProgress};
 use ur2kid::{Config, Features, Ur2kid};
 
 fn setup() -> (Ur2kid, Config) {
@@ -28,10 +28,33 @@ fn homography(rel: &str) -> Matrix3<f64> {
     Matrix3::from_row_slice(&text.split_whitespace().map(|t| t.parse().unwrap()).collect::<Vec<f64>>())
 }
 
+/// Also checks what the match reported as it went: each view tried announced once, in order,
+/// with the best match so far.
 fn match_views(model: &Ur2kid, a: &Features, b: &image::RgbImage, config: &Config, views: ViewMode) -> ViewMatch {
     let fb = extract(model, b);
+    let mut reports: Vec<ViewProgress> = Vec::new();
     // No time budget: what is tried must not depend on the machine's speed.
-    pollster::block_on(model.match_views(a, &fb, b, &Config { views, views_budget: 0.0, ..config.clone() })).unwrap()
+    let config = Config { views, views_budget: 0.0, ..config.clone() };
+    let vm = pollster::block_on(model.match_views_reporting(a, &fb, b, &config, |p| {
+        reports.push(p.clone());
+        Ok(())
+    }))
+    .unwrap();
+    assert_eq!(reports.len(), vm.views_tried);
+    for (k, p) in reports.iter().enumerate() {
+        assert_eq!(p.index, k + 1);
+        assert!(p.planned >= p.index && p.elapsed_ms >= 0.0, "{p:?}");
+        assert!(p.best_inliers <= vm.result.num_inliers, "{p:?}");
+        assert!(k == 0 || p.best_inliers >= reports[k - 1].best_inliers, "{reports:?}");
+    }
+    // `thorough` without a budget tries the whole schedule, so its last report knows its length.
+    if views == ViewMode::Thorough {
+        assert_eq!(reports.last().map(|p| p.planned), Some(vm.views_tried), "{reports:?}");
+    }
+    if let Some(won) = vm.view {
+        assert!(reports.iter().any(|p| p.view == won), "{won:?} won unannounced: {reports:?}");
+    }
+    vm
 }
 
 /// How far the model's A corners land from where `truth` puts them, in B's pixels.
@@ -137,4 +160,20 @@ fn a_slanted_copy_needs_the_thorough_schedule() {
     assert!(n >= CONFIDENT_INLIERS && n >= 3 * fast.result.num_inliers, "thorough found {n}");
     assert_eq!(thorough.view, Some(View::Tilt { t: 4.0, degrees: 45.0 }));
     assert!(error < 5.0, "corners {error:.1} px off");
+}
+
+#[test]
+fn a_report_that_fails_stops_the_match() {
+    let (model, config) = setup();
+    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let (b, _) = warp_affine(&common::open("homography/oxford-affine/graf/img2.png"), &Affine::rotation(90.0)).unwrap();
+    let fb = extract(&model, &b);
+    let config = Config { views: ViewMode::Auto, views_budget: 0.0, ..config };
+    let mut seen = 0;
+    let stopped = pollster::block_on(model.match_views_reporting(&a, &fb, &b, &config, |_| {
+        seen += 1;
+        Err(ur2kid::Error::Stopped("enough".into()))
+    }));
+    assert!(matches!(stopped, Err(ur2kid::Error::Stopped(ref why)) if why == "enough"), "{stopped:?}");
+    assert_eq!(seen, 1);
 }

@@ -104,7 +104,27 @@ async fn views_turn_the_second_photo_back() {
     let turned: JsValue = Uint8Array::from(&png[..]).into();
     let auto = options(&[("views", "auto".into()), ("viewsBudget", 0.into())]);
     let fast = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), turned.clone(), JsValue::UNDEFINED)).await.unwrap();
-    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), turned, auto.clone())).await.expect("match views");
+    let reports = js_sys::Array::new();
+    let push = js_sys::Function::new_with_args("p", "this.push(p)").bind0(&reports);
+    let reporting = options(&[("views", "auto".into()), ("viewsBudget", 0.into()), ("onView", push.into())]);
+    let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), turned.clone(), reporting)).await.expect("match views");
+    // Each view tried was announced as it started, the winner last.
+    assert_eq!(reports.length() as f64, num(&r, "viewsTried"));
+    let last = reports.get(reports.length() - 1);
+    assert_eq!(num(&last, "index"), num(&r, "viewsTried"));
+    assert!(num(&last, "planned") >= num(&last, "index") && num(&last, "bestInliers") >= 0.0);
+    assert_eq!(num(&field(&last, "view"), "degrees"), 90.0);
+    // A callback that throws stops the match with its message.
+    let stop = js_sys::Function::new_no_args("throw new Error('enough')");
+    let stopping = options(&[("views", "auto".into()), ("onView", stop.into())]);
+    let e = rejection("a throwing onView", m.match_(fixture(fixtures::PHOTO_A), turned.clone(), stopping)).await;
+    assert!(e.contains("onView: enough"), "{e}");
+    let e = rejection(
+        "onView not a function",
+        m.match_(fixture(fixtures::PHOTO_A), turned, options(&[("onView", 3.into())])),
+    )
+    .await;
+    assert!(e.contains("`onView` must be a function"), "{e}");
     let (before, after) = (num(&fast, "numInliers") as u32, num(&r, "numInliers") as u32);
     web_sys::console::log_1(&format!("turned 90° clockwise: {before} inliers as it is, {after} with views").into());
     assert!(field(&fast, "view").is_null() && num(&fast, "viewsTried") == 0.0);

@@ -17,9 +17,9 @@ let pageError = null;    // failures outside the worker (sample download, worker
 let progress = null;     // { loaded, total } of the weights download
 let engine = null;       // { backend, adapter }
 const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedAt, numKeypoints, timings, error }
-let match = null;        // { id, result, error, ms, views }
-// "Try harder": synthesised views of photo B, for at most this many seconds.
-const VIEWS_BUDGET = 10;
+let match = null;        // { id, result, error, ms, views, progress }
+// Synthesised views of photo B ("Try harder" and the Views setting), for at most this many seconds.
+const VIEWS_BUDGET = { auto: 10, thorough: 60 };
 const CONFIDENT_INLIERS = 50;   // as in the library: fewer, and views may help
 let swRegistered = false;
 let everReady = false;   // a matcher has started in this page: a worker error now is a crash
@@ -98,10 +98,10 @@ const on = {
     const p = photos[slot];
     if (p?.id !== id) return;
     Object.assign(p, { numKeypoints, timings });
-    if (SLOTS.every((s) => photos[s]?.timings)) {
-      match = { id: ++seq };
-      worker.postMessage({ type: "match", id: match.id });
-    }
+    if (SLOTS.every((s) => photos[s]?.timings)) startMatch($("views-select").value);
+  },
+  view({ id, progress }) {
+    if (match?.id === id) match.progress = progress;
   },
   result({ id, result }) {
     if (match?.id !== id) return;
@@ -197,7 +197,11 @@ function currentState() {
     if (photos[s] && !photos[s].timings) return ["working", `Finding keypoints in photo ${s.toUpperCase()}…`];
   }
   if (match && !match.result) {
-    return ["working", match.views ? `Trying photo B turned, zoomed and tilted (up to ${VIEWS_BUDGET} s)…` : "Matching…"];
+    const p = match.progress;
+    if (!match.views) return ["working", "Matching…"];
+    if (!p) return ["working", `Matching photo B as it is, then turned, zoomed and tilted (up to ${VIEWS_BUDGET[match.views]} s)…`];
+    return ["working", `Trying ${viewName(p.view)} (view ${p.index} of ${p.planned} planned; best so far `
+      + `${p.bestInliers} inliers; ${(p.elapsedMs / 1000).toFixed(1)} s of at most ${VIEWS_BUDGET[match.views]} s)…`];
   }
   if (match?.result) return ["done", `Done in ${(match.ms / 1000).toFixed(1)} s`];
   if (a || b) return ["ready", `Now pick photo ${a ? "B" : "A"}`];
@@ -210,11 +214,24 @@ function viewName(v) {
   return `photo B stretched ${v.t}x at ${v.degrees}°`;
 }
 
+// Matches the photos last extracted; `views` other than "fast" tries views of photo B too.
+function startMatch(views, startedAt) {
+  match = { id: ++seq, views: views === "fast" ? null : views, startedAt };
+  worker.postMessage({ type: "match", id: match.id, views: match.views, budget: VIEWS_BUDGET[views] });
+}
+
 function tryHarder() {
   if (!match?.result) return;
-  match = { id: ++seq, views: "auto", startedAt: performance.now() };
-  worker.postMessage({ type: "match", id: match.id, views: match.views, budget: VIEWS_BUDGET });
+  startMatch("auto", performance.now());
   render();
+}
+
+// A new Views setting applies to the photos shown at once: no new extraction is needed.
+function changeViews() {
+  if (ready && SLOTS.every((s) => photos[s]?.timings && !photos[s].error)) {
+    startMatch($("views-select").value, performance.now());
+    render();
+  }
 }
 
 function render() {
@@ -227,6 +244,7 @@ function render() {
   $("notice").hidden = !notice;
   const bar = $("progress");
   if (state === "loading" && progress?.total) bar.value = progress.loaded / progress.total;
+  else if (state === "working" && match?.progress) bar.value = (match.progress.index - 1) / match.progress.planned;
   else bar.removeAttribute("value");  // indeterminate: it keeps moving while the worker is busy
 
   const r = match?.result;
@@ -243,7 +261,7 @@ function render() {
     : "–";
   $("verdict").dataset.samePlace = r ? String(r.samePlace) : "";
   $("view").textContent = !r ? "–" : r.viewsTried === 0 ? "photo B as it is"
-    : `${r.view ? viewName(r.view) : "photo B as it is (no view did better)"}; ${r.viewsTried} views tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
+    : `${r.view ? viewName(r.view) : "photo B as it is (no view did better)"}; ${r.viewsTried} ${r.viewsTried === 1 ? "view" : "views"} tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
   // Offered once per pair, when the match is weak and no view was tried yet.
   $("try-harder").hidden = !(r && !match.views && (r.numInliers < CONFIDENT_INLIERS || !r.samePlace));
 
@@ -341,7 +359,8 @@ $("backend-select").addEventListener("change", startMatcher);
 $("detail-select").addEventListener("change", startMatcher);
 $("descriptor-select").addEventListener("change", startMatcher);
 $("show-outliers").addEventListener("change", draw);
-$("try-harder").textContent = `Try harder: photo B turned, zoomed and tilted (up to ${VIEWS_BUDGET} s)`;
+$("views-select").addEventListener("change", changeViews);
+$("try-harder").textContent = `Try harder: photo B turned, zoomed and tilted (up to ${VIEWS_BUDGET.auto} s)`;
 $("try-harder").addEventListener("click", tryHarder);
 let drawnWidth = 0;
 new ResizeObserver(() => {

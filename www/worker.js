@@ -3,9 +3,11 @@
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
-//   { type: "match", id, views?, budget? }    -> { type: "result", id, result } | { type: "error", op: "match", id, message }
+//   { type: "match", id, views?, budget? }    -> { type: "view", id, progress }*, then
+//                                                { type: "result", id, result } | { type: "error", op: "match", id, message }
 // "match" matches the features last extracted for slots "a" and "b"; with views ("auto" or
-// "thorough") photo B is also tried turned, zoomed and tilted, for at most `budget` seconds. Messages are handled one
+// "thorough") photo B is also tried turned, zoomed and tilted, for at most `budget` seconds,
+// with a "view" message (the library's ViewProgress) as each view starts. Messages are handled one
 // at a time, in order, so a "match" always sees the extractions sent before it.
 // The gallery: its own matcher at the fast setting, and an Index (errors: { type: "error", op, id, message }).
 //   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids, workers, warning? }
@@ -114,7 +116,9 @@ const handlers = {
     if (!matcher) throw new Error("the matcher is not ready");
     if (!features.a || !features.b) throw new Error("both photos must be extracted first");
     const result = views
-      ? await matcher.match(features.a, inputs.b, { views, viewsBudget: budget })
+      ? await matcher.match(features.a, inputs.b, {
+        views, viewsBudget: budget, onView: (progress) => postMessage({ type: "view", id, progress }),
+      })
       : await matcher.match(features.a, features.b);
     postMessage({ type: "result", id, result });
   },

@@ -434,7 +434,18 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             let (fa, ia) = features_of(&model, a)?;
             let (fb, ib) = features_of(&model, b)?;
             let vm = match &ib {
-                Some(ib) => pollster::block_on(model.match_views(&fa, &fb, ib, model.config()))?,
+                // Views may take seconds each: say which one runs, on stderr.
+                Some(ib) => pollster::block_on(model.match_views_reporting(&fa, &fb, ib, model.config(), |p| {
+                    eprintln!(
+                        "view {}/{}: {} ({} inliers so far, {:.1} s)",
+                        p.index,
+                        p.planned,
+                        p.view.name(),
+                        p.best_inliers,
+                        p.elapsed_ms / 1e3
+                    );
+                    Ok(())
+                }))?,
                 None if model.config().views != ur2kid::config::ViewMode::Fast => {
                     return Err(Error::InvalidArgument(format!(
                         "--views needs {} as a photo: features cannot be turned or tilted",

@@ -213,14 +213,38 @@ async function run() {
     const weak = await figures(page);
     check(await page.locator('[data-testid="try-harder"]').isVisible(), `no "Try harder" button for a turned photo (${weak.inliers} inliers)`);
     const tViews = Date.now();
+    // Every status shown while the views run, to see their progress.
+    await page.evaluate(() => {
+      const status = document.getElementById("status-text");
+      window.__statuses = [];
+      new MutationObserver(() => window.__statuses.push(status.textContent))
+        .observe(status, { childList: true, characterData: true, subtree: true });
+    });
     await page.click('[data-testid="try-harder"]');
     await waitState(page, "done", MATCH_TIMEOUT + 30_000);
     const harder = await figures(page);
     const view = (await text(page, "view")).trim();
-    log(`turned photo B: ${weak.inliers} inliers, after trying harder ${harder.inliers} (${view}), ${((Date.now() - tViews) / 1000).toFixed(1)} s`);
+    const statuses = await page.evaluate(() => window.__statuses);
+    const perView = statuses.filter((t) => /^Trying photo B .* \(view \d+ of \d+ planned; best so far \d+ inliers/.test(t));
+    log(`turned photo B: ${weak.inliers} inliers, after trying harder ${harder.inliers} (${view}), ${((Date.now() - tViews) / 1000).toFixed(1)} s; progress shown: "${perView.join('", "')}"`);
     check(view.includes("turned 90°") && Number(harder.inliers) >= Math.max(minInliers / 2, 3 * Number(weak.inliers)),
       `trying harder did not undo the quarter turn: ${harder.inliers} inliers, ${view}`);
+    check(perView.some((t) => t.startsWith("Trying photo B turned 90° (view 1 of")),
+      `no progress per view while trying harder; statuses: ${JSON.stringify(statuses)}`);
     check(await page.locator('[data-testid="try-harder"]').isHidden(), "the button stays after trying harder");
+    // The Views setting: "auto" matches the photos shown again at once, and every new pair with views.
+    await page.selectOption("#views-select", "auto");
+    await waitState(page, "done", MATCH_TIMEOUT);
+    await page.setInputFiles("#file-b", { name: "turned-auto.jpg", mimeType: "image/jpeg", buffer: Buffer.from(turned) });
+    await waitState(page, "done", MATCH_TIMEOUT + 30_000);
+    const withSetting = await figures(page);
+    const settingView = (await text(page, "view")).trim();
+    log(`views setting "auto", turned photo B: ${withSetting.inliers} inliers (${settingView})`);
+    check(settingView.includes("turned 90°") && Number(withSetting.inliers) >= 3 * Number(weak.inliers),
+      `the auto setting did not undo the quarter turn: ${withSetting.inliers} inliers, ${settingView}`);
+    check(await page.locator('[data-testid="try-harder"]').isHidden(), "a Try harder button with the auto setting");
+    await page.selectOption("#views-select", "fast");
+    await waitState(page, "done", MATCH_TIMEOUT);
     // A new photo while the last one is still being matched: only the newest pair is shown.
     await page.setInputFiles("#file-b", { name: "turned-again.jpg", mimeType: "image/jpeg", buffer: Buffer.from(turned) });
     await page.setInputFiles("#file-b", photoB);
