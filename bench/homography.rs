@@ -22,8 +22,6 @@ use serde_json::{Value, json};
 use ur2kid::metrics::{HomographyScores, corner_error, reprojection_errors};
 use ur2kid::{Features, Ur2kid};
 
-const OXFORD: [&str; 8] = ["bark", "bikes", "boat", "graf", "leuven", "trees", "ubc", "wall"];
-
 struct Sequence {
     dataset: &'static str,
     name: &'static str,
@@ -40,7 +38,7 @@ fn read_h(path: &Path) -> Matrix3<f64> {
 
 fn sequences(data: &Path) -> Vec<Sequence> {
     let mut out = Vec::new();
-    for seq in OXFORD {
+    for seq in common::OXFORD {
         let dir = data.join("homography/oxford-affine").join(seq);
         out.push(Sequence {
             dataset: "oxford",

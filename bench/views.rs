@@ -13,7 +13,11 @@
 //! 3x3 matrix) for `bench/opencv_baseline.py --curves DIR`, which puts SIFT and ORB on the
 //! same curves.
 //!
-//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves [--only rotation|zoom|tilt] [--per-pair] [--save DIR]]
+//! With `--easy`: what `auto` costs where it needs no view, against `fast`: Oxford's img1-img2
+//! and img1-img3 pairs that `fast` matches confidently and `auto` tries no view on, each
+//! matched `--runs` times (default 5) in both modes, interleaved.
+//!
+//! cargo bench --bench views -- [OPTIONS] [--pairs 20] [--mode auto] [--curves [--only rotation|zoom|tilt] [--per-pair] [--save DIR]] [--easy [--runs 5]]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--views-budget 5`).
 
 #[path = "common.rs"]
@@ -25,6 +29,7 @@ use ur2kid::geometry::Affine;
 use ur2kid::image::warp::{resize, warp_affine};
 use ur2kid::metrics::corner_error;
 use ur2kid::train::data::Label;
+use ur2kid::views::CONFIDENT_INLIERS;
 use ur2kid::{Config, Features, Ur2kid};
 
 const CURVE_PHOTOS: [&str; 4] = ["graf", "boat", "bikes", "wall"];
@@ -143,6 +148,54 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
     }
 }
 
+/// `auto` against `fast` on the pairs that need no view (see the top of the file).
+fn easy(model: &Ur2kid, base: &Config, runs: usize) {
+    let dir = common::data_dir().join("homography/oxford-affine");
+    let extract = |seq: &str, i: usize| {
+        let img = ur2kid::image::open(dir.join(seq).join(format!("img{i}.png"))).unwrap_or_else(|e| panic!("{e}"));
+        let f = pollster::block_on(model.extract(&img)).expect("extract");
+        (f, img)
+    };
+    let [fast, auto] = [ViewMode::Fast, ViewMode::Auto].map(|views| Config { views, ..base.clone() });
+    let (mut pairs, mut skipped, mut extract_ms) = (0, Vec::new(), 0.0);
+    let mut ms = [0.0; 2];
+    for seq in common::OXFORD {
+        let (a, _) = extract(seq, 1);
+        for k in [2, 3] {
+            let (b, img) = extract(seq, k);
+            let run = |config: &Config| {
+                let t = std::time::Instant::now();
+                let vm = pollster::block_on(model.match_views(&a, &b, &img, config)).expect("match");
+                (vm, t.elapsed().as_secs_f64() * 1e3)
+            };
+            let (first, _) = run(&fast);
+            let (probe, _) = run(&auto);
+            if first.result.num_inliers < CONFIDENT_INLIERS || probe.views_tried > 0 {
+                skipped.push(format!("{seq} 1-{k}"));
+                continue;
+            }
+            pairs += 1;
+            extract_ms += b.timings.total_ms * runs as f64;
+            for _ in 0..runs {
+                for (m, config) in [&fast, &auto].into_iter().enumerate() {
+                    ms[m] += run(config).1;
+                }
+            }
+        }
+    }
+    let n = (pairs * runs).max(1) as f64;
+    println!(
+        "{pairs} easy pairs x {runs} runs (not easy: {}): a match {:.1} ms with fast, {:.1} with auto, ratio {:.3}; \
+         with B's extraction ({:.0} ms) {:.3}",
+        if skipped.is_empty() { "none".to_string() } else { skipped.join(", ") },
+        ms[0] / n,
+        ms[1] / n,
+        ms[1] / ms[0],
+        extract_ms / n,
+        (ms[1] + extract_ms) / (ms[0] + extract_ms)
+    );
+}
+
 struct Row {
     pairs: usize,
     judged_same: usize,
@@ -162,6 +215,10 @@ fn main() {
         return save_curves(std::path::Path::new(&out));
     }
     let (model, adapter) = common::model(base.clone());
+    if rest.iter().any(|a| a == "--easy") {
+        println!("ur2kid {} on {adapter}, {}", model.variant().name(), base.summary());
+        return easy(&model, &base, common::value(&rest, "--runs").unwrap_or(5));
+    }
     if rest.iter().any(|a| a == "--curves") {
         println!(
             "ur2kid {} on {adapter}, {}; views budget {} s",
