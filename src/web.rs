@@ -58,7 +58,7 @@ export interface Options {
   viewsSchedule?: View[] | null;
 }
 /** A synthesised view: turned counter-clockwise by `degrees`; zoomed (the network sees it `factor` times larger), then turned; or stretched `t` times along the direction `degrees`. */
-export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number } | { kind: "tilt"; t: number; degrees: number };
+export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number; degrees?: number } | { kind: "tilt"; t: number; degrees: number };
 export interface CreateOptions extends Options {
   /** The weights file: bytes or a URL. */
   weights: Uint8Array | ArrayBuffer | string;
