@@ -4,10 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
-/// `$UR2KID_DATA`, else `../shared/data`.
 /// The Oxford affine sequences (`homography/oxford-affine/<name>/img1-6.png`).
 pub const OXFORD: [&str; 8] = ["bark", "bikes", "boat", "graf", "leuven", "trees", "ubc", "wall"];
 
+/// `$UR2KID_DATA`, else `../shared/data`.
 pub fn data_dir() -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     std::env::var_os("UR2KID_DATA").map(PathBuf::from).unwrap_or_else(|| root.join("../shared/data"))

@@ -197,8 +197,8 @@ function currentState() {
     if (photos[s] && !photos[s].timings) return ["working", `Finding keypoints in photo ${s.toUpperCase()}…`];
   }
   if (match && !match.result) {
-    const p = match.progress;
     if (!match.views) return ["working", "Matching…"];
+    const p = match.progress;
     if (!p) return ["working", `Matching photo B as it is, then turned, zoomed and tilted (up to ${VIEWS_BUDGET[match.views]} s)…`];
     return ["working", `Trying ${viewName(p.view)} (view ${p.index} of ${p.planned} planned; best so far `
       + `${p.bestInliers} inliers; ${(p.elapsedMs / 1000).toFixed(1)} s of at most ${VIEWS_BUDGET[match.views]} s)…`];
