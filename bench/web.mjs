@@ -1,7 +1,8 @@
 // Browser benchmark: two photos resized to 640x480 matched end to end (extract both + match +
-// RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend.
+// RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend, and on the
+// CPU with the threaded build for each thread count asked for (on a cross-origin isolated page).
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
-//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--size 640x480] [--options '{"localStride":8}']
+//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--threads 2,4] [--size 640x480] [--options '{"localStride":8}']
 // TIMINGS=1 also prints one more run's timings per stage.
 import os from "node:os";
 import fs from "node:fs";
@@ -11,6 +12,9 @@ const root = path.resolve(import.meta.dirname, "..");
 const { chromium, CHROMIUM, CHROMIUM_ARGS, cliArg: arg, startServer } = await import(path.join(root, "tests/e2e/local.mjs"));
 const runs = Number(arg("--runs", 3));
 const backends = arg("--backends", "cpu,webgpu").split(",");
+const threadCounts = arg("--threads", "2").split(",").filter(Boolean).map(Number);
+// [backend, threads]: 0 threads is the one-thread build.
+const rows = [...backends.map((b) => [b, 0]), ...threadCounts.map((n) => ["cpu", n])];
 const [width, height] = arg("--size", "640x480").split("x").map(Number);
 const options = JSON.parse(arg("--options", "{}"));
 if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
@@ -24,17 +28,24 @@ const browser = await chromium.launchPersistentContext(userDir, {
 });
 try {
   const page = await browser.newPage();
-  await page.goto(`${server.url}index.html`);
+  // A blank page of the server's origin, cross-origin isolated, so that nothing else runs.
+  await page.route("**/bench.html", (route) => route.fulfill({
+    contentType: "text/html", body: "<!doctype html><title>bench</title>",
+    headers: { "Cross-Origin-Opener-Policy": "same-origin", "Cross-Origin-Embedder-Policy": "require-corp" },
+  }));
+  await page.goto(`${server.url}bench.html`);
   console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
   console.log("| backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
   console.log("|---|---|---:|---:|---:|---:|---:|---:|");
-  for (const backend of backends) {
-    const r = await page.evaluate(async ({ backend, runs, width, height, options, timings }) => {
+  for (const [backend, threads] of rows) {
+    const r = await page.evaluate(async ({ backend, threads, runs, width, height, options, timings }) => {
       const source = `
-        import init, { Matcher } from "${location.origin}/pkg/ur2kid.js";
+        import * as ur2kid from "${location.origin}/pkg/${threads ? "threads/" : ""}ur2kid.js";
+        const { default: init, Matcher } = ur2kid;
         onmessage = async ({ data: { backend, runs, width, height, options, timings } }) => {
           try {
             await init();
+            if (${threads}) await ur2kid.initThreadPool(${threads});
             const weights = new Uint8Array(await (await fetch("${location.origin}/weights/ur2kid-lite0.bpk")).arrayBuffer());
             const matcher = await Matcher.create({ ...options, weights, backend });
             const photo = async (name) => createImageBitmap(await (await fetch("${location.origin}/samples/" + name)).blob(),
@@ -56,7 +67,7 @@ try {
       const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options, timings }); });
       worker.terminate();
       return reply;
-    }, { backend, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
+    }, { backend, threads, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
     if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | | |`); continue; }
     if (r.last) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];

@@ -1,7 +1,7 @@
 //! Which device runs the pipeline, chosen at run time. The pipeline itself never asks.
 
 use crate::error::{Error, Result};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BackendChoice {
@@ -63,6 +63,35 @@ impl Backend {
     }
 }
 
+/// The row blocks [`split_matmul`] should cut a matmul into on `device`: burn-ndarray runs a
+/// matmul's batches in parallel but each on one thread, so in the threaded wasm build one block
+/// per thread of the pool; 1 elsewhere (flex and wgpu parallelise a matmul themselves, and
+/// native ndarray is only there to compare with wasm).
+#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
+pub fn matmul_parts(device: &Device) -> usize {
+    match cfg!(target_arch = "wasm32") && device.clone().without_autodiff() == Device::ndarray() {
+        true => rayon::current_num_threads(),
+        false => 1,
+    }
+}
+
+/// `lhs.matmul(rhs)` with `lhs`'s rows in `parts` batches (zero rows added up to a multiple of
+/// `parts`, and dropped after). Each output row is computed as without the split.
+pub fn split_matmul(lhs: Tensor<2>, rhs: Tensor<2>, parts: usize) -> Tensor<2> {
+    let [rows, inner] = lhs.dims();
+    let cols = rhs.dims()[1];
+    if parts <= 1 || rows < 2 * parts {
+        return lhs.matmul(rhs);
+    }
+    let block = rows.div_ceil(parts);
+    let lhs = match block * parts - rows {
+        0 => lhs,
+        extra => Tensor::cat(vec![lhs.clone(), Tensor::zeros([extra, inner], &lhs.device())], 0),
+    };
+    let out = lhs.reshape([parts, block, inner]).matmul(rhs.reshape([1, inner, cols])).reshape([parts * block, cols]);
+    if parts * block == rows { out } else { out.slice([0..rows, 0..cols]) }
+}
+
 #[allow(deprecated)] // burn-ndarray is the CPU backend that builds for wasm32
 fn ndarray() -> Backend {
     Backend { device: Device::ndarray(), kind: "cpu", adapter: format!("ndarray ({})", threads()), software: false }
@@ -80,7 +109,11 @@ fn cpu() -> Backend {
 
 fn threads() -> String {
     if cfg!(target_arch = "wasm32") {
-        "wasm, 1 thread".into()
+        // 1 unless this is the threaded build and its pool was started.
+        match rayon::current_num_threads() {
+            1 => "wasm, 1 thread".into(),
+            n => format!("wasm, {n} threads"),
+        }
     } else {
         let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
         format!("{n} threads")
@@ -148,5 +181,32 @@ pub fn retain_freed_memory() {
         libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
         libc::mallopt(libc::M_TOP_PAD, 256 << 20);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    #[allow(deprecated)] // Device::ndarray: the backend the split is for
+    fn a_split_matmul_gives_the_rows_of_the_whole_one() {
+        let device = Device::ndarray();
+        let (rows, inner, cols) = (11, 5, 3);
+        let values =
+            |n: usize, seed: f32| (0..n).map(|i| ((i as f32 * 0.37 + seed).sin() * 4.0).round()).collect::<Vec<f32>>();
+        let lhs = Tensor::<2>::from_data(TensorData::new(values(rows * inner, 0.1), [rows, inner]), &device);
+        let rhs = Tensor::<2>::from_data(TensorData::new(values(inner * cols, 0.7), [inner, cols]), &device);
+        let whole = lhs.clone().matmul(rhs.clone()).into_data();
+        for parts in [1, 2, 3, 4, 5, 8] {
+            let split = split_matmul(lhs.clone(), rhs.clone(), parts);
+            assert_eq!(split.dims(), [rows, cols], "{parts} parts");
+            assert_eq!(split.into_data(), whole, "{parts} parts");
+        }
+        // A transposed right-hand side, as matching passes it.
+        let rhs_t = Tensor::<2>::from_data(TensorData::new(values(cols * inner, 0.7), [cols, inner]), &device);
+        let whole = lhs.clone().matmul(rhs_t.clone().transpose()).into_data();
+        assert_eq!(split_matmul(lhs, rhs_t.transpose(), 4).into_data(), whole);
     }
 }

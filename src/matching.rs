@@ -3,6 +3,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::backend::{matmul_parts, split_matmul};
 use crate::error::Result;
 use crate::features::refine::RefineConfig;
 use crate::readback;
@@ -43,7 +44,7 @@ pub async fn mutual_nearest(
     }
     let ta = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [na, dim]), device);
     let tb = Tensor::<2>::from_data(TensorData::new(b.to_vec(), [nb, dim]), device);
-    let sim = ta.matmul(tb.transpose());
+    let sim = split_matmul(ta, tb.transpose(), matmul_parts(device));
     let want_second = config.ratio.is_some() && nb > 1;
     let nearest = match on_cpu(device) {
         true => nearest_on_cpu(&readback::floats(sim).await?, nb, want_second),

@@ -17,6 +17,11 @@ use crate::retrieval::{self, DEFAULT_RERANK, DEFAULT_TOP, Hit};
 use crate::views::{ViewMatch, ViewProgress};
 use crate::{Config, Error, Result};
 
+/// `await initThreadPool(n)` before `Matcher.create`: the threaded build's rayon pool of `n` Web
+/// Workers (the page must be cross-origin isolated for the shared memory).
+#[cfg(feature = "threads")]
+pub use wasm_bindgen_rayon::init_thread_pool;
+
 #[wasm_bindgen(typescript_custom_section)]
 const TYPES: &str = r#"
 export type ImageInput = Uint8Array | ArrayBuffer | Blob | ImageData | ImageBitmap;
@@ -179,6 +184,13 @@ pub fn probe_image(bytes: &[u8], max_pixels: Option<f64>) -> std::result::Result
     Ok(o.into())
 }
 
+/// `await autoPicksWebgpu()`: whether `backend: "auto"` runs on WebGPU here (a hardware
+/// adapter), so that a page can load the threaded CPU build instead when it would not.
+#[wasm_bindgen(js_name = autoPicksWebgpu)]
+pub async fn auto_picks_webgpu() -> bool {
+    Backend::new(BackendChoice::Auto).await.is_ok_and(|b| b.kind != "cpu")
+}
+
 /// Extracts features from photos and matches them, on WebGPU or the CPU.
 #[wasm_bindgen]
 pub struct Matcher {
@@ -237,6 +249,13 @@ impl Matcher {
     #[wasm_bindgen(getter)]
     pub fn adapter(&self) -> String {
         self.inner.backend.adapter.clone()
+    }
+
+    /// The CPU threads the work runs on: 1 in the single-threaded build, the pool's size in the
+    /// threaded one (after `initThreadPool(n)`).
+    #[wasm_bindgen(getter)]
+    pub fn threads(&self) -> usize {
+        rayon::current_num_threads()
     }
 
     /// Keypoints, descriptors and the global descriptor of an image: encoded bytes

@@ -64,6 +64,9 @@ fn in_browser() -> bool {
 async fn cpu_matcher_matches_the_pair() {
     let m = matcher("cpu").await.expect("create");
     assert_eq!(m.backend(), "cpu");
+    // The one-thread build (tests/e2e/threads.mjs checks the threaded one).
+    assert_eq!(m.threads(), 1);
+    assert!(m.adapter().contains("1 thread"), "{}", m.adapter());
     let r = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), fixture(fixtures::PHOTO_B), JsValue::UNDEFINED))
         .await
         .expect("match");

@@ -7,6 +7,7 @@
 //   { type: "extract", id, blob }       -> { type: "extracted", id, features, thumb, work, memory }
 //                                          | { type: "error", id, message }
 // features: the sparse part of Features (no dense maps), its arrays transferred.
+// The one-thread build: the pool already runs a photo per core.
 import init, { Matcher } from "./pkg/ur2kid.js";
 import { GALLERY_OPTIONS, copies, withGalleryImage } from "./photo.js";
 

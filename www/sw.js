@@ -1,18 +1,33 @@
 // Makes the demo work offline after its first load. Network first, refreshing the cache, so a
 // new build is never mixed with a cached one (ur2kid.js and ur2kid_bg.wasm go together);
-// the cache answers only when the network does not.
-const VERSION = "v5";
+// the cache answers only when the network does not. Every answer gets the cross-origin isolation
+// headers, so that the threaded build runs even where the server does not send them (from the
+// second visit on: a page is isolated only when its own answer carries them).
+const VERSION = "v6";
 const CACHE = `ur2kid-${VERSION}`;
 const FILES = [
   "./", "index.html", "style.css", "app.js", "gallery.js", "worker.js", "extractor.js", "photo.js",
-  "pkg/ur2kid.js", "pkg/ur2kid_bg.wasm", "weights/ur2kid-lite0.bpk",
-  "samples/a.jpg", "samples/b.jpg",
+  "weights/ur2kid-lite0.bpk", "samples/a.jpg", "samples/b.jpg",
 ];
+// The wasm builds' files (scripts/build-web lists them: their snippets' names carry hashes).
+const BUILD_FILES = "pkg/files.json";
+
+function isolated(response) {
+  if (response.type === "opaque" || response.type === "error") return response;
+  const headers = new Headers(response.headers);
+  headers.set("Cross-Origin-Opener-Policy", "same-origin");
+  headers.set("Cross-Origin-Embedder-Policy", "require-corp");
+  return new Response(response.body, { status: response.status, statusText: response.statusText, headers });
+}
 
 self.addEventListener("install", (event) => {
   // "no-cache" revalidates with the server rather than trusting a possibly stale HTTP cache.
-  const requests = FILES.map((f) => new Request(f, { cache: "no-cache" }));
-  event.waitUntil(caches.open(CACHE).then((c) => c.addAll(requests)).then(() => self.skipWaiting()));
+  event.waitUntil((async () => {
+    const build = await (await fetch(BUILD_FILES, { cache: "no-cache" })).json();
+    const requests = [...FILES, BUILD_FILES, ...build].map((f) => new Request(f, { cache: "no-cache" }));
+    await (await caches.open(CACHE)).addAll(requests);
+    await self.skipWaiting();
+  })());
 });
 
 self.addEventListener("activate", (event) => {
@@ -30,9 +45,9 @@ self.addEventListener("fetch", (event) => {
         const copy = response.clone();
         event.waitUntil(caches.open(CACHE).then((c) => c.put(request, copy)));
       }
-      return response;
+      return isolated(response);
     })
     .catch(() => caches.open(CACHE)
       .then((c) => c.match(request, { ignoreSearch: true }))
-      .then((hit) => hit || Response.error())));
+      .then((hit) => (hit ? isolated(hit) : Response.error()))));
 });

@@ -1,7 +1,7 @@
 // Runs the matcher off the main thread so the page never freezes.
 // Protocol (page -> worker, answers worker -> page):
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
-//                                                then { type: "ready", id, backend, adapter } | { type: "error", op: "init", message }
+//                                                then { type: "ready", id, backend, adapter, threads } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
 //   { type: "match", id, views?, budget? }    -> { type: "view", id, progress }*, then
 //                                                { type: "result", id, result } | { type: "error", op: "match", id, message }
@@ -24,7 +24,9 @@
 //   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
 // Errors may carry `fatal` (a wasm trap) or `gpu` (WebGPU failed): the page then starts a new
 // worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
-import init, { Index, Matcher } from "./pkg/ur2kid.js";
+// pkg/load.js picks the build: the threaded CPU one when this page is cross-origin isolated
+// and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
+import { load } from "./pkg/load.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
@@ -41,9 +43,10 @@ const inputs = {};    // slot -> the photo's bytes, for synthesised views
 let backendChoice = "auto";
 let gallery = null;   // { matcher, index, backend }
 const removedSince = new Map();   // key -> when it was last removed
-let wasm = null;      // the module's exports, for its memory size
+let api = null;       // the build in use: { Matcher, Index, memory }
 
 const messageOf = (e) => (e && e.message) || String(e);
+
 
 async function downloadWeights(fresh) {
   const res = await fetch(WEIGHTS_URL, fresh ? { cache: "reload" } : {});
@@ -94,12 +97,12 @@ const handlers = {
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
     for (const k of Object.keys(inputs)) delete inputs[k];
-    wasm ??= await init();
+    api = await load({ backend });
     backendChoice = backend;
-    matcher = await withWeights((w) => Matcher.create({ ...DETAIL[detail], descriptor, weights: w, backend }));
+    matcher = await withWeights((w) => api.Matcher.create({ ...DETAIL[detail], descriptor, weights: w, backend }));
     // The collection stays; only its matcher follows a new backend.
-    if (gallery && gallery.backend !== backend) await openGallery(gallery.index.toBytes());
-    postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter });
+    if (gallery && (gallery.backend !== backend || gallery.api !== api)) await openGallery(gallery.index.toBytes());
+    postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter, threads: matcher.threads });
   },
   async extract({ id, slot, bytes }) {
     throwTestFault();
@@ -126,10 +129,10 @@ const handlers = {
 
 // Returns a warning when `bytes` could not be read and the collection starts from empty.
 async function openGallery(bytes) {
-  const m = await Matcher.create({ ...GALLERY_OPTIONS, weights, backend: backendChoice });
+  const m = await api.Matcher.create({ ...GALLERY_OPTIONS, weights, backend: backendChoice });
   let index, warning;
   try {
-    index = bytes ? Index.fromBytes(bytes, m) : m.createIndex();
+    index = bytes ? api.Index.fromBytes(bytes, m) : m.createIndex();
   } catch (e) {
     index = m.createIndex();
     warning = `the saved index could not be read (${messageOf(e)}); the photos are indexed again`;
@@ -137,7 +140,7 @@ async function openGallery(bytes) {
   gallery?.index.free();
   gallery?.matcher.free();
   stopPool();
-  gallery = { matcher: m, index, backend: backendChoice };
+  gallery = { matcher: m, index, backend: backendChoice, api };
   return warning;
 }
 
@@ -253,7 +256,7 @@ Object.assign(handlers, {
       if (gallery !== g || removedSince.get(key) > t0) return;
       const added = await g.index.add(key, features);
       postMessage({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
-        ms: performance.now() - t0, memory: wasm.memory.buffer.byteLength + poolMemory() });
+        ms: performance.now() - t0, memory: api.memory.buffer.byteLength + poolMemory() });
     }).catch((e) => postMessage({ type: "error", op: "gallery-add", id, message: messageOf(e) }));
   },
   async "gallery-search"({ id, query, top, rerank }) {

@@ -11,6 +11,8 @@ use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
+use crate::backend::{matmul_parts, split_matmul};
+
 /// Which pretrained EfficientNet-Lite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -135,7 +137,8 @@ impl ConvBn {
         let [n, cin, h, w] = x.dims();
         if ops.pointwise_matmul && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
             let cout = self.weight.dims()[0];
-            let y = self.weight.val().reshape([cout, cin]).matmul(x.reshape([cin, h * w]));
+            let weight = self.weight.val().reshape([cout, cin]);
+            let y = split_matmul(weight, x.reshape([cin, h * w]), ops.pointwise_parts);
             return (y + self.bias.val().reshape([cout, 1])).reshape([1, cout, h, w]);
         }
         let k = self.kernel();
@@ -171,12 +174,13 @@ impl ConvBn {
 /// path, and as a `matmul` its 1x1 convolutions run 3x faster in wasm (the browser's CPU pair
 /// 4.1 -> 1.7 s); flex's convolution is faster than its matmul. `symmetric_stride2`: flex
 /// runs a stride-2 "same" convolution faster with a zero-extended kernel than with the
-/// asymmetric padding burn would materialise (`ConvBn::forward`). An autodiff device decides
-/// as the backend under it.
+/// asymmetric padding burn would materialise (`ConvBn::forward`). `pointwise_parts`: that
+/// matmul's row blocks ([`matmul_parts`]). An autodiff device decides as the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     one_sided_relu6: bool,
     pointwise_matmul: bool,
+    pointwise_parts: usize,
     symmetric_stride2: bool,
 }
 
@@ -188,7 +192,13 @@ impl Ops {
         let one_sided_relu6 = *device == Device::flex();
         #[cfg(not(feature = "native"))]
         let one_sided_relu6 = false;
-        Self { one_sided_relu6, pointwise_matmul: *device == Device::ndarray(), symmetric_stride2: one_sided_relu6 }
+        let pointwise_matmul = *device == Device::ndarray();
+        Self {
+            one_sided_relu6,
+            pointwise_matmul,
+            pointwise_parts: matmul_parts(device),
+            symmetric_stride2: one_sided_relu6,
+        }
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
@@ -349,7 +359,8 @@ mod tests {
     #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
-        let asymmetric = Ops { one_sided_relu6: true, pointwise_matmul: false, symmetric_stride2: false };
+        let asymmetric =
+            Ops { one_sided_relu6: true, pointwise_matmul: false, pointwise_parts: 1, symmetric_stride2: false };
         let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
         for (k, groups, cin, cout, h, w) in
             [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]

@@ -2,6 +2,7 @@
 // Debian's Chromium with the flags this machine's closed network needs.
 import { spawn } from "node:child_process";
 import net from "node:net";
+import path from "node:path";
 
 // Resolved here, beside package.json, for the benches outside this folder too.
 export { chromium } from "playwright-core";
@@ -25,11 +26,14 @@ export function freePort() {
   });
 }
 
-// `python3 -m http.server` on `dir`, once it answers; `server.url`, `server.stopped` (a promise).
-export async function startServer(dir) {
+// The demo's server (scripts/serve: cross-origin isolated) on `dir`, once it answers, or with
+// `isolated: false` plain `python3 -m http.server`; `server.url`, `server.stopped` (a promise).
+export async function startServer(dir, { isolated = true } = {}) {
   const port = await freePort();
-  const server = spawn("python3", ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", dir],
-    { stdio: ["ignore", "ignore", "pipe"] });
+  const serve = path.resolve(import.meta.dirname, "../../scripts/serve");
+  const args = isolated ? [serve, "--port", String(port), "--dir", dir]
+    : ["-m", "http.server", String(port), "--bind", "127.0.0.1", "--directory", dir];
+  const server = spawn("python3", args, { stdio: ["ignore", "ignore", "pipe"] });
   let stderr = "";
   server.stderr.on("data", (d) => { stderr = (stderr + d).slice(-2000); });
   server.stopped = new Promise((resolve) => server.once("exit", resolve));
@@ -42,5 +46,5 @@ export async function startServer(dir) {
     await new Promise((r) => setTimeout(r, 200));
   }
   server.kill();
-  throw new Error(`python3 -m http.server did not start on port ${port}: ${stderr.trim()}`);
+  throw new Error(`the test server did not start on port ${port}: ${stderr.trim()}`);
 }

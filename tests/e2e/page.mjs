@@ -264,11 +264,15 @@ async function run() {
     await page.reload();
     await waitState(page, "ready", 120_000);
     check(await page.evaluate(() => !!navigator.serviceWorker.controller), "the reloaded page is not controlled by the service worker");
+    // Offline too the threaded build runs (its files are cached, and the service worker keeps
+    // the page cross-origin isolated); "auto" is the CPU here (WebGPU is a software adapter).
+    const offlineAdapter = (await text(page, "adapter")).trim();
+    check(os.cpus().length < 2 || / [2-8] threads/.test(offlineAdapter), `offline, the page runs ${offlineAdapter}`);
 
     console.log(`e2e ok: backend ${f.backend} ${f.adapter}, keypoints ${f["keypoints-a"]}/${f["keypoints-b"]}, ` +
       `matches ${f.matches}, inliers ${f.inliers}, retrieval ${f.retrieval}, end to end ${endToEnd.toFixed(1)} s, ` +
       `longest main-thread gap ${gap.toFixed(0)} ms, click ${clickMs} ms; error case ok; ` +
-      `fast detail ${fast.inliers} inliers in ${fastSeconds.toFixed(1)} s; offline reload ok; ` +
+      `fast detail ${fast.inliers} inliers in ${fastSeconds.toFixed(1)} s; offline reload ok (${offlineAdapter}); ` +
       `screenshots ${path.relative(root, shot)}, ${path.relative(root, phoneShot)}`);
   } finally {
     await context?.close().catch(() => {});
