@@ -2,7 +2,8 @@
 // RANSAC) in headless Chromium, inside a Web Worker as the page runs it, per backend, and on the
 // CPU with the threaded build for each thread count asked for (on a cross-origin isolated page).
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
-//   node bench/web.mjs [--runs N] [--backends cpu,webgpu] [--threads 2,4] [--size 640x480] [--options '{"localStride":8}']
+//   node bench/web.mjs [--runs N] [--rounds R] [--backends cpu,webgpu] [--threads 2,4] [--size 640x480] [--options '{"localStride":8}']
+// --rounds R repeats the rows R times, interleaved, so that their ratios see the same machine.
 // TIMINGS=1 also prints one more run's timings per stage.
 import os from "node:os";
 import fs from "node:fs";
@@ -14,7 +15,8 @@ const runs = Number(arg("--runs", 3));
 const backends = arg("--backends", "cpu,webgpu").split(",");
 const threadCounts = arg("--threads", "2").split(",").filter(Boolean).map(Number);
 // [backend, threads]: 0 threads is the one-thread build.
-const rows = [...backends.map((b) => [b, 0]), ...threadCounts.map((n) => ["cpu", n])];
+const rounds = Number(arg("--rounds", 1));
+const rows = Array.from({ length: rounds }, () => [...backends.map((b) => [b, 0]), ...threadCounts.map((n) => ["cpu", n])]).flat();
 const [width, height] = arg("--size", "640x480").split("x").map(Number);
 const options = JSON.parse(arg("--options", "{}"));
 if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
@@ -35,8 +37,8 @@ try {
   }));
   await page.goto(`${server.url}bench.html`);
   console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
-  console.log("| backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
-  console.log("|---|---|---:|---:|---:|---:|---:|---:|");
+  console.log("| build | backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
+  console.log("|---|---|---|---:|---:|---:|---:|---:|---:|");
   for (const [backend, threads] of rows) {
     const r = await page.evaluate(async ({ backend, threads, runs, width, height, options, timings }) => {
       const source = `
@@ -68,10 +70,11 @@ try {
       worker.terminate();
       return reply;
     }, { backend, threads, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
-    if (r.error) { console.log(`| ${backend} | ${r.error} | | | | | | |`); continue; }
+    const build = threads ? "threads" : "one thread";
+    if (r.error) { console.log(`| ${build} | ${backend} | ${r.error} | | | | | | |`); continue; }
     if (r.last) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
-    console.log(`| ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
+    console.log(`| ${build} | ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);
   }
 } finally {
   await browser.close();
