@@ -4,6 +4,8 @@
 // Run after scripts/build-web and `npm ci --prefix tests/e2e` (for playwright-core):
 //   node bench/web.mjs [--runs N] [--rounds R] [--backends cpu,webgpu] [--threads 2,4] [--size 640x480] [--options '{"localStride":8}']
 // --rounds R repeats the rows R times, interleaved, so that their ratios see the same machine.
+// --pkgs pkg,pkg-old runs every row with each build folder under www/ (an A/B of two builds:
+// copy the older www/pkg to www/pkg-old first).
 // TIMINGS=1 also prints one more run's timings per stage.
 import os from "node:os";
 import fs from "node:fs";
@@ -16,10 +18,12 @@ const backends = arg("--backends", "cpu,webgpu").split(",");
 const threadCounts = arg("--threads", "2").split(",").filter(Boolean).map(Number);
 // [backend, threads]: 0 threads is the one-thread build.
 const rounds = Number(arg("--rounds", 1));
-const rows = Array.from({ length: rounds }, () => [...backends.map((b) => [b, 0]), ...threadCounts.map((n) => ["cpu", n])]).flat();
+const pkgs = arg("--pkgs", "pkg").split(",");
+const rows = Array.from({ length: rounds }, () => pkgs.flatMap((pkg) =>
+  [...backends.map((b) => [b, 0, pkg]), ...threadCounts.map((n) => ["cpu", n, pkg])])).flat();
 const [width, height] = arg("--size", "640x480").split("x").map(Number);
 const options = JSON.parse(arg("--options", "{}"));
-if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
+for (const pkg of pkgs) if (!fs.existsSync(path.join(root, "www", pkg, "ur2kid.js"))) throw new Error(`www/${pkg}/ur2kid.js is missing: run scripts/build-web first`);
 
 const server = await startServer(path.join(root, "www"));
 const userDir = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-bench-"));
@@ -39,10 +43,10 @@ try {
   console.log(`${await browser.browser()?.version() ?? "chromium"}, ${os.cpus().length} cores; two ${width}x${height} photos (sample pair), median of ${runs} after a warm-up, options ${JSON.stringify(options)}`);
   console.log("| build | backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
   console.log("|---|---|---|---:|---:|---:|---:|---:|---:|");
-  for (const [backend, threads] of rows) {
-    const r = await page.evaluate(async ({ backend, threads, runs, width, height, options, timings }) => {
+  for (const [backend, threads, pkg] of rows) {
+    const r = await page.evaluate(async ({ backend, threads, pkg, runs, width, height, options, timings }) => {
       const source = `
-        import * as ur2kid from "${location.origin}/pkg/${threads ? "threads/" : ""}ur2kid.js";
+        import * as ur2kid from "${location.origin}/${pkg}/${threads ? "threads/" : ""}ur2kid.js";
         const { default: init, Matcher } = ur2kid;
         onmessage = async ({ data: { backend, runs, width, height, options, timings } }) => {
           try {
@@ -69,8 +73,8 @@ try {
       const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options, timings }); });
       worker.terminate();
       return reply;
-    }, { backend, threads, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
-    const build = threads ? "threads" : "one thread";
+    }, { backend, threads, pkg, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
+    const build = `${pkgs.length > 1 ? `${pkg}: ` : ""}${threads ? "threads" : "one thread"}`;
     if (r.error) { console.log(`| ${build} | ${backend} | ${r.error} | | | | | | |`); continue; }
     if (r.last) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];

@@ -63,6 +63,17 @@ impl Backend {
     }
 }
 
+/// Whether `device` computes on the CPU (flex, ndarray), where reading a tensor back is a copy.
+#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
+pub fn on_cpu(device: &Device) -> bool {
+    let device = device.clone().without_autodiff();
+    #[cfg(feature = "native")]
+    if device == Device::flex() {
+        return true;
+    }
+    device == Device::ndarray()
+}
+
 /// The row blocks [`split_matmul`] should cut a matmul into on `device`: burn-ndarray runs a
 /// matmul's batches in parallel but each on one thread, so in the threaded wasm build one block
 /// per thread of the pool; 1 elsewhere (flex and wgpu parallelise a matmul themselves, and

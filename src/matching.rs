@@ -3,7 +3,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::backend::{matmul_parts, split_matmul};
+use crate::backend::{matmul_parts, on_cpu, split_matmul};
 use crate::error::Result;
 use crate::features::refine::RefineConfig;
 use crate::readback;
@@ -76,16 +76,6 @@ struct Nearest {
     best_j: Vec<u32>,
     best_i: Vec<u32>,
     second: Option<Vec<f32>>,
-}
-
-#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
-fn on_cpu(device: &Device) -> bool {
-    let device = device.clone().without_autodiff();
-    #[cfg(feature = "native")]
-    if device == Device::flex() {
-        return true;
-    }
-    device == Device::ndarray()
 }
 
 /// The reductions as tensor operations, where the matrix stays on the GPU.

@@ -9,7 +9,7 @@ use crate::config::{Config, GlobalHead, LocalHead};
 use crate::error::{Error, Result};
 use crate::features::detect::{self, Detection, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, refine_point};
-use crate::features::{global, l2_normalize, local};
+use crate::features::{global, l2_normalize, local, unit_channels_last};
 use crate::geometry::{Ransac, local_affine};
 use crate::heads::{Heads, HeadsInfo};
 use crate::image::NetInput;
@@ -368,11 +368,14 @@ impl Ur2kid {
         let c3 = if undilated { local::upsample2_aligned(stages.c3) } else { stages.c3 };
         let c2 = stages.c2;
         // The teacher map: each block unit length. Detection reads the raw blocks.
-        let teacher = Tensor::cat(vec![l2_normalize(c2.clone()), l2_normalize(c3.clone())], 1);
-        let [_, c, h, w] = teacher.dims();
+        let [_, c2_channels, h, w] = c2.dims();
+        let c = c2_channels + c3.dims()[1];
         let detect_map = match config.detect_on {
-            LocalHead::Teacher => Tensor::cat(vec![c2, c3], 1),
-            LocalHead::Student => self.heads()?.student.dense(teacher.clone()),
+            LocalHead::Teacher => Tensor::cat(vec![c2.clone(), c3.clone()], 1),
+            LocalHead::Student => {
+                let teacher = Tensor::cat(vec![l2_normalize(c2.clone()), l2_normalize(c3.clone())], 1);
+                self.heads()?.student.dense(teacher)
+            }
         };
         let det = config.detector();
         let mut raw = None;
@@ -411,8 +414,7 @@ impl Ur2kid {
         let t3 = now_ms();
 
         // Channels last, so that sampling a point reads contiguous memory.
-        let hwc = |t: Tensor<4>| t.permute([0, 2, 3, 1]);
-        let desc_map = readback::floats(hwc(teacher)).await?;
+        let desc_map = unit_channels_last(vec![c2, c3]).await?;
         check_finite(&desc_map)?;
         let mut samples = vec![0f32; grid.len() * c];
         for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
@@ -437,7 +439,7 @@ impl Ur2kid {
         dense.push(FineMap { data: desc_map, channels: c, height: h, width: w, stride, scale: input.scale });
         for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
             let [_, channels, height, width] = map.dims();
-            let data = readback::floats(hwc(l2_normalize(map))).await?;
+            let data = unit_channels_last(vec![map]).await?;
             dense.push(FineMap { data, channels, height, width, stride, scale: input.scale });
         }
         let sparse = SparseFeatures {

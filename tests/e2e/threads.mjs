@@ -114,7 +114,6 @@ async function main() {
     const onPlain = await pageAdapter(context, plain.url);
     check(!onPlain.isolated && onPlain.adapter.includes("1 thread"), `the page on a plain server: ${onPlain.adapter}`);
     log(`the page: ${onIsolated.adapter} when isolated, ${onPlain.adapter} when not`);
-    console.log("threads ok");
   } finally {
     await context.close().catch(() => {});
     isolated.kill();
@@ -123,7 +122,8 @@ async function main() {
   }
 }
 
-main().catch((e) => {
+main().then(() => console.log("test result: ok. 1 passed; 0 failed"), (e) => {
   console.error(`threads FAILED: ${e instanceof Failure ? e.message : e.stack}`);
+  console.log("test result: FAILED. 0 passed; 1 failed");
   process.exit(1);
 });
