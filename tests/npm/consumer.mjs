@@ -2,13 +2,14 @@
 // projects and import it by name.
 // 1. node: match the sample pair (auto must fall back to the CPU there); index and search
 //    UKBench photos, which must rank as the native CLI ranks them.
-// 2. Vite: build a page that imports the package and its weights, serve it, run it in headless
-//    Chromium on the CPU backend.
+// 2. Vite: build a page that imports the package and its weights, serve it (cross-origin
+//    isolated), run it in headless Chromium on the CPU backend, and in a module worker through
+//    ur2kid/load, which must pick the threaded build there and match alike.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`.
 import { execFileSync } from "node:child_process";
 import { cpSync, existsSync, mkdirSync, mkdtempSync, readdirSync, readFileSync, rmSync, statSync } from "node:fs";
 import { createRequire } from "node:module";
-import { tmpdir } from "node:os";
+import { cpus, tmpdir } from "node:os";
 import { join, resolve } from "node:path";
 
 const root = resolve(import.meta.dirname, "../..");
@@ -91,7 +92,8 @@ try {
   cpSync(photoB, join(viteApp, "b.jpg"));
   install(viteApp, tarball);
   const { build } = await import(tools.resolve("vite"));
-  await build({ root: viteApp, logLevel: "warn", build: { outDir: join(viteApp, "dist") } });
+  // Module workers, so that the worker's dynamic import of the threaded build is a chunk.
+  await build({ root: viteApp, logLevel: "warn", build: { outDir: join(viteApp, "dist") }, worker: { format: "es" } });
   const server = await startServer(join(viteApp, "dist"));
   const { chromium } = tools("playwright-core");
   const browser = await chromium.launch({ executablePath: CHROMIUM, args: CHROMIUM_ARGS });
@@ -104,6 +106,12 @@ try {
     check(!v.error, `vite app: ${v.error}`);
     check(v.inliers >= 100, `vite app: ${v.inliers} inliers < 100`);
     check(v.retrieval > 0.8 && v.samePlace === true, `vite app: retrieval ${v.retrieval}, same place ${v.samePlace}`);
+    // ur2kid/load in the app's bundled worker, on the isolated server: the threaded build.
+    const w = v.worker ?? {};
+    console.log(`vite app's worker: ${w.error ? `error ${w.error}` : `${w.threaded ? "threaded" : "one-thread"} build, ${w.threads} threads, ${w.inliers} inliers`}`);
+    check(v.isolated === true, "the vite app's page is not cross-origin isolated");
+    check(!w.error && w.threaded === true && w.threads === Math.min(8, cpus().length) && w.inliers === v.inliers,
+      `vite app's worker: ${JSON.stringify(w)} (the page: ${v.inliers} inliers)`);
   } finally {
     await browser.close();
     server.kill();

@@ -10,7 +10,14 @@ try {
   const matcher = await Matcher.create({ weights: weightsUrl, backend: "cpu", maxSize: 512 });
   const bytes = async (url) => new Uint8Array(await (await fetch(url)).arrayBuffer());
   const r = await matcher.match(await bytes(photoA), await bytes(photoB));
-  out.textContent = JSON.stringify({ backend: matcher.backend, inliers: r.numInliers, retrieval: r.retrievalScore, samePlace: r.samePlace });
+  const worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module" });
+  const inWorker = await new Promise((resolve) => {
+    worker.onmessage = (e) => resolve(e.data);
+    worker.onerror = (e) => resolve({ error: `worker: ${e.message}` });
+    Promise.all([bytes(photoA), bytes(photoB)]).then(([a, b]) => worker.postMessage({ a, b }));
+  });
+  out.textContent = JSON.stringify({ backend: matcher.backend, inliers: r.numInliers, retrieval: r.retrievalScore,
+    samePlace: r.samePlace, isolated: self.crossOriginIsolated, worker: inWorker });
 } catch (e) {
   out.textContent = JSON.stringify({ error: String(e.message || e) });
 }
