@@ -15,7 +15,7 @@ let ready = false;       // the matcher answered the current "init"
 let initError = null;
 let pageError = null;    // failures outside the worker (sample download, worker script)
 let progress = null;     // { loaded, total } of the weights download
-let engine = null;       // { backend, adapter }
+let engine = null;       // { backend, adapter, threads }
 const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedAt, numKeypoints, timings, error }
 let match = null;        // { id, result, error, ms, views, progress }
 // Synthesised views of photo B ("Try harder" and the Views setting), for at most this many seconds.
@@ -81,11 +81,11 @@ function startMatcher() {
 
 const on = {
   progress({ loaded, total }) { progress = { loaded, total }; },
-  ready({ id, backend, adapter }) {
+  ready({ id, backend, adapter, threads }) {
     if (id !== initId) return;
     ready = true;
     everReady = true;
-    engine = { backend, adapter };
+    engine = { backend, adapter, threads };
     for (const slot of SLOTS) if (photos[slot] && !photos[slot].error) extract(slot);
     // Registering only now lets the service worker's copy of the weights come from the HTTP
     // cache instead of competing with the first download.
@@ -249,7 +249,10 @@ function render() {
 
   const r = match?.result;
   $("backend").textContent = engine?.backend ?? "–";
-  $("adapter").textContent = engine ? `(${engine.adapter})` : "";
+  // One CPU thread because the server does not isolate the page (the threaded build needs it).
+  const why = engine?.backend === "cpu" && engine.threads === 1 && !self.crossOriginIsolated && (navigator.hardwareConcurrency || 1) > 1
+    ? "; one thread: the page is not cross-origin isolated" : "";
+  $("adapter").textContent = engine ? `(${engine.adapter}${why})` : "";
   $("keypoints-a").textContent = photos.a?.numKeypoints ?? "–";
   $("keypoints-b").textContent = photos.b?.numKeypoints ?? "–";
   $("matches").textContent = r ? r.matches.length / 2 : "–";

@@ -112,7 +112,8 @@ async function main() {
     check(onIsolated.isolated && onIsolated.adapter.includes(want === 1 ? "1 thread" : `${want} threads`),
       `the page on an isolated server: ${onIsolated.adapter} (isolated: ${onIsolated.isolated})`);
     const onPlain = await pageAdapter(context, plain.url);
-    check(!onPlain.isolated && onPlain.adapter.includes("1 thread"), `the page on a plain server: ${onPlain.adapter}`);
+    check(!onPlain.isolated && onPlain.adapter.includes("1 thread") &&
+      (want === 1 || onPlain.adapter.includes("not cross-origin isolated")), `the page on a plain server: ${onPlain.adapter}`);
     log(`the page: ${onIsolated.adapter} when isolated, ${onPlain.adapter} when not`);
   } finally {
     await context.close().catch(() => {});
