@@ -71,7 +71,7 @@ fn main() {
     // The verdict through the whole pipeline, each global head with its calibrated rule.
     let (same, other) = ur2kid::train::validation_pairs(&photos, &places, n_pairs, seed);
     println!(
-        "\n| global head | pairs (same + other) | balanced accuracy | same judged same | other judged other | rule's cross-validated accuracy |"
+        "\n| global head | pairs (same + other) | balanced accuracy | same judged same | other judged other | rule's cross-validated accuracy (halves of the photos / places left out) |"
     );
     println!("|---|---:|---:|---:|---:|---:|");
     let needed: std::collections::BTreeSet<usize> = same.iter().chain(&other).flat_map(|&(i, j)| [i, j]).collect();
@@ -99,9 +99,11 @@ fn main() {
             let v: Vec<_> = verdicts.iter().filter(|v| v.1 == label).collect();
             v.iter().filter(|v| v.0 == v.1).count() as f64 / v.len().max(1) as f64
         };
-        let rule = info.same_place(model.config().global).map_or(f64::NAN, |r| r.accuracy);
+        let rule = info.same_place(model.config().global);
+        let (halves, places) =
+            rule.map_or((f64::NAN, f64::NAN), |r| (r.accuracy, r.accuracy_new_places.unwrap_or(f64::NAN)));
         println!(
-            "| {head} | {} + {} | {:.3} | {:.3} | {:.3} | {rule:.3} |",
+            "| {head} | {} + {} | {:.3} | {:.3} | {:.3} | {halves:.3} / {places:.3} |",
             same.len(),
             other.len(),
             balanced_accuracy(&verdicts),

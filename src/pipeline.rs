@@ -209,7 +209,7 @@ impl Ur2kid {
         let (backbone, variant) = weights::load_backbone(bytes, &device)?;
         let mut model = Self { backbone, variant, heads: None, device, config: Config::default() };
         match crate::heads::shipped(variant) {
-            Some(heads) => model.install_heads(Heads::from_shipped(heads, &model.device)?)?,
+            Some(heads) => model.install_heads(Heads::from_bytes(heads, &model.device)?)?,
             None => {
                 model.config.descriptor = LocalHead::Teacher;
                 model.config.detect_on = LocalHead::Teacher;

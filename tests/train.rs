@@ -3,6 +3,8 @@
 
 mod common;
 
+use std::path::Path;
+
 use burn::tensor::{Device, Tensor};
 use clap::Parser;
 use ur2kid::heads::{Heads, HeadsConfig, HeadsInfo, SamePlaceRule};
@@ -87,7 +89,7 @@ fn heads_files_round_trip_and_refuse_garbage() {
     assert_eq!(config.teacher_blocks, vec![40, 112]);
     assert_eq!(config.stage_channels, vec![24, 40, 112, 192]);
     let heads = Heads::random(&config, &device);
-    let rule = SamePlaceRule { inlier_weight: 0.05, threshold: 0.9, accuracy: 0.95 };
+    let rule = SamePlaceRule { inlier_weight: 0.05, threshold: 0.9, accuracy: 0.95, accuracy_new_places: Some(0.9) };
     let info = HeadsInfo {
         config: config.clone(),
         same_place_fpn: Some(rule),
@@ -110,4 +112,52 @@ fn heads_files_round_trip_and_refuse_garbage() {
     let wrong = HeadsInfo { config: other, ..info };
     let mismatched = heads.to_bytes(&wrong).unwrap();
     assert!(Heads::from_bytes(&mismatched, &device).is_err(), "shapes that do not fit the metadata");
+}
+
+#[test]
+fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
+    let dir = std::env::temp_dir().join(format!("ur2kid-calibrate-test-{}", std::process::id()));
+    for (place, names) in [("lund-street", ["000", "001", "002"]), ("sakharov-monument", ["000", "001", "002"])] {
+        std::fs::create_dir_all(dir.join("places").join(place)).unwrap();
+        for name in names {
+            let from = common::data(&format!("train/places/{place}/{name}.jpg"));
+            std::fs::copy(from, dir.join(format!("places/{place}/{name}.jpg"))).unwrap();
+        }
+    }
+    let device = Device::flex();
+    let shipped = ur2kid::heads::shipped(Variant::Lite0).expect("the shipped heads");
+    let (heads, mut info) = Heads::from_bytes(shipped, &device).unwrap();
+    info.validation.places = vec!["lund-street".into(), "sakharov-monument".into()];
+    info.same_place_fpn = None;
+    let (bytes, report) = ur2kid::train::recalibrate(
+        &heads.to_bytes(&info).unwrap(),
+        &dir,
+        &dir.join("logs"),
+        3,
+        &device,
+        &common::weights_dir().join("ur2kid-lite0.bpk"),
+    )
+    .unwrap();
+    eprintln!("{report}");
+    let (back, back_info) = Heads::from_bytes(&bytes, &device).unwrap();
+    let rule = back_info.same_place_fpn.expect("a rule for the pyramid");
+    assert!((0.0..=1.0).contains(&rule.accuracy), "{rule:?}");
+    assert!(rule.accuracy_new_places.is_some_and(|a| (0.0..=1.0).contains(&a)), "{rule:?}");
+    assert!(back_info.training.ends_with("(ur2kid calibrate)"), "{}", back_info.training);
+    assert_eq!(back_info.config, info.config);
+    let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let diff: f32 = (heads.student.describe(x.clone()) - back.student.describe(x)).abs().max().into_scalar();
+    assert_eq!(diff, 0.0, "the heads themselves are not touched");
+    let csv = std::fs::read_to_string(dir.join("logs/verdict-pairs.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines[0], "photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches");
+    // Three photos a place: 3 + 3 same-place pairs, at most 3 of them drawn; 3 of the 9 others.
+    assert_eq!(lines.len(), 1 + 3 + 3, "{csv}");
+    assert!(lines[1..].iter().all(|l| l.split(',').count() == 7 && l.starts_with("places/")), "{csv}");
+
+    let mut nowhere = info.clone();
+    nowhere.validation.places.clear();
+    let err = ur2kid::train::recalibrate(&heads.to_bytes(&nowhere).unwrap(), &dir, &dir, 3, &device, Path::new("x"));
+    assert!(err.is_err_and(|e| e.to_string().contains("no held-out places")));
+    let _ = std::fs::remove_dir_all(&dir);
 }

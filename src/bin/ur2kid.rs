@@ -100,6 +100,20 @@ enum Command {
     /// Train the student descriptor and the FPN global head on a photo collection
     /// (`places/<place>/*.jpg`, optionally `sf-streets/` with `gps.tsv`) and write a heads file.
     Train(Box<ur2kid::train::TrainConfig>),
+    /// Calibrate the same-place verdict of a heads file (--heads, default the shipped ones)
+    /// again on the photos it held out, and write the file with the new rules.
+    Calibrate {
+        #[arg(long, default_value = "../shared/data/train")]
+        data: PathBuf,
+        #[arg(long, default_value = "heads/ur2kid-lite0-heads.bpk")]
+        out: PathBuf,
+        /// Where the pairs' scores and inliers are written (verdict-pairs.csv).
+        #[arg(long, default_value = "docs/training")]
+        log_dir: PathBuf,
+        /// Pairs per label (same place, other place).
+        #[arg(long, default_value_t = 300)]
+        pairs: usize,
+    },
     /// Convert an efficientnet-liteN PyTorch checkpoint into weights/ files.
     Convert {
         checkpoint: PathBuf,
@@ -549,6 +563,26 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                 weights_path(&cli, &weights::backbone_file(Variant::Lite0)),
             )?;
             println!("{report}");
+        }
+        Command::Calibrate { data, out, log_dir, pairs } => {
+            let heads = match &cli.heads {
+                Some(path) => read(path)?,
+                None => ur2kid::heads::shipped(Variant::Lite0)
+                    .ok_or_else(|| {
+                        Error::InvalidArgument("no heads shipped for lite0: name a file with --heads".into())
+                    })?
+                    .to_vec(),
+            };
+            let (bytes, report) = ur2kid::train::recalibrate(
+                &heads,
+                data,
+                log_dir,
+                *pairs,
+                &device(&cli)?,
+                &weights_path(&cli, &weights::backbone_file(Variant::Lite0)),
+            )?;
+            write_file(out, &bytes)?;
+            println!("{report}\nwrote {} ({:.2} MB)", out.display(), bytes.len() as f64 / 1e6);
         }
         Command::Convert { checkpoint, variant, out_dir } => {
             let variant = Variant::parse(variant)

@@ -59,9 +59,13 @@ impl HeadsConfig {
 pub struct SamePlaceRule {
     pub inlier_weight: f64,
     pub threshold: f64,
-    /// Balanced accuracy on the held-out validation pairs it was calibrated on (each half
-    /// calibrated on the other).
+    /// Balanced accuracy on the held-out pairs, each half of the photos judged by the rule
+    /// fitted on the other half.
     pub accuracy: f64,
+    /// The same for places the rule was not fitted on: each place's pairs judged by the rule
+    /// fitted on the other places' pairs.
+    #[serde(default)]
+    pub accuracy_new_places: Option<f64>,
 }
 
 impl SamePlaceRule {
@@ -125,15 +129,6 @@ impl Heads {
     /// then the tensors into heads of that shape.
     pub fn from_bytes(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {
         Self::parse(crate::weights::unseal(bytes).map_err(|e| Error::Weights(format!("heads {e}")))?, device)
-    }
-
-    /// The heads embedded in the library at build time ([`shipped`]): the committed file
-    /// predates the seal, which a retrained one has.
-    pub fn from_shipped(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {
-        match crate::weights::is_sealed(bytes) {
-            true => Self::from_bytes(bytes, device),
-            false => Self::parse(bytes, device),
-        }
     }
 
     fn parse(bytes: &[u8], device: &Device) -> Result<(Self, HeadsInfo)> {

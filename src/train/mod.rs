@@ -596,38 +596,65 @@ pub fn retrieval_scores(photos: &[Photo], indices: &[usize], globals: &[Vec<f32>
     rank_each_against_the_rest(globals, |q, d| photos[indices[q]].may_overlap(&photos[indices[d]]))
 }
 
-/// A pair for the verdict's calibration: global score, inliers, same place, and the fold both
-/// photos' places belong to (`None` for a pair across folds, which only the final fit uses).
-pub type VerdictPair = (f32, usize, bool, Option<usize>);
+/// A held-out pair for the verdict's calibration.
+#[derive(Clone, Copy, Debug)]
+pub struct VerdictPair {
+    pub score: f32,
+    pub inliers: usize,
+    pub same_place: bool,
+    /// The places of its two photos (the same twice for a same-place pair).
+    pub places: [usize; 2],
+    /// The half of the held-out photos both belong to (each place's photos alternate between
+    /// halves); `None` for a pair across halves, which only the final fit uses.
+    pub half: Option<usize>,
+}
 
-/// The verdict rule that separates `pairs` best, grid-searched; its accuracy is each fold's
-/// pairs judged by the rule fitted on the other fold (places alternate between folds).
+impl VerdictPair {
+    fn evidence(&self, inlier_weight: f64) -> f64 {
+        self.score as f64 + inlier_weight * (1.0 + self.inliers as f64).ln()
+    }
+}
+
+/// The verdict rule that separates `pairs` best, grid-searched, and two honest figures of its
+/// accuracy: each half of the photos judged by the rule fitted on the other half, and each
+/// place's pairs judged by the rule fitted on the pairs of the other places only.
 pub fn calibrate(pairs: &[VerdictPair]) -> SamePlaceRule {
-    let value = |p: &VerdictPair, w: f64| p.0 as f64 + w * (1.0 + p.1 as f64).ln();
-    let fit = |set: &[&VerdictPair]| -> (f64, f64) {
-        let mut best = (f64::NEG_INFINITY, 0.0, f64::INFINITY);
-        for w in (0..=40).map(|k| k as f64 * 0.01) {
-            let mut values: Vec<f64> = set.iter().map(|p| value(p, w)).collect();
-            values.sort_by(f64::total_cmp);
-            values.dedup();
-            for pair in values.windows(2) {
-                let t = (pair[0] + pair[1]) / 2.0;
-                let acc = balanced_accuracy(&set.iter().map(|p| (value(p, w) >= t, p.2)).collect::<Vec<_>>());
-                if acc > best.0 {
-                    best = (acc, w, t);
-                }
+    let (inlier_weight, threshold) = fit_rule(&pairs.iter().collect::<Vec<_>>());
+    // Each fold's pairs judged by the rule fitted on the pairs apart from that fold.
+    let cross_validated = |folds: &[usize],
+                           in_fold: &dyn Fn(&VerdictPair, usize) -> bool,
+                           apart: &dyn Fn(&VerdictPair, usize) -> bool| {
+        let mut judged = Vec::new();
+        for &fold in folds {
+            let (w, t) = fit_rule(&pairs.iter().filter(|p| apart(p, fold)).collect::<Vec<_>>());
+            judged.extend(pairs.iter().filter(|p| in_fold(p, fold)).map(|p| (p.evidence(w) >= t, p.same_place)));
+        }
+        balanced_accuracy(&judged)
+    };
+    let by_halves = cross_validated(&[0, 1], &|p, h| p.half == Some(h), &|p, h| p.half == Some(1 - h));
+    let mut places: Vec<usize> = pairs.iter().flat_map(|p| p.places).collect();
+    places.sort();
+    places.dedup();
+    let by_places = cross_validated(&places, &|p, k| p.places.contains(&k), &|p, k| !p.places.contains(&k));
+    SamePlaceRule { inlier_weight, threshold, accuracy: by_halves, accuracy_new_places: Some(by_places) }
+}
+
+/// The inlier weight and threshold with the best balanced accuracy on `set`.
+fn fit_rule(set: &[&VerdictPair]) -> (f64, f64) {
+    let mut best = (f64::NEG_INFINITY, 0.0, f64::INFINITY);
+    for w in (0..=40).map(|k| k as f64 * 0.01) {
+        let mut values: Vec<f64> = set.iter().map(|p| p.evidence(w)).collect();
+        values.sort_by(f64::total_cmp);
+        values.dedup();
+        for pair in values.windows(2) {
+            let t = (pair[0] + pair[1]) / 2.0;
+            let acc = balanced_accuracy(&set.iter().map(|p| (p.evidence(w) >= t, p.same_place)).collect::<Vec<_>>());
+            if acc > best.0 {
+                best = (acc, w, t);
             }
         }
-        (best.1, best.2)
-    };
-    let (w, t) = fit(&pairs.iter().collect::<Vec<_>>());
-    let mut judged = Vec::new();
-    for fold in 0..2 {
-        let train: Vec<&VerdictPair> = pairs.iter().filter(|p| p.3 == Some(1 - fold)).collect();
-        let (fw, ft) = fit(&train);
-        judged.extend(pairs.iter().filter(|p| p.3 == Some(fold)).map(|p| (value(p, fw) >= ft, p.2)));
     }
-    SamePlaceRule { inlier_weight: w, threshold: t, accuracy: balanced_accuracy(&judged) }
+    (best.1, best.2)
 }
 
 /// The whole training run; returns a report for people to read.
@@ -886,7 +913,13 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
     let validation = ValidationSplit { places: split.val_places.clone(), share: config.val_share, seed: config.seed };
     let provisional = heads.to_bytes(&provisional_info(&heads_config))?;
     model.set_heads(&provisional)?;
-    let (fpn_rule, gem_rule, verdict_report) = calibrate_verdicts(&mut model, &photos, &split.val, config)?;
+    let verdict = VerdictSettings {
+        data: &config.data,
+        log_dir: &config.log_dir,
+        pairs: config.verdict_pairs,
+        seed: config.seed,
+    };
+    let (fpn_rule, gem_rule, verdict_report) = calibrate_verdicts(&mut model, &photos, &split.val, &verdict)?;
     let calibrate_seconds = t.elapsed().as_secs_f64();
     let total_seconds = started.elapsed().as_secs_f64();
     let logged = |k: usize| state.history.iter().find(|l| l.epoch == k).cloned();
@@ -964,18 +997,27 @@ pub fn validation_pairs(photos: &[Photo], among: &[usize], n: usize, seed: u64) 
     (same, other)
 }
 
-/// Same-place and other-place pairs of the held-out photos matched with the default settings
-/// (student, refinement) and scored by both global heads; the rules fitted to them.
+/// Where and how the verdict is calibrated: the collection, where its pairs are written, how
+/// many pairs per label and the seed they are drawn with.
+struct VerdictSettings<'a> {
+    pub data: &'a Path,
+    pub log_dir: &'a Path,
+    pub pairs: usize,
+    pub seed: u64,
+}
+
+/// Same-place and other-place pairs of the held-out photos matched with the library's default
+/// settings and scored by both global heads; the rules fitted to them and a line for the report.
 fn calibrate_verdicts(
     model: &mut Ur2kid,
     photos: &[Photo],
     val: &[usize],
-    config: &TrainConfig,
+    settings: &VerdictSettings,
 ) -> Result<(SamePlaceRule, SamePlaceRule, String)> {
     // Places only: GPS neighbours facing different ways are "the same place" by label alone.
     let places: Vec<usize> =
         val.iter().copied().filter(|&i| matches!(photos[i].label, data::Label::Place(_))).collect();
-    let (same, other) = validation_pairs(photos, &places, config.verdict_pairs, config.seed ^ 0x5a3e);
+    let (same, other) = validation_pairs(photos, &places, settings.pairs, settings.seed ^ 0x5a3e);
     let mut needed: Vec<usize> = same.iter().chain(&other).flat_map(|&(i, j)| [i, j]).collect();
     needed.sort();
     needed.dedup();
@@ -994,49 +1036,94 @@ fn calibrate_verdicts(
     let mut groups: Vec<String> = places.iter().map(|&i| photos[i].group()).collect();
     groups.sort();
     groups.dedup();
-    let fold_of = |i: usize| groups.iter().position(|g| *g == photos[i].group()).map(|k| k % 2);
-    let fold = |i: usize, j: usize| Some(fold_of(i)?).filter(|&f| Some(f) == fold_of(j));
+    let place_of = |i: usize| groups.iter().position(|g| *g == photos[i].group()).expect("a held-out place");
+    // Each place's photos alternate between the halves, so both halves hold every place.
+    let half_of = |i: usize| places.iter().filter(|&&j| j < i && place_of(j) == place_of(i)).count() % 2;
     let t = Instant::now();
     let (mut fpn_pairs, mut gem_pairs) = (Vec::new(), Vec::new());
-    let mut csv = String::from("photo_a,photo_b,same_place,fpn_score,gem_score,inliers\n");
+    let mut csv = String::from("photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches\n");
     let all: Vec<((usize, usize), bool)> =
         same.iter().map(|&p| (p, true)).chain(other.iter().map(|&p| (p, false))).collect();
-    for (k, &((i, j), label)) in all.iter().enumerate() {
+    for (k, &((i, j), same_place)) in all.iter().enumerate() {
         let (fi, gi) = &features[&i];
         let (fj, gj) = &features[&j];
         let r = pollster::block_on(model.match_features(fi, fj))?;
         let gem_score: f32 = gi.iter().zip(gj).map(|(a, b)| a * b).sum();
         csv.push_str(&format!(
-            "{},{},{},{:.4},{:.4},{}\n",
-            relative(&photos[i].path, &config.data),
-            relative(&photos[j].path, &config.data),
-            label as u8,
+            "{},{},{},{:.4},{:.4},{},{}\n",
+            relative(&photos[i].path, settings.data),
+            relative(&photos[j].path, settings.data),
+            same_place as u8,
             r.retrieval_score,
             gem_score,
-            r.num_inliers
+            r.num_inliers,
+            r.matches.len()
         ));
-        fpn_pairs.push((r.retrieval_score, r.num_inliers, label, fold(i, j)));
-        gem_pairs.push((gem_score, r.num_inliers, label, fold(i, j)));
+        let pair = |score: f32| VerdictPair {
+            score,
+            inliers: r.num_inliers,
+            same_place,
+            places: [place_of(i), place_of(j)],
+            half: Some(half_of(i)).filter(|&h| h == half_of(j)),
+        };
+        fpn_pairs.push(pair(r.retrieval_score));
+        gem_pairs.push(pair(gem_score));
         progress("calibration pairs", k + 1, all.len(), "", t);
     }
-    let path = config.log_dir.join("verdict-pairs.csv");
+    let path = settings.log_dir.join("verdict-pairs.csv");
     std::fs::write(&path, csv).map_err(|e| Error::io(&path, e))?;
-    let fpn = calibrate(&fpn_pairs);
-    let gem = calibrate(&gem_pairs);
-    let global_only = |pairs: &[VerdictPair]| {
-        let zero: Vec<_> = pairs.iter().map(|p| (p.0, 0, p.2, p.3)).collect();
-        calibrate(&zero).accuracy
+    let (fpn, gem) = (calibrate(&fpn_pairs), calibrate(&gem_pairs));
+    let score_alone = |pairs: &[VerdictPair]| {
+        calibrate(&pairs.iter().map(|p| VerdictPair { inliers: 0, ..*p }).collect::<Vec<_>>()).accuracy
     };
+    let new_places = |rule: &SamePlaceRule| rule.accuracy_new_places.unwrap_or(f64::NAN);
     let report = format!(
-        "same-place verdict on {} + {} held-out pairs: FPN + inliers {:.3} (score alone {:.3}), GeM + inliers {:.3} (score alone {:.3})",
+        "same-place verdict on {} + {} held-out pairs (balanced accuracy, halves of the photos / places left out): \
+         FPN + inliers {:.3} / {:.3} (score alone {:.3}), GeM + inliers {:.3} / {:.3} (score alone {:.3})",
         same.len(),
         other.len(),
         fpn.accuracy,
-        global_only(&fpn_pairs),
+        new_places(&fpn),
+        score_alone(&fpn_pairs),
         gem.accuracy,
-        global_only(&gem_pairs)
+        new_places(&gem),
+        score_alone(&gem_pairs)
     );
     Ok((fpn, gem, report))
+}
+
+/// `ur2kid calibrate`: the verdict of a heads file fitted again on the photos it held out
+/// (its metadata names them), with the report's verdict line replaced; returns the file's
+/// bytes and the report.
+pub fn recalibrate(
+    heads: &[u8],
+    data: &Path,
+    log_dir: &Path,
+    pairs: usize,
+    device: &Device,
+    weights: &Path,
+) -> Result<(Vec<u8>, String)> {
+    let started = Instant::now();
+    let device = device.clone().without_autodiff();
+    let (heads, mut info) = Heads::from_bytes(heads, &device)?;
+    let v = info.validation.clone();
+    if v.places.is_empty() {
+        return Err(Error::InvalidArgument("the heads file names no held-out places to calibrate on".into()));
+    }
+    let backbone = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
+    let mut model = Ur2kid::from_bytes(&backbone, device.clone())?;
+    model.set_heads(&heads.to_bytes(&info)?)?;
+    // The seed the heads were trained with draws the same pairs as their training did.
+    let settings = VerdictSettings { data, log_dir, pairs, seed: v.seed };
+    let photos = data::scan(data)?;
+    let split = data::split(&photos, &v.places, v.share, v.seed);
+    std::fs::create_dir_all(log_dir).map_err(|e| Error::io(log_dir, e))?;
+    let (fpn, gem, report) = calibrate_verdicts(&mut model, &photos, &split.val, &settings)?;
+    (info.same_place_fpn, info.same_place_gem) = (Some(fpn), Some(gem));
+    let trained = info.training.split("; same-place verdict").next().unwrap_or_default().to_string();
+    info.training = format!("{trained}; {report} (ur2kid calibrate)");
+    let minutes = started.elapsed().as_secs_f64() / 60.0;
+    Ok((heads.to_bytes(&info)?, format!("{report}\n{minutes:.1} min")))
 }
 
 fn write_logs(dir: &Path, history: &[EpochLog], baseline: &Baseline) -> Result<()> {
@@ -1100,17 +1187,43 @@ mod tests {
     #[test]
     fn calibration_finds_the_rule_and_validates_it_across_folds() {
         // Same-place pairs: a high score or many inliers; other places: neither.
-        let mut pairs: Vec<VerdictPair> = Vec::new();
+        let pair = |score, inliers, same_place, places: [usize; 2], half| VerdictPair {
+            score,
+            inliers,
+            same_place,
+            places,
+            half,
+        };
+        let mut pairs = Vec::new();
         for k in 0..20 {
-            let fold = Some(k % 2);
-            pairs.push((0.9, 5, true, fold));
-            pairs.push((0.6, 200, true, fold));
-            pairs.push((0.6, 3, false, fold));
-            pairs.push((0.7, 0, false, None));
+            let (place, half) = (k % 4, Some(k / 4 % 2));
+            pairs.push(pair(0.9, 5, true, [place; 2], half));
+            pairs.push(pair(0.6, 200, true, [place; 2], half));
+            pairs.push(pair(0.6, 3, false, [place, (place + 1) % 4], half));
+            pairs.push(pair(0.7, 0, false, [place, (place + 2) % 4], None));
         }
         let rule = calibrate(&pairs);
         assert_eq!(rule.accuracy, 1.0, "{rule:?}");
-        assert!(pairs.iter().all(|p| rule.judge(p.0, p.1) == p.2), "{rule:?}");
+        assert_eq!(rule.accuracy_new_places, Some(1.0), "{rule:?}");
+        assert!(pairs.iter().all(|p| rule.judge(p.score, p.inliers) == p.same_place), "{rule:?}");
         assert!(rule.inlier_weight > 0.0, "the score alone cannot separate these: {rule:?}");
+    }
+
+    #[test]
+    fn a_place_unlike_the_others_lowers_only_the_new_place_accuracy() {
+        // Places 0-2 separate at a score of 0.8; place 3's same-place pairs score 0.75, as
+        // its photos look less alike: rules fitted without it misjudge them.
+        let mut pairs = Vec::new();
+        for k in 0..40 {
+            let (place, half) = (k % 4, Some(k / 4 % 2));
+            let score = if place == 3 { 0.75 } else { 0.85 };
+            pairs.push(VerdictPair { score, inliers: 0, same_place: true, places: [place; 2], half });
+            let other = [place, (place + 1) % 3];
+            pairs.push(VerdictPair { score: 0.7, inliers: 0, same_place: false, places: other, half });
+        }
+        let rule = calibrate(&pairs);
+        assert_eq!(rule.accuracy, 1.0, "both halves hold place 3: {rule:?}");
+        let new_places = rule.accuracy_new_places.expect("places left out");
+        assert!(new_places < 1.0, "{rule:?}");
     }
 }
