@@ -137,9 +137,21 @@ impl ConvBn {
         let [n, cin, h, w] = x.dims();
         if ops.pointwise_matmul && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
             let cout = self.weight.dims()[0];
-            let weight = self.weight.val().reshape([cout, cin]);
-            let y = split_matmul(weight, x.reshape([cin, h * w]), ops.pointwise_parts);
-            return (y + self.bias.val().reshape([cout, 1])).reshape([1, cout, h, w]);
+            let (weight, bias) = (self.weight.val().reshape([cout, cin]), self.bias.val().reshape([cout, 1]));
+            let x = x.reshape([cin, h * w]);
+            // An expanding layer takes its bias as one more input channel of ones: copying the
+            // input costs less than burn-ndarray's one-thread add over the larger output.
+            if cin < cout {
+                let ones = Tensor::ones([1, h * w], &x.device());
+                let y = split_matmul(
+                    Tensor::cat(vec![weight, bias], 1),
+                    Tensor::cat(vec![x, ones], 0),
+                    ops.pointwise_parts,
+                );
+                return y.reshape([1, cout, h, w]);
+            }
+            let y = split_matmul(weight, x, ops.pointwise_parts);
+            return (y + bias).reshape([1, cout, h, w]);
         }
         let k = self.kernel();
         let span = (k - 1) * dilation + 1;
