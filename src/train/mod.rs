@@ -1096,7 +1096,7 @@ fn calibrate_verdicts(
 /// (its metadata names them), with the report's verdict line replaced; returns the file's
 /// bytes and the report.
 pub fn recalibrate(
-    heads: &[u8],
+    file: &[u8],
     data: &Path,
     log_dir: &Path,
     pairs: usize,
@@ -1105,14 +1105,14 @@ pub fn recalibrate(
 ) -> Result<(Vec<u8>, String)> {
     let started = Instant::now();
     let device = device.clone().without_autodiff();
-    let (heads, mut info) = Heads::from_bytes(heads, &device)?;
+    let (heads, mut info) = Heads::from_bytes(file, &device)?;
     let v = info.validation.clone();
     if v.places.is_empty() {
         return Err(Error::InvalidArgument("the heads file names no held-out places to calibrate on".into()));
     }
     let backbone = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
     let mut model = Ur2kid::from_bytes(&backbone, device.clone())?;
-    model.set_heads(&heads.to_bytes(&info)?)?;
+    model.set_heads(file)?;
     // The seed the heads were trained with draws the same pairs as their training did.
     let settings = VerdictSettings { data, log_dir, pairs, seed: v.seed };
     let photos = data::scan(data)?;
