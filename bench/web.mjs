@@ -16,9 +16,9 @@ const { chromium, CHROMIUM, CHROMIUM_ARGS, cliArg: arg, startServer } = await im
 const runs = Number(arg("--runs", 3));
 const backends = arg("--backends", "cpu,webgpu").split(",");
 const threadCounts = arg("--threads", "2").split(",").filter(Boolean).map(Number);
-// [backend, threads]: 0 threads is the one-thread build.
 const rounds = Number(arg("--rounds", 1));
 const pkgs = arg("--pkgs", "pkg").split(",");
+// [backend, threads, build folder]: 0 threads is the one-thread build.
 const rows = Array.from({ length: rounds }, () => pkgs.flatMap((pkg) =>
   [...backends.map((b) => [b, 0, pkg]), ...threadCounts.map((n) => ["cpu", n, pkg])])).flat();
 const [width, height] = arg("--size", "640x480").split("x").map(Number);

@@ -225,7 +225,7 @@ impl Ur2kid {
         self.install_heads(heads)
     }
 
-    fn install_heads(&mut self, (heads, info): (Heads, HeadsInfo)) -> Result<()> {
+    pub(crate) fn install_heads(&mut self, (heads, info): (Heads, HeadsInfo)) -> Result<()> {
         if info.config.variant != self.variant {
             return Err(Error::Weights(format!(
                 "heads file was trained on {}, the backbone is {}",

@@ -47,7 +47,6 @@ let api = null;       // the build in use: { Matcher, Index, memory }
 
 const messageOf = (e) => (e && e.message) || String(e);
 
-
 async function downloadWeights(fresh) {
   const res = await fetch(WEIGHTS_URL, fresh ? { cache: "reload" } : {});
   if (!res.ok) throw new Error(`could not download the weights ${WEIGHTS_URL}: HTTP ${res.status} ${res.statusText}`);

@@ -75,8 +75,13 @@ impl SamePlaceRule {
 
     /// The rule's left-hand side: how strongly the pair looks like one place.
     pub fn evidence(&self, score: f32, inliers: usize) -> f64 {
-        score as f64 + self.inlier_weight * (1.0 + inliers as f64).ln()
+        evidence(self.inlier_weight, score, inliers)
     }
+}
+
+/// `score + inlier_weight * ln(1 + inliers)`, the evidence any rule weighs.
+pub fn evidence(inlier_weight: f64, score: f32, inliers: usize) -> f64 {
+    score as f64 + inlier_weight * (1.0 + inliers as f64).ln()
 }
 
 /// What a heads file says about itself.

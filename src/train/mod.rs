@@ -611,7 +611,7 @@ pub struct VerdictPair {
 
 impl VerdictPair {
     fn evidence(&self, inlier_weight: f64) -> f64 {
-        self.score as f64 + inlier_weight * (1.0 + self.inliers as f64).ln()
+        crate::heads::evidence(inlier_weight, self.score, self.inliers)
     }
 }
 
@@ -1000,10 +1000,10 @@ pub fn validation_pairs(photos: &[Photo], among: &[usize], n: usize, seed: u64) 
 /// Where and how the verdict is calibrated: the collection, where its pairs are written, how
 /// many pairs per label and the seed they are drawn with.
 struct VerdictSettings<'a> {
-    pub data: &'a Path,
-    pub log_dir: &'a Path,
-    pub pairs: usize,
-    pub seed: u64,
+    data: &'a Path,
+    log_dir: &'a Path,
+    pairs: usize,
+    seed: u64,
 }
 
 /// Same-place and other-place pairs of the held-out photos matched with the library's default
@@ -1033,12 +1033,18 @@ fn calibrate_verdicts(
         features.insert(i, (f, gem));
         progress("calibration features", k + 1, needed.len(), "", t);
     }
+    // Each photo's place, and its half: each place's photos alternate between the halves, so
+    // both halves hold every place.
     let mut groups: Vec<String> = places.iter().map(|&i| photos[i].group()).collect();
     groups.sort();
     groups.dedup();
-    let place_of = |i: usize| groups.iter().position(|g| *g == photos[i].group()).expect("a held-out place");
-    // Each place's photos alternate between the halves, so both halves hold every place.
-    let half_of = |i: usize| places.iter().filter(|&&j| j < i && place_of(j) == place_of(i)).count() % 2;
+    let mut seen = vec![0; groups.len()];
+    let mut place_and_half = std::collections::HashMap::new();
+    for &i in &places {
+        let place = groups.binary_search(&photos[i].group()).expect("a held-out place");
+        place_and_half.insert(i, (place, seen[place] % 2));
+        seen[place] += 1;
+    }
     let t = Instant::now();
     let (mut fpn_pairs, mut gem_pairs) = (Vec::new(), Vec::new());
     let mut csv = String::from("photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches\n");
@@ -1059,12 +1065,13 @@ fn calibrate_verdicts(
             r.num_inliers,
             r.matches.len()
         ));
+        let ((place_i, half_i), (place_j, half_j)) = (place_and_half[&i], place_and_half[&j]);
         let pair = |score: f32| VerdictPair {
             score,
             inliers: r.num_inliers,
             same_place,
-            places: [place_of(i), place_of(j)],
-            half: Some(half_of(i)).filter(|&h| h == half_of(j)),
+            places: [place_i, place_j],
+            half: Some(half_i).filter(|&h| h == half_j),
         };
         fpn_pairs.push(pair(r.retrieval_score));
         gem_pairs.push(pair(gem_score));
@@ -1112,7 +1119,7 @@ pub fn recalibrate(
     }
     let backbone = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
     let mut model = Ur2kid::from_bytes(&backbone, device.clone())?;
-    model.set_heads(file)?;
+    model.install_heads((heads.clone(), info.clone()))?;
     // The seed the heads were trained with draws the same pairs as their training did.
     let settings = VerdictSettings { data, log_dir, pairs, seed: v.seed };
     let photos = data::scan(data)?;
