@@ -9,7 +9,11 @@ const GEM_EPS: f32 = 1e-6;
 
 /// GeM over the spatial dims: (mean x^p)^(1/p), x clamped positive. [N,C,H,W] -> [N,C].
 pub fn gem(x: Tensor<4>, p: f32) -> Tensor<2> {
-    x.clamp_min(GEM_EPS).powf_scalar(p).mean_dims(&[2, 3]).powf_scalar(1.0 / p).flatten(1, 3)
+    let x = x.clamp_min(GEM_EPS);
+    // The cube as two products: burn-ndarray raises each element with libm's powf, which took
+    // 52 ms a pair in wasm.
+    let powered = if p == 3.0 { x.clone() * x.clone() * x } else { x.powf_scalar(p) };
+    powered.mean_dims(&[2, 3]).powf_scalar(1.0 / p).flatten(1, 3)
 }
 
 /// Each level pooled and normalised on its own so no stage dominates, then joined.

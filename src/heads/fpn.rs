@@ -5,11 +5,12 @@
 //! full resolution the stride-4 level alone cost a fifth of the extraction.
 
 use burn::module::{Module, Param};
-use burn::tensor::module::{avg_pool2d, conv2d};
+use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::{AvgPoolOptions, ConvOptions};
 use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 
 use crate::features::global::global_descriptor;
+use crate::model::{Ops, dense_conv2d};
 
 #[derive(Module, Debug)]
 pub struct Fpn {
@@ -42,6 +43,10 @@ impl Fpn {
     /// twice the resolution of the next (or the same).
     pub fn levels(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
         let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
+        let ops = match stages.first() {
+            Some(c) => Ops::for_device(&c.device()),
+            None => return Vec::new(),
+        };
         let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
             // A stage narrower than the pool (a strip of a photo) stays as it is.
@@ -50,7 +55,7 @@ impl Fpn {
                 p if p > 1 && h >= p && w >= p => avg_pool2d(c.clone(), AvgPoolOptions::new([p, p])),
                 _ => c.clone(),
             };
-            let lateral = conv2d(c, self.weights[i].val(), Some(self.biases[i].val()), options.clone());
+            let lateral = dense_conv2d(c, self.weights[i].val(), self.biases[i].val(), options.clone(), ops);
             let f = match out.last() {
                 Some(coarser) => {
                     let [_, _, h, w] = lateral.dims();

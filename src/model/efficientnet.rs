@@ -175,7 +175,7 @@ impl ConvBn {
             let weight = self.weight.val().pad([(grow(ph), 0), (grow(pw), 0)], PadMode::Constant(0.0));
             return conv2d(x, weight, Some(self.bias.val()), options([(half, half), (half, half)]));
         }
-        conv2d(x, self.weight.val(), Some(self.bias.val()), options([ph, pw]))
+        dense_conv2d(x, self.weight.val(), self.bias.val(), options([ph, pw]), ops)
     }
 }
 
@@ -216,6 +216,34 @@ impl Ops {
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
         if self.one_sided_relu6 { x.clamp_min(0.0).clamp_max(6.0) } else { x.clamp(0.0, 6.0) }
     }
+}
+
+/// `conv2d` with a bias. Where `ops.pointwise_matmul` (ndarray), a dense (one group) kxk
+/// convolution runs as its patches times the weight matrix: burn-ndarray's direct loop ran the
+/// stem and the pyramid's 3x3 convolutions at about 1 GMAC/s in wasm, matrixmultiply's SIMD
+/// kernel several times faster.
+pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: ConvOptions<2>, ops: Ops) -> Tensor<4> {
+    let [cout, cin, kh, kw] = weight.dims();
+    let [n, _, h, w] = x.dims();
+    if !ops.pointwise_matmul || options.groups != 1 || n != 1 || kh * kw == 1 {
+        return conv2d(x, weight, Some(bias), options);
+    }
+    let ([sh, sw], [dh, dw], [(pt, pb), (pl, pr)]) = (options.stride, options.dilation, options.padding);
+    let x = if pt + pb + pl + pr > 0 { x.pad([(pt, pb), (pl, pr)], PadMode::Constant(0.0)) } else { x };
+    let ho = (h + pt + pb - dh * (kh - 1) - 1) / sh + 1;
+    let wo = (w + pl + pr - dw * (kw - 1) - 1) / sw + 1;
+    // Patch rows ordered tap-major, [ky][kx][c], as the permuted weight.
+    let mut taps = Vec::with_capacity(kh * kw);
+    for ky in 0..kh {
+        for kx in 0..kw {
+            let (y0, x0) = (ky * dh, kx * dw);
+            taps.push(x.clone().slice(s![.., .., y0..(y0 + (ho - 1) * sh + 1);sh, x0..(x0 + (wo - 1) * sw + 1);sw]));
+        }
+    }
+    let patches = Tensor::cat(taps, 1).reshape([kh * kw * cin, ho * wo]);
+    let weight = weight.permute([0, 2, 3, 1]).reshape([cout, kh * kw * cin]);
+    let y = split_matmul(weight, patches, ops.pointwise_parts) + bias.reshape([cout, 1]);
+    y.reshape([1, cout, ho, wo])
 }
 
 /// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
@@ -366,6 +394,31 @@ mod tests {
     fn max_diff(a: Tensor<4>, b: Tensor<4>) -> f32 {
         assert_eq!(a.dims(), b.dims());
         (a - b).abs().max().into_scalar()
+    }
+
+    #[test]
+    #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
+    fn a_dense_convolution_as_a_matmul_matches_conv2d() {
+        let device = Device::ndarray();
+        let direct =
+            Ops { one_sided_relu6: false, pointwise_matmul: false, pointwise_parts: 1, symmetric_stride2: false };
+        for (parts, (k, stride, dilation, padding, cin, cout, h, w)) in [
+            (1, (3, 2, 1, [(0, 1), (0, 1)], 3, 8, 16, 15)),
+            (3, (3, 1, 1, [(1, 1), (1, 1)], 5, 7, 9, 11)),
+            (2, (3, 1, 2, [(2, 2), (2, 2)], 4, 6, 10, 8)),
+            (1, (5, 2, 1, [(1, 2), (2, 1)], 2, 3, 13, 12)),
+        ] {
+            let normal =
+                |shape: [usize; 4]| Tensor::<4>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let weight = normal([cout, cin, k, k]);
+            let bias = Tensor::random([cout], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let x = normal([1, cin, h, w]);
+            let options = ConvOptions { stride: [stride, stride], padding, dilation: [dilation, dilation], groups: 1 };
+            let as_matmul = Ops { pointwise_matmul: true, pointwise_parts: parts, ..direct };
+            let want = dense_conv2d(x.clone(), weight.clone(), bias.clone(), options.clone(), direct);
+            let got = dense_conv2d(x, weight, bias, options, as_matmul);
+            assert!(max_diff(got, want) < 1e-4, "k {k}, stride {stride}, dilation {dilation}");
+        }
     }
 
     #[test]

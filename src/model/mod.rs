@@ -4,4 +4,4 @@ mod classifier;
 mod efficientnet;
 
 pub use classifier::Classifier;
-pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Ops, Stages, Variant};
+pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Ops, Stages, Variant, dense_conv2d};
