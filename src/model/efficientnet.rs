@@ -135,7 +135,7 @@ impl ConvBn {
     /// Stride 1 pads symmetrically; stride 2 pads as TensorFlow's "same" (extra on the right).
     pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
         let [n, cin, h, w] = x.dims();
-        if ops.pointwise_matmul && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
+        if ops.on_ndarray && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
             let cout = self.weight.dims()[0];
             let (weight, bias) = (self.weight.val().reshape([cout, cin]), self.bias.val().reshape([cout, 1]));
             let x = x.reshape([cin, h * w]);
@@ -143,14 +143,11 @@ impl ConvBn {
             // input costs less than burn-ndarray's one-thread add over the larger output.
             if cin < cout {
                 let ones = Tensor::ones([1, h * w], &x.device());
-                let y = split_matmul(
-                    Tensor::cat(vec![weight, bias], 1),
-                    Tensor::cat(vec![x, ones], 0),
-                    ops.pointwise_parts,
-                );
+                let y =
+                    split_matmul(Tensor::cat(vec![weight, bias], 1), Tensor::cat(vec![x, ones], 0), ops.matmul_parts);
                 return y.reshape([1, cout, h, w]);
             }
-            let y = split_matmul(weight, x, ops.pointwise_parts);
+            let y = split_matmul(weight, x, ops.matmul_parts);
             return (y + bias).reshape([1, cout, h, w]);
         }
         let k = self.kernel();
@@ -182,17 +179,19 @@ impl ConvBn {
 /// The forms of a few ops that each backend runs fastest, decided once per forward pass (comparing
 /// devices is not free). `relu6`: flex runs the two-sided `clamp` as a scalar loop but vectorises
 /// one-sided clamps (4x faster); wgpu has one `clamp` kernel but builds each one-sided clamp
-/// from a mask and a fill. `pointwise`: ndarray's convolution is a direct loop outside its SIMD
-/// path, and as a `matmul` its 1x1 convolutions run 3x faster in wasm (the browser's CPU pair
-/// 4.1 -> 1.7 s); flex's convolution is faster than its matmul. `symmetric_stride2`: flex
+/// from a mask and a fill. `on_ndarray`: burn-ndarray's convolution is a direct loop outside
+/// its SIMD path and it fills zeros element by element, so there the 1x1 convolutions run as a
+/// `matmul` (3x faster in wasm: the browser's CPU pair 4.1 -> 1.7 s), the dense kxk ones as
+/// patches times weights, and padding is a zeroed buffer with the map copied in
+/// ([`dense_conv2d`]); flex's convolution is faster than its matmul. `symmetric_stride2`: flex
 /// runs a stride-2 "same" convolution faster with a zero-extended kernel than with the
-/// asymmetric padding burn would materialise (`ConvBn::forward`). `pointwise_parts`: that
-/// matmul's row blocks ([`matmul_parts`]). An autodiff device decides as the backend under it.
+/// asymmetric padding burn would materialise (`ConvBn::forward`). `matmul_parts`: those
+/// matmuls' row blocks ([`matmul_parts`]). An autodiff device decides as the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     one_sided_relu6: bool,
-    pointwise_matmul: bool,
-    pointwise_parts: usize,
+    on_ndarray: bool,
+    matmul_parts: usize,
     symmetric_stride2: bool,
 }
 
@@ -204,13 +203,8 @@ impl Ops {
         let one_sided_relu6 = *device == Device::flex();
         #[cfg(not(feature = "native"))]
         let one_sided_relu6 = false;
-        let pointwise_matmul = *device == Device::ndarray();
-        Self {
-            one_sided_relu6,
-            pointwise_matmul,
-            pointwise_parts: matmul_parts(device),
-            symmetric_stride2: one_sided_relu6,
-        }
+        let on_ndarray = *device == Device::ndarray();
+        Self { one_sided_relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: one_sided_relu6 }
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
@@ -218,18 +212,27 @@ impl Ops {
     }
 }
 
-/// `conv2d` with a bias. Where `ops.pointwise_matmul` (ndarray), a dense (one group) kxk
-/// convolution runs as its patches times the weight matrix: burn-ndarray's direct loop ran the
-/// stem and the pyramid's 3x3 convolutions at about 1 GMAC/s in wasm, matrixmultiply's SIMD
-/// kernel several times faster.
+/// `conv2d` with a bias. Where `ops.on_ndarray`, a dense (one group) kxk convolution runs as
+/// its patches times the weight matrix (burn-ndarray's direct loop ran the stem and the
+/// pyramid's 3x3 convolutions at about 1 GMAC/s in wasm, matrixmultiply's SIMD kernel several
+/// times faster), and an asymmetric padding is done here (burn's fills its zeros one by one:
+/// 57 ms a pair for the stride-2 depthwise layers in wasm).
 pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: ConvOptions<2>, ops: Ops) -> Tensor<4> {
     let [cout, cin, kh, kw] = weight.dims();
     let [n, _, h, w] = x.dims();
-    if !ops.pointwise_matmul || options.groups != 1 || n != 1 || kh * kw == 1 {
+    let [(pt, pb), (pl, pr)] = options.padding;
+    if !ops.on_ndarray {
         return conv2d(x, weight, Some(bias), options);
     }
-    let ([sh, sw], [dh, dw], [(pt, pb), (pl, pr)]) = (options.stride, options.dilation, options.padding);
-    let x = if pt + pb + pl + pr > 0 { x.pad([(pt, pb), (pl, pr)], PadMode::Constant(0.0)) } else { x };
+    if options.groups != 1 || n != 1 || kh * kw == 1 {
+        if pt == pb && pl == pr {
+            return conv2d(x, weight, Some(bias), options);
+        }
+        let unpadded = ConvOptions { padding: [(0, 0), (0, 0)], ..options };
+        return conv2d(pad_zeros(x, options.padding), weight, Some(bias), unpadded);
+    }
+    let ([sh, sw], [dh, dw]) = (options.stride, options.dilation);
+    let x = if pt + pb + pl + pr > 0 { pad_zeros(x, options.padding) } else { x };
     let ho = (h + pt + pb - dh * (kh - 1) - 1) / sh + 1;
     let wo = (w + pl + pr - dw * (kw - 1) - 1) / sw + 1;
     // Patch rows ordered tap-major, [ky][kx][c], as the permuted weight.
@@ -242,8 +245,16 @@ pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: C
     }
     let patches = Tensor::cat(taps, 1).reshape([kh * kw * cin, ho * wo]);
     let weight = weight.permute([0, 2, 3, 1]).reshape([cout, kh * kw * cin]);
-    let y = split_matmul(weight, patches, ops.pointwise_parts) + bias.reshape([cout, 1]);
+    let y = split_matmul(weight, patches, ops.matmul_parts) + bias.reshape([cout, 1]);
     y.reshape([1, cout, ho, wo])
+}
+
+/// `x` with `padding` zeros around its last two dims, from a zeroed buffer (one allocation).
+fn pad_zeros(x: Tensor<4>, [(pt, pb), (pl, pr)]: [(usize, usize); 2]) -> Tensor<4> {
+    let [n, c, h, w] = x.dims();
+    let shape = [n, c, h + pt + pb, w + pl + pr];
+    let zeros = Tensor::from_data(TensorData::new(vec![0f32; shape.iter().product()], shape), &x.device());
+    zeros.slice_assign(s![.., .., pt..pt + h, pl..pl + w], x)
 }
 
 /// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
@@ -398,34 +409,35 @@ mod tests {
 
     #[test]
     #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
-    fn a_dense_convolution_as_a_matmul_matches_conv2d() {
+    fn ndarray_forms_of_a_convolution_match_conv2d() {
         let device = Device::ndarray();
-        let direct =
-            Ops { one_sided_relu6: false, pointwise_matmul: false, pointwise_parts: 1, symmetric_stride2: false };
-        for (parts, (k, stride, dilation, padding, cin, cout, h, w)) in [
-            (1, (3, 2, 1, [(0, 1), (0, 1)], 3, 8, 16, 15)),
-            (3, (3, 1, 1, [(1, 1), (1, 1)], 5, 7, 9, 11)),
-            (2, (3, 1, 2, [(2, 2), (2, 2)], 4, 6, 10, 8)),
-            (1, (5, 2, 1, [(1, 2), (2, 1)], 2, 3, 13, 12)),
+        let direct = Ops { one_sided_relu6: false, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+        // Dense layers as matmuls (split in 1-3 parts); depthwise ones padded here when asymmetric.
+        for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
+            (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
+            (3, (3, 1, 1, [(1, 1), (1, 1)], 1, 5, 7, 9, 11)),
+            (2, (3, 1, 2, [(2, 2), (2, 2)], 1, 4, 6, 10, 8)),
+            (1, (5, 2, 1, [(1, 2), (2, 1)], 1, 2, 3, 13, 12)),
+            (1, (5, 2, 1, [(1, 2), (1, 2)], 6, 6, 6, 14, 12)),
+            (1, (3, 1, 2, [(2, 2), (2, 2)], 4, 4, 4, 9, 10)),
         ] {
             let normal =
                 |shape: [usize; 4]| Tensor::<4>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-            let weight = normal([cout, cin, k, k]);
+            let weight = normal([cout, cin / groups, k, k]);
             let bias = Tensor::random([cout], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
             let x = normal([1, cin, h, w]);
-            let options = ConvOptions { stride: [stride, stride], padding, dilation: [dilation, dilation], groups: 1 };
-            let as_matmul = Ops { pointwise_matmul: true, pointwise_parts: parts, ..direct };
+            let options = ConvOptions { stride: [stride, stride], padding, dilation: [dilation, dilation], groups };
+            let ndarray = Ops { on_ndarray: true, matmul_parts: parts, ..direct };
             let want = dense_conv2d(x.clone(), weight.clone(), bias.clone(), options.clone(), direct);
-            let got = dense_conv2d(x, weight, bias, options, as_matmul);
-            assert!(max_diff(got, want) < 1e-4, "k {k}, stride {stride}, dilation {dilation}");
+            let got = dense_conv2d(x, weight, bias, options, ndarray);
+            assert!(max_diff(got, want) < 1e-4, "k {k}, stride {stride}, dilation {dilation}, groups {groups}");
         }
     }
 
     #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
-        let asymmetric =
-            Ops { one_sided_relu6: true, pointwise_matmul: false, pointwise_parts: 1, symmetric_stride2: false };
+        let asymmetric = Ops { one_sided_relu6: true, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
         let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
         for (k, groups, cin, cout, h, w) in
             [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]
