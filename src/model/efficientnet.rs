@@ -134,22 +134,7 @@ impl ConvBn {
 
     /// Stride 1 pads symmetrically; stride 2 pads as TensorFlow's "same" (extra on the right).
     pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
-        let [n, cin, h, w] = x.dims();
-        if ops.on_ndarray && self.kernel() == 1 && stride == 1 && self.groups == 1 && n == 1 {
-            let cout = self.weight.dims()[0];
-            let (weight, bias) = (self.weight.val().reshape([cout, cin]), self.bias.val().reshape([cout, 1]));
-            let x = x.reshape([cin, h * w]);
-            // An expanding layer takes its bias as one more input channel of ones: copying the
-            // input costs less than burn-ndarray's one-thread add over the larger output.
-            if cin < cout {
-                let ones = Tensor::ones([1, h * w], &x.device());
-                let y =
-                    split_matmul(Tensor::cat(vec![weight, bias], 1), Tensor::cat(vec![x, ones], 0), ops.matmul_parts);
-                return y.reshape([1, cout, h, w]);
-            }
-            let y = split_matmul(weight, x, ops.matmul_parts);
-            return (y + bias).reshape([1, cout, h, w]);
-        }
+        let [_, _, h, w] = x.dims();
         let k = self.kernel();
         let span = (k - 1) * dilation + 1;
         let pad = |n: usize| -> (usize, usize) {
@@ -212,10 +197,10 @@ impl Ops {
     }
 }
 
-/// `conv2d` with a bias. Where `ops.on_ndarray`, a dense (one group) kxk convolution runs as
-/// its patches times the weight matrix (burn-ndarray's direct loop ran the stem and the
-/// pyramid's 3x3 convolutions at about 1 GMAC/s in wasm, matrixmultiply's SIMD kernel several
-/// times faster), and an asymmetric padding is done here (burn's fills its zeros one by one:
+/// `conv2d` with a bias. Where `ops.on_ndarray`, a dense (one group) convolution runs as its
+/// patches times the weight matrix (burn-ndarray's direct loop ran the 1x1 convolutions 3x
+/// slower in wasm, the stem and the pyramid's 3x3 convolutions at about 1 GMAC/s, where
+/// matrixmultiply's SIMD kernel is several times faster), and an asymmetric padding is done here (burn's fills its zeros one by one:
 /// 57 ms a pair for the stride-2 depthwise layers in wasm).
 pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: ConvOptions<2>, ops: Ops) -> Tensor<4> {
     let [cout, cin, kh, kw] = weight.dims();
@@ -224,7 +209,7 @@ pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: C
     if !ops.on_ndarray {
         return conv2d(x, weight, Some(bias), options);
     }
-    if options.groups != 1 || n != 1 || kh * kw == 1 {
+    if options.groups != 1 || n != 1 {
         if pt == pb && pl == pr {
             return conv2d(x, weight, Some(bias), options);
         }
@@ -235,17 +220,32 @@ pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: C
     let x = if pt + pb + pl + pr > 0 { pad_zeros(x, options.padding) } else { x };
     let ho = (h + pt + pb - dh * (kh - 1) - 1) / sh + 1;
     let wo = (w + pl + pr - dw * (kw - 1) - 1) / sw + 1;
-    // Patch rows ordered tap-major, [ky][kx][c], as the permuted weight.
-    let mut taps = Vec::with_capacity(kh * kw);
-    for ky in 0..kh {
-        for kx in 0..kw {
-            let (y0, x0) = (ky * dh, kx * dw);
-            taps.push(x.clone().slice(s![.., .., y0..(y0 + (ho - 1) * sh + 1);sh, x0..(x0 + (wo - 1) * sw + 1);sw]));
+    let rows = kh * kw * cin;
+    let patches = if kh * kw == 1 && sh * sw == 1 {
+        x.reshape([cin, h * w])
+    } else {
+        // Patch rows ordered tap-major, [ky][kx][c], as the permuted weight.
+        let mut taps = Vec::with_capacity(kh * kw);
+        for ky in 0..kh {
+            for kx in 0..kw {
+                let (y0, x0) = (ky * dh, kx * dw);
+                taps.push(
+                    x.clone().slice(s![.., .., y0..(y0 + (ho - 1) * sh + 1);sh, x0..(x0 + (wo - 1) * sw + 1);sw]),
+                );
+            }
         }
-    }
-    let patches = Tensor::cat(taps, 1).reshape([kh * kw * cin, ho * wo]);
-    let weight = weight.permute([0, 2, 3, 1]).reshape([cout, kh * kw * cin]);
-    let y = split_matmul(weight, patches, ops.matmul_parts) + bias.reshape([cout, 1]);
+        Tensor::cat(taps, 1).reshape([rows, ho * wo])
+    };
+    let weight = weight.permute([0, 2, 3, 1]).reshape([cout, rows]);
+    let bias = bias.reshape([cout, 1]);
+    // With fewer patch rows than outputs the bias is one more row of ones: copying the patches
+    // costs less than burn-ndarray's one-thread add over the larger output.
+    let y = if rows < cout {
+        let ones = Tensor::ones([1, ho * wo], &patches.device());
+        split_matmul(Tensor::cat(vec![weight, bias], 1), Tensor::cat(vec![patches, ones], 0), ops.matmul_parts)
+    } else {
+        split_matmul(weight, patches, ops.matmul_parts) + bias
+    };
     y.reshape([1, cout, ho, wo])
 }
 
@@ -412,7 +412,7 @@ mod tests {
     fn ndarray_forms_of_a_convolution_match_conv2d() {
         let device = Device::ndarray();
         let direct = Ops { one_sided_relu6: false, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
-        // Dense layers as matmuls (split in 1-3 parts); depthwise ones padded here when asymmetric.
+        // Dense layers (1x1 too) as matmuls, split in 1-3 parts; depthwise ones padded here when asymmetric.
         for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
             (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
             (3, (3, 1, 1, [(1, 1), (1, 1)], 1, 5, 7, 9, 11)),
@@ -420,6 +420,8 @@ mod tests {
             (1, (5, 2, 1, [(1, 2), (2, 1)], 1, 2, 3, 13, 12)),
             (1, (5, 2, 1, [(1, 2), (1, 2)], 6, 6, 6, 14, 12)),
             (1, (3, 1, 2, [(2, 2), (2, 2)], 4, 4, 4, 9, 10)),
+            (2, (1, 1, 1, [(0, 0), (0, 0)], 1, 4, 9, 7, 6)),
+            (1, (1, 1, 1, [(0, 0), (0, 0)], 1, 9, 4, 5, 5)),
         ] {
             let normal =
                 |shape: [usize; 4]| Tensor::<4>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
