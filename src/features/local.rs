@@ -26,8 +26,20 @@ pub fn sample_bilinear(map: &[f32], c: usize, h: usize, w: usize, x: f32, y: f32
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
     let weights = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
     let [tl, tr, bl, br] = [y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1].map(|i| &map[i * c..(i + 1) * c]);
-    for ((((o, tl), tr), bl), br) in out[..c].iter_mut().zip(tl).zip(tr).zip(bl).zip(br) {
-        *o = tl * weights[0] + tr * weights[1] + bl * weights[2] + br * weights[3];
+    let [w0, w1, w2, w3] = weights;
+    let mix = |tl: f32, tr: f32, bl: f32, br: f32| tl * w0 + tr * w1 + bl * w2 + br * w3;
+    // Eight lanes at a time: five zipped element iterators do not vectorise.
+    let lanes = |v: &[f32]| -> [f32; 8] { v.try_into().unwrap() };
+    let full = c / 8 * 8;
+    for (i, o) in out[..full].chunks_exact_mut(8).enumerate() {
+        let r = i * 8..i * 8 + 8;
+        let (tl, tr, bl, br) = (lanes(&tl[r.clone()]), lanes(&tr[r.clone()]), lanes(&bl[r.clone()]), lanes(&br[r]));
+        for j in 0..8 {
+            o[j] = mix(tl[j], tr[j], bl[j], br[j]);
+        }
+    }
+    for k in full..c {
+        out[k] = mix(tl[k], tr[k], bl[k], br[k]);
     }
 }
 

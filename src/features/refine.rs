@@ -3,6 +3,8 @@
 //! stride-2 maps, as in coarse-to-fine matchers (DFM). Keypoints come from a stride-8 grid,
 //! so this recovers the relative localisation that the grid loses.
 
+use std::cell::RefCell;
+
 use serde::{Deserialize, Serialize};
 
 use super::local::{dot, normalize, sample_bilinear};
@@ -98,7 +100,7 @@ impl FineMap {
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
 
-    /// The unit-length bilinear sample at `cell`, written into `out` (`channels` long).
+    /// The bilinear sample at `cell`, written into `out` (`channels` long).
     #[inline(always)]
     fn sample_into(&self, cell: [f32; 2], out: &mut [f32]) {
         sample_bilinear(&self.data, self.channels, self.height, self.width, cell[0], cell[1], out);
@@ -117,12 +119,26 @@ pub fn refine_point(
     config: &RefineConfig,
     affine: Option<Linear2>,
 ) -> [f32; 2] {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: this CPU has AVX2.
-        return unsafe { refine_point_avx2(a, p, b, q, config, affine) };
+    // Every sample is written before it is read, so a thread's buffers serve all its points
+    // (fresh ones zeroed about 100 KB a point and level, a visible memset in the profile).
+    thread_local! {
+        static SCRATCH: RefCell<Scratch> = RefCell::default();
     }
-    refine_point_portable(a, p, b, q, config, affine)
+    SCRATCH.with_borrow_mut(|scratch| {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2.
+            return unsafe { refine_point_avx2(a, p, b, q, config, affine, scratch) };
+        }
+        refine_point_portable(a, p, b, q, config, affine, scratch)
+    })
+}
+
+/// A's patch and B's lattice of samples, reused from point to point.
+#[derive(Default)]
+struct Scratch {
+    patch: Vec<f32>,
+    lattice: Vec<f32>,
 }
 
 /// The same code with 8-wide vectors (no FMA, so the sums round as the portable build's).
@@ -135,8 +151,9 @@ fn refine_point_avx2(
     q: [f32; 2],
     config: &RefineConfig,
     affine: Option<Linear2>,
+    scratch: &mut Scratch,
 ) -> [f32; 2] {
-    refine_point_portable(a, p, b, q, config, affine)
+    refine_point_portable(a, p, b, q, config, affine, scratch)
 }
 
 #[inline(always)]
@@ -147,12 +164,17 @@ fn refine_point_portable(
     q: [f32; 2],
     config: &RefineConfig,
     affine: Option<Linear2>,
+    scratch: &mut Scratch,
 ) -> [f32; 2] {
-    a.iter().zip(b).take(config.levels).enumerate().fold(q, |q, (i, (la, lb))| {
+    // Plain loops: an iterator adapter's fold would be a function of its own, compiled
+    // without the AVX2 build's features.
+    let mut q = q;
+    for (i, (la, lb)) in a.iter().zip(b).take(config.levels).enumerate() {
         let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
         let warp = affine.and_then(|m| inverse_cell_warp(la, lb, m));
-        refine_level(la, p, lb, q, config, temperature, warp)
-    })
+        q = refine_level(la, p, lb, q, config, temperature, warp, scratch);
+    }
+    q
 }
 
 /// The inverse of a pixel map from A to B, as a map from B's cell offsets to A's at one level;
@@ -175,6 +197,7 @@ fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: Linear2) -> Option<[f32; 4]> {
 /// keeps one lattice for every candidate and its patch. Returns `q` unchanged when the window
 /// is off the map.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)] // a level's inputs, and the scratch buffers
 fn refine_level(
     a: &FineMap,
     p: [f32; 2],
@@ -183,47 +206,67 @@ fn refine_level(
     config: &RefineConfig,
     temperature: f32,
     warp: Option<[f32; 4]>,
+    scratch: &mut Scratch,
 ) -> [f32; 2] {
     let per_cell = (1.0 / config.step.max(0.05)).round().max(1.0) as isize;
     let step = 1.0 / per_cell as f32;
     let n = config.radius.max(0) * per_cell;
     let patch = config.patch as isize;
     let pa = a.to_cell(p);
-    let cells = || (-patch..=patch).flat_map(|y| (-patch..=patch).map(move |x| (x, y)));
     let [w0, w1, w2, w3] = warp.unwrap_or([1.0, 0.0, 0.0, 1.0]);
-    // Flat buffers: one allocation per level and point rather than one per sample.
     let (ca, cb) = (a.channels, b.channels);
-    let patch_cells = cells().count();
-    let mut da = vec![0f32; patch_cells * ca];
-    for ((x, y), out) in cells().zip(da.chunks_exact_mut(ca)) {
-        let (x, y) = (x as f32, y as f32);
-        a.sample_into([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], out);
+    let patch_side = (2 * patch + 1) as usize;
+    let da = &mut scratch.patch;
+    da.resize(patch_side * patch_side * ca, 0.0);
+    let mut cell = 0;
+    for y in -patch..=patch {
+        for x in -patch..=patch {
+            let (x, y) = (x as f32, y as f32);
+            a.sample_into([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], &mut da[cell * ca..(cell + 1) * ca]);
+            cell += 1;
+        }
     }
     let c = b.to_cell(q);
     let m = n + patch * per_cell;
     let side = (2 * m + 1) as usize;
-    let mut lattice = vec![0f32; side * side * cb];
-    let offsets = (-m..=m).flat_map(|y| (-m..=m).map(move |x| (x, y)));
-    for ((x, y), out) in offsets.zip(lattice.chunks_exact_mut(cb)) {
-        b.sample_into([c[0] + x as f32 * step, c[1] + y as f32 * step], out);
+    let lattice = &mut scratch.lattice;
+    lattice.resize(side * side * cb, 0.0);
+    let mut sample = 0;
+    for y in -m..=m {
+        for x in -m..=m {
+            b.sample_into(
+                [c[0] + x as f32 * step, c[1] + y as f32 * step],
+                &mut lattice[sample * cb..(sample + 1) * cb],
+            );
+            sample += 1;
+        }
     }
-    let at = |x: isize, y: isize| {
-        let i = (y + m) as usize * side + (x + m) as usize;
-        &lattice[i * cb..(i + 1) * cb]
-    };
-    let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
-    let mut scores = Vec::with_capacity(((2 * n + 1) * (2 * n + 1)) as usize);
-    for iy in -n..=n {
-        for ix in -n..=n {
-            let (x, y) = (c[0] + ix as f32 * step, c[1] + iy as f32 * step);
-            if !((0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y)) {
-                continue;
+    // Each candidate's sum over the patch, cell by cell in the order the sums always took; a
+    // cell's dots with one row of candidates read consecutive lattice samples.
+    let row = (2 * n + 1) as usize;
+    let mut sums = vec![0f32; row * row];
+    let mut cell = 0;
+    for oy in -patch..=patch {
+        for ox in -patch..=patch {
+            let d = &da[cell * ca..(cell + 1) * ca];
+            let x0 = (ox * per_cell - n + m) as usize;
+            for (iy, out) in sums.chunks_exact_mut(row).enumerate() {
+                let y = (iy as isize - n + oy * per_cell + m) as usize;
+                let first = (y * side + x0) * cb;
+                add_dots(d, &lattice[first..first + row * cb], out);
             }
-            let s: f32 = cells()
-                .zip(da.chunks_exact(ca))
-                .map(|((ox, oy), d)| dot(d, at(ix + ox * per_cell, iy + oy * per_cell)))
-                .sum();
-            scores.push((x, y, s / patch_cells as f32));
+            cell += 1;
+        }
+    }
+    let patch_cells = (patch_side * patch_side) as f32;
+    let (max_x, max_y) = ((b.width - 1) as f32, (b.height - 1) as f32);
+    let mut scores = Vec::with_capacity(row * row);
+    for (iy, sums) in (-n..=n).zip(sums.chunks_exact(row)) {
+        for (ix, s) in (-n..=n).zip(sums) {
+            let (x, y) = (c[0] + ix as f32 * step, c[1] + iy as f32 * step);
+            if (0.0..=max_x).contains(&x) && (0.0..=max_y).contains(&y) {
+                scores.push((x, y, s / patch_cells));
+            }
         }
     }
     let Some(best) = scores.iter().map(|s| s.2).reduce(f32::max) else { return q };
@@ -235,6 +278,14 @@ fn refine_level(
         sy += w * y;
     }
     b.to_original([sx / sw, sy / sw])
+}
+
+/// Adds `dot(d, v)` to `out[k]` for the k-th of the consecutive vectors `v` of `vectors`.
+#[inline(always)]
+fn add_dots(d: &[f32], vectors: &[f32], out: &mut [f32]) {
+    for (o, v) in out.iter_mut().zip(vectors.chunks_exact(d.len())) {
+        *o += dot(d, v);
+    }
 }
 
 #[cfg(test)]
@@ -270,7 +321,7 @@ mod tests {
         let p = a.to_original([4.0, 1.0]);
         let q = b.to_original([6.0, 1.0]);
         let config = RefineConfig { radius: 2, step: 1.0, patch: 0, levels: 1, ..Default::default() };
-        let r = refine_level(&a, p, &b, q, &config, 0.01, None);
+        let r = refine_level(&a, p, &b, q, &config, 0.01, None, &mut Scratch::default());
         let cell = b.to_cell(r);
         assert!((cell[0] - 5.0).abs() < 0.1 && (cell[1] - 1.0).abs() < 0.1, "{cell:?}");
         // Cells map to network pixels 4g + 3.
@@ -308,7 +359,8 @@ mod tests {
         let guess = b.to_original([truth[0] + 0.8, truth[1] - 0.7]);
         for patch in [0, 2] {
             let config = RefineConfig { patch, temperature: 0.002, ..Default::default() };
-            let cell = b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature, None));
+            let cell =
+                b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature, None, &mut Scratch::default()));
             let err = ((cell[0] - truth[0]).powi(2) + (cell[1] - truth[1]).powi(2)).sqrt();
             assert!(err < 0.3, "patch {patch}: {cell:?} vs {truth:?}");
         }
