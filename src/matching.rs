@@ -9,6 +9,9 @@ use crate::features::refine::RefineConfig;
 use crate::readback;
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MatchConfig {
     /// Lowe's ratio on descriptor distances (best / second best); `None` keeps every mutual match.
@@ -42,13 +45,19 @@ pub async fn mutual_nearest(
     if na == 0 || nb == 0 {
         return Ok(Correspondences::default());
     }
-    let ta = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [na, dim]), device);
-    let tb = Tensor::<2>::from_data(TensorData::new(b.to_vec(), [nb, dim]), device);
-    let sim = split_matmul(ta, tb.transpose(), matmul_parts(device));
     let want_second = config.ratio.is_some() && nb > 1;
-    let nearest = match on_cpu(device) {
-        true => nearest_on_cpu(&readback::floats(sim).await?, nb, want_second),
-        false => nearest_on_device(sim, want_second).await?,
+    let nearest = match (on_cpu(device), fused_available() && !want_second) {
+        #[cfg(target_arch = "x86_64")]
+        (true, true) => avx2::nearest(a, b, dim),
+        (cpu, _) => {
+            let ta = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [na, dim]), device);
+            let tb = Tensor::<2>::from_data(TensorData::new(b.to_vec(), [nb, dim]), device);
+            let sim = split_matmul(ta, tb.transpose(), matmul_parts(device));
+            match cpu {
+                true => nearest_on_cpu(&readback::floats(sim).await?, nb, want_second),
+                false => nearest_on_device(sim, want_second).await?,
+            }
+        }
     };
     let Nearest { best, best_j, best_i, second } = nearest;
     let mut out = Correspondences::default();
@@ -67,6 +76,15 @@ pub async fn mutual_nearest(
         out.similarity.push(s);
     }
     Ok(out)
+}
+
+/// Whether the CPU backends compute the similarity and its reductions in one pass
+/// (`avx2::nearest`) rather than through the backend's matmul.
+fn fused_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return avx2::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// Per row of the similarity matrix its best value, that value's column and (for the ratio
@@ -173,6 +191,41 @@ fn max_where(v: &[f32], keep: impl Fn(f32) -> bool) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_fused_similarity_finds_the_same_neighbours() {
+        if !avx2::available() {
+            eprintln!("skipped: this CPU lacks AVX2 or FMA");
+            return;
+        }
+        let mut rng = crate::rng::Rng(5);
+        // Sizes that fill no tile, panel or task exactly; and a copy of a row of B in A (a tie).
+        for (na, nb, dim) in [(1, 1, 3), (37, 53, 19), (100, 130, 152), (60, 300, 24), (7, 2, 8)] {
+            let mut unit = |n: usize| -> Vec<f32> {
+                let mut v: Vec<f32> = (0..n * dim).map(|_| rng.unit() - 0.5).collect();
+                v.chunks_exact_mut(dim).for_each(crate::features::local::normalize);
+                v
+            };
+            let (mut a, b) = (unit(na), unit(nb));
+            a[..dim].copy_from_slice(&b[(nb - 1) * dim..]);
+            let sim: Vec<f32> = a
+                .chunks_exact(dim)
+                .flat_map(|u| {
+                    b.chunks_exact(dim)
+                        .map(|v| u.iter().zip(v).map(|(x, y)| (*x as f64) * (*y as f64)).sum::<f64>() as f32)
+                })
+                .collect();
+            let want = nearest_on_cpu(&sim, nb, false);
+            let got = avx2::nearest(&a, &b, dim);
+            assert_eq!(got.best_j, want.best_j, "{na}x{nb}x{dim}");
+            assert_eq!(got.best_i, want.best_i, "{na}x{nb}x{dim}");
+            for (g, w) in got.best.iter().zip(&want.best) {
+                assert!((g - w).abs() < 1e-5, "{g} vs {w}");
+            }
+            assert!(got.second.is_none());
+        }
+    }
 
     #[test]
     #[allow(deprecated)]
