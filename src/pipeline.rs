@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Config, GlobalHead, LocalHead};
 use crate::error::{Error, Result};
 use crate::features::detect::{self, Detection, GridKeypoint, Planes};
-use crate::features::refine::{FineMap, refine_point};
+use crate::features::refine::{FineMap, RefineConfig, refine_point};
 use crate::features::{global, l2_normalize, local, unit_channels_last};
 use crate::geometry::{Ransac, local_affine};
 use crate::heads::{Heads, HeadsInfo};
@@ -181,6 +181,8 @@ const GUIDED_NEIGHBOURS: usize = 10;
 /// Matches this many thresholds off the first model also get the guided pass (Oxford MMA@3:
 /// inliers only 0.534, 2x 0.556, 3x 0.565, 5x 0.570).
 const GUIDED_REACH: f64 = 3.0;
+/// Levels of the first refinement when a guided pass follows (the teacher map, stride 4).
+const FIRST_PASS_LEVELS: usize = 2;
 /// Without a calibrated rule (no heads for this backbone): same place when this many matches
 /// agree with the geometry.
 const FALLBACK_SAME_PLACE_INLIERS: usize = 60;
@@ -485,6 +487,12 @@ impl Ur2kid {
         let corr = matching::mutual_nearest(&sa.descriptors, &sb.descriptors, dim, &matching, &self.device).await?;
         let t1 = now_ms();
         let refine = matching.refine.as_ref().filter(|_| !a.dense.is_empty() && !b.dense.is_empty());
+        // Ahead of a guided pass, which refines the points that matter again, the first pass
+        // stops at the stride-4 map: Oxford and v_dogman lose nothing, and it saves a tenth.
+        let first_pass = refine.map(|cfg| match cfg.guided {
+            true => RefineConfig { levels: cfg.levels.min(FIRST_PASS_LEVELS), ..cfg.clone() },
+            false => cfg.clone(),
+        });
         // Points refine independently: in parallel where rayon has threads (natively; wasm
         // runs them on its one thread).
         let mut points1: Vec<[f32; 2]> = corr
@@ -492,7 +500,7 @@ impl Ur2kid {
             .par_iter()
             .map(|&[i, j]| {
                 let (p, q) = (sa.keypoints[i as usize], sb.keypoints[j as usize]);
-                match refine {
+                match &first_pass {
                     Some(cfg) => refine_point(&a.dense, p, &b.dense, q, cfg, None),
                     None => q,
                 }
