@@ -162,9 +162,10 @@ impl ConvBn {
 }
 
 /// The forms of a few ops that each backend runs fastest, decided once per forward pass (comparing
-/// devices is not free). `relu6`: flex runs the two-sided `clamp` as a scalar loop but vectorises
-/// one-sided clamps (4x faster); wgpu has one `clamp` kernel but builds each one-sided clamp
-/// from a mask and a fill. `on_ndarray`: burn-ndarray's convolution is a direct loop outside
+/// devices is not free). `relu6`: flex runs the two-sided `clamp` as a scalar loop and each
+/// one-sided clamp as a pass over memory, so there it is one vectorised pass in Rust over the
+/// map's own buffer (two one-sided clamps on an autodiff device, whose graph that would cut);
+/// wgpu has one `clamp` kernel but builds each one-sided clamp from a mask and a fill. `on_ndarray`: burn-ndarray's convolution is a direct loop outside
 /// its SIMD path and it fills zeros element by element, so there the 1x1 convolutions run as a
 /// `matmul` (3x faster in wasm: the browser's CPU pair 4.1 -> 1.7 s), the dense kxk ones as
 /// patches times weights, and padding is a zeroed buffer with the map copied in
@@ -174,7 +175,7 @@ impl ConvBn {
 /// matmuls' row blocks ([`matmul_parts`]). An autodiff device decides as the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
-    one_sided_relu6: bool,
+    relu6: Relu6,
     on_ndarray: bool,
     matmul_parts: usize,
     symmetric_stride2: bool,
@@ -183,18 +184,49 @@ pub struct Ops {
 impl Ops {
     #[allow(deprecated)] // Device::ndarray names the wasm CPU backend
     pub fn for_device(device: &Device) -> Self {
+        let autodiff = device.is_autodiff();
         let device = &device.clone().without_autodiff();
         #[cfg(feature = "native")]
-        let one_sided_relu6 = *device == Device::flex();
+        let on_flex = *device == Device::flex();
         #[cfg(not(feature = "native"))]
-        let one_sided_relu6 = false;
+        let on_flex = false;
+        let relu6 = match (on_flex, autodiff) {
+            (true, false) => Relu6::InPlace,
+            // The in-place pass would cut the graph.
+            (true, true) => Relu6::OneSided,
+            (false, _) => Relu6::Clamp,
+        };
         let on_ndarray = *device == Device::ndarray();
-        Self { one_sided_relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: one_sided_relu6 }
+        Self { relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
-        if self.one_sided_relu6 { x.clamp_min(0.0).clamp_max(6.0) } else { x.clamp(0.0, 6.0) }
+        match self.relu6 {
+            Relu6::Clamp => x.clamp(0.0, 6.0),
+            Relu6::OneSided => x.clamp_min(0.0).clamp_max(6.0),
+            Relu6::InPlace => relu6_in_place(x),
+        }
     }
+}
+
+/// How [`Ops::relu6`] runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Relu6 {
+    Clamp,
+    OneSided,
+    /// One vectorised pass over the map's own buffer: flex hands a tensor that nothing else
+    /// holds over as its bytes and takes them back, without copies.
+    InPlace,
+}
+
+fn relu6_in_place(x: Tensor<4>) -> Tensor<4> {
+    let device = x.device();
+    let mut data = x.into_data();
+    match data.as_mut_slice::<f32>() {
+        Ok(v) => v.iter_mut().for_each(|x| *x = x.clamp(0.0, 6.0)),
+        Err(_) => return Tensor::from_data(data, &device).clamp(0.0, 6.0),
+    }
+    Tensor::from_data(data, &device)
 }
 
 /// `conv2d` with a bias. Where `ops.on_ndarray`, a dense (one group) convolution runs as its
@@ -376,6 +408,22 @@ impl Backbone {
 mod tests {
     use super::*;
 
+    #[test]
+    #[cfg(feature = "native")]
+    fn relu6_in_place_clamps_and_leaves_a_shared_map_alone() {
+        let device = Device::flex();
+        let values: Vec<f32> = (0..4 * 5 * 6).map(|i| (i as f32 - 60.0) * 0.17).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(values.clone(), [1, 4, 5, 6]), &device);
+        let kept = x.clone();
+        let in_place = Ops { relu6: Relu6::InPlace, ..Ops::for_device(&device) };
+        let got = in_place.relu6(x).into_data().try_to_vec::<f32>().unwrap();
+        let want: Vec<f32> = values.iter().map(|v| v.clamp(0.0, 6.0)).collect();
+        assert_eq!(got, want);
+        assert_eq!(kept.into_data().try_to_vec::<f32>().unwrap(), values, "a map someone else holds must not change");
+        assert_eq!(Ops::for_device(&device).relu6, Relu6::InPlace);
+        assert_eq!(Ops::for_device(&Device::autodiff(device)).relu6, Relu6::OneSided);
+    }
+
     /// Lite0's shape with small pseudo-random weights.
     fn random_backbone(device: &Device) -> Backbone {
         let mut state = 12345u64;
@@ -411,7 +459,7 @@ mod tests {
     #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
     fn ndarray_forms_of_a_convolution_match_conv2d() {
         let device = Device::ndarray();
-        let direct = Ops { one_sided_relu6: false, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+        let direct = Ops { relu6: Relu6::Clamp, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
         // Dense layers (1x1 too) as matmuls, split in 1-3 parts; depthwise ones padded here when asymmetric.
         for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
             (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
@@ -439,7 +487,7 @@ mod tests {
     #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
-        let asymmetric = Ops { one_sided_relu6: true, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+        let asymmetric = Ops { relu6: Relu6::OneSided, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
         let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
         for (k, groups, cin, cout, h, w) in
             [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]
