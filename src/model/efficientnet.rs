@@ -11,6 +11,7 @@ use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
+use super::depthwise::Depthwise;
 use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
@@ -133,15 +134,30 @@ impl ConvBn {
     }
 
     /// Stride 1 pads symmetrically; stride 2 pads as TensorFlow's "same" (extra on the right).
-    pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
-        let [_, _, h, w] = x.dims();
-        let k = self.kernel();
-        let span = (k - 1) * dilation + 1;
+    fn same_padding(&self, [h, w]: [usize; 2], stride: usize, dilation: usize) -> [(usize, usize); 2] {
+        let span = (self.kernel() - 1) * dilation + 1;
         let pad = |n: usize| -> (usize, usize) {
             let total = ((n.div_ceil(stride) - 1) * stride + span).saturating_sub(n);
             (total / 2, total - total / 2)
         };
-        let (ph, pw) = (pad(h), pad(w));
+        [pad(h), pad(w)]
+    }
+
+    /// `relu6` of this depthwise layer on `relu6(x)` (or on `x`), in one pass ([`Depthwise`]).
+    fn depthwise_relu6(&self, x: Tensor<4>, stride: usize, dilation: usize, relu6_input: bool) -> Tensor<4> {
+        let [_, _, h, w] = x.dims();
+        let [ph, pw] = self.same_padding([h, w], stride, dilation);
+        let span = (self.kernel() - 1) * dilation + 1;
+        let out = |n: usize, (a, b): (usize, usize)| (n + a + b - span) / stride + 1;
+        let shape =
+            Depthwise { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] };
+        shape.relu6(x, self.weight.val(), self.bias.val(), relu6_input)
+    }
+
+    pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
+        let [_, _, h, w] = x.dims();
+        let k = self.kernel();
+        let [ph, pw] = self.same_padding([h, w], stride, dilation);
         let options = |padding| ConvOptions {
             stride: [stride, stride],
             padding,
@@ -176,6 +192,7 @@ impl ConvBn {
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     relu6: Relu6,
+    rust_depthwise: bool,
     on_ndarray: bool,
     matmul_parts: usize,
     symmetric_stride2: bool,
@@ -197,7 +214,8 @@ impl Ops {
             (false, _) => Relu6::Clamp,
         };
         let on_ndarray = *device == Device::ndarray();
-        Self { relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
+        let rust_depthwise = relu6 == Relu6::InPlace;
+        Self { relu6, rust_depthwise, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
@@ -223,7 +241,7 @@ fn relu6_in_place(x: Tensor<4>) -> Tensor<4> {
     let device = x.device();
     let mut data = x.into_data();
     match data.as_mut_slice::<f32>() {
-        Ok(v) => v.iter_mut().for_each(|x| *x = x.clamp(0.0, 6.0)),
+        Ok(v) => super::depthwise::relu6(v),
         Err(_) => return Tensor::from_data(data, &device).clamp(0.0, 6.0),
     }
     Tensor::from_data(data, &device)
@@ -314,13 +332,25 @@ impl MbConv {
     /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
     pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, ops: Ops) -> Tensor<4> {
         let stride = if dilated { 1 } else { self.stride };
-        let mut h = x.clone();
-        if let Some(expand) = &self.expand {
-            h = ops.relu6(expand.forward(h, 1, 1, ops));
+        // Without a residual the block's input is its own, which the in-place kernels need.
+        let skip = self.residual.then(|| x.clone());
+        let mut h = x;
+        if ops.rust_depthwise {
+            if let Some(expand) = &self.expand {
+                h = expand.forward(h, 1, 1, ops);
+            }
+            h = self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some());
+        } else {
+            if let Some(expand) = &self.expand {
+                h = ops.relu6(expand.forward(h, 1, 1, ops));
+            }
+            h = ops.relu6(self.depthwise.forward(h, stride, dilation, ops));
         }
-        h = ops.relu6(self.depthwise.forward(h, stride, dilation, ops));
         h = self.project.forward(h, 1, 1, ops);
-        if self.residual { h + x } else { h }
+        match skip {
+            Some(x) => h + x,
+            None => h,
+        }
     }
 }
 
@@ -410,6 +440,45 @@ mod tests {
 
     #[test]
     #[cfg(feature = "native")]
+    fn the_fused_depthwise_layer_matches_burns_convolution_and_clamps() {
+        let device = Device::flex();
+        let mut state = 99u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let burn = Ops {
+            relu6: Relu6::Clamp,
+            rust_depthwise: false,
+            on_ndarray: false,
+            matmul_parts: 1,
+            symmetric_stride2: false,
+        };
+        // Odd and even sides, both strides, dilation, and the asymmetric "same" padding.
+        for (k, stride, dilation, h, w) in
+            [(3, 1, 1, 7, 9), (3, 2, 1, 8, 10), (5, 2, 1, 9, 8), (5, 1, 2, 11, 6), (3, 2, 1, 7, 7)]
+        {
+            let c = 3;
+            let weight: Vec<f32> = (0..c * k * k).map(|_| next() - 0.5).collect();
+            let bias: Vec<f32> = (0..c).map(|_| next() * 2.0 - 1.0).collect();
+            let conv = ConvBn::from_folded(weight, [c, 1, k, k], bias, c, &device);
+            let x: Vec<f32> = (0..c * h * w).map(|_| next() * 12.0 - 3.0).collect();
+            let x = Tensor::<4>::from_data(TensorData::new(x, [1, c, h, w]), &device);
+            for relu6_input in [false, true] {
+                let input = if relu6_input { burn.relu6(x.clone()) } else { x.clone() };
+                let want = burn.relu6(conv.forward(input, stride, dilation, burn)).into_data();
+                let got = conv.depthwise_relu6(x.clone(), stride, dilation, relu6_input).into_data();
+                assert_eq!(got.shape(), want.shape(), "k {k} stride {stride} dilation {dilation} {h}x{w}");
+                let (got, want) = (got.try_to_vec::<f32>().unwrap(), want.try_to_vec::<f32>().unwrap());
+                for (g, e) in got.iter().zip(&want) {
+                    assert!((g - e).abs() < 1e-5, "k {k} stride {stride} dilation {dilation} {h}x{w}: {g} vs {e}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[cfg(feature = "native")]
     fn relu6_in_place_clamps_and_leaves_a_shared_map_alone() {
         let device = Device::flex();
         let values: Vec<f32> = (0..4 * 5 * 6).map(|i| (i as f32 - 60.0) * 0.17).collect();
@@ -459,7 +528,13 @@ mod tests {
     #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
     fn ndarray_forms_of_a_convolution_match_conv2d() {
         let device = Device::ndarray();
-        let direct = Ops { relu6: Relu6::Clamp, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+        let direct = Ops {
+            relu6: Relu6::Clamp,
+            rust_depthwise: false,
+            on_ndarray: false,
+            matmul_parts: 1,
+            symmetric_stride2: false,
+        };
         // Dense layers (1x1 too) as matmuls, split in 1-3 parts; depthwise ones padded here when asymmetric.
         for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
             (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
@@ -487,7 +562,13 @@ mod tests {
     #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
-        let asymmetric = Ops { relu6: Relu6::OneSided, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+        let asymmetric = Ops {
+            relu6: Relu6::OneSided,
+            rust_depthwise: false,
+            on_ndarray: false,
+            matmul_parts: 1,
+            symmetric_stride2: false,
+        };
         let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
         for (k, groups, cin, cout, h, w) in
             [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]

@@ -1,6 +1,7 @@
 //! Networks: the pretrained backbone and its classifier head.
 
 mod classifier;
+mod depthwise;
 mod efficientnet;
 
 pub use classifier::Classifier;
