@@ -66,7 +66,8 @@ impl Depthwise {
     /// One channel. Its rows are first split by column phase (at stride 2: the even columns,
     /// then the odd ones), clamped if asked, so that every tap reads a contiguous run; each
     /// output row starts at the bias and takes each tap as one pass along the row, which
-    /// vectorises. Padding is where the index ranges end.
+    /// vectorises. Padding is where the index ranges end. (Summing a row's column taps in one
+    /// pass was 10% slower.)
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn plane(
@@ -103,6 +104,17 @@ impl Depthwise {
             }
             scratch
         };
+        // Per column tap: the output columns whose input column ox * s + offset lies in 0..w,
+        // and where the first of them reads in the phase-split row.
+        let runs: Vec<(usize, usize, usize)> = (0..k)
+            .map(|kx| {
+                let offset = (kx * d) as isize - pl;
+                let first = if offset < 0 { (-offset as usize).div_ceil(s) } else { 0 };
+                let end = if (w as isize) > offset { ((w as isize - offset) as usize).div_ceil(s).min(ow) } else { 0 };
+                let column = ((first * s) as isize + offset).max(0) as usize;
+                (first, end.max(first), phase_start[column % s] + column / s)
+            })
+            .collect();
         for (oy, row) in out.chunks_exact_mut(ow).enumerate() {
             row.fill(bias);
             for ky in 0..k {
@@ -111,21 +123,12 @@ impl Depthwise {
                     continue;
                 }
                 let line = &x[iy as usize * w..(iy as usize + 1) * w];
-                for kx in 0..k {
-                    let tap = weight[ky * k + kx];
-                    let offset = (kx * d) as isize - pl;
-                    // Output columns whose input column ox * s + offset lies in 0..w.
-                    let first = if offset < 0 { (-offset as usize).div_ceil(s) } else { 0 };
-                    let end =
-                        if (w as isize) > offset { ((w as isize - offset) as usize).div_ceil(s).min(ow) } else { 0 };
-                    if first >= end {
+                for (&(first, end, start), &tap) in runs.iter().zip(&weight[ky * k..(ky + 1) * k]) {
+                    if first == end {
                         continue;
                     }
-                    let column = ((first * s) as isize + offset) as usize;
-                    let start = phase_start[column % s] + column / s;
-                    for (o, v) in row[first..end].iter_mut().zip(&line[start..start + (end - first)]) {
-                        *o += tap * v;
-                    }
+                    let line = &line[start..start + (end - first)];
+                    row[first..end].iter_mut().zip(line).for_each(|(o, v)| *o += tap * v);
                 }
             }
             relu6(row);
