@@ -2,8 +2,10 @@
 //!
 //! cargo bench --bench extract -- [IMAGE] [OPTIONS] [--runs N] [--versus "OPTIONS"] [--layers]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--local-stride 8`).
-//! `--layers` times every convolution of the backbone (at the undilated stride) and prints
-//! its MACs and GMAC/s beside this machine's GEMM peak and memory bandwidth (a roofline).
+//! `--layers` times every convolution of the backbone (at the undilated stride) as the network
+//! runs it, with the ReLU6 that the backend fuses into it (on flex: the expanding layer's and
+//! the depthwise layer's, both in the depthwise row), and prints its MACs and GMAC/s beside
+//! this machine's GEMM peak and memory bandwidth (a roofline).
 //! `--versus` times a second configuration too, the two runs interleaved so that both see the
 //! same machine, and prints the ratio (e.g. `--versus "--global gem"`: what the trained global
 //! head costs). Default IMAGE: graf img1, 800x640, from the shared data.
@@ -88,9 +90,10 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
     let net = model.backbone();
     let mut rows = Vec::new();
     let elems = |t: &Tensor<4>| t.dims().iter().product::<usize>() as f64;
-    let mut conv = |name: String, layer: &ur2kid::model::ConvBn, x: Tensor<4>, stride: usize| {
+    // `run` is the layer as the network runs it (with the ReLU6 that it fuses, if any).
+    let mut conv = |name: String, layer: &ur2kid::model::ConvBn, x: Tensor<4>, run: &dyn Fn(Tensor<4>) -> Tensor<4>| {
         let w = layer.weight.dims();
-        let (y, ms) = time(model, runs, || layer.forward(x.clone(), stride, 1, ops));
+        let (y, ms) = time(model, runs, || run(x.clone()));
         let [_, _, h, wd] = y.dims();
         let macs = (w[0] * w[1] * w[2] * w[3] * h * wd) as f64;
         let bytes = 4.0 * (elems(&x) + elems(&y) + (w[0] * w[1] * w[2] * w[3]) as f64);
@@ -103,15 +106,17 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
         relu6_ms += ms;
         y
     };
-    let mut h = relu(conv("stem 3x3/2".into(), &net.stem, model.input_tensor(&input), 2));
+    let stem = |x| net.stem.forward(x, 2, 1, ops);
+    let mut h = relu(conv("stem 3x3/2".into(), &net.stem, model.input_tensor(&input), &stem));
     for (i, block) in net.blocks.iter().enumerate() {
         let x = h.clone();
         if let Some(expand) = &block.expand {
-            h = relu(conv(format!("block {i} expand 1x1"), expand, h, 1));
+            h = conv(format!("block {i} expand 1x1"), expand, h, &|x| block.expand_stage(x, ops));
         }
         let k = block.depthwise.weight.dims()[2];
-        h = relu(conv(format!("block {i} depthwise {k}x{k}/{}", block.stride), &block.depthwise, h, block.stride));
-        h = conv(format!("block {i} project 1x1"), &block.project, h, 1);
+        let name = format!("block {i} depthwise {k}x{k}/{}", block.stride);
+        h = conv(name, &block.depthwise, h, &|x| block.depthwise_stage(x, block.stride, 1, ops));
+        h = conv(format!("block {i} project 1x1"), &block.project, h, &|x| block.project.forward(x, 1, 1, ops));
         if block.residual {
             h = h + x;
         }
@@ -139,7 +144,7 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
     }
     let sum = |kind: &str| rows.iter().filter(|r| r.name.contains(kind)).map(|r| r.ms).sum::<f64>();
     println!(
-        "convolutions {total:.0} ms: 1x1 {:.0} ms, depthwise {:.0} ms, stem {:.0} ms; ReLU6 {relu6_ms:.0} ms",
+        "convolutions {total:.0} ms (with the ReLU6 of the blocks): 1x1 {:.0} ms, depthwise {:.0} ms, stem {:.0} ms; the stem's ReLU6 {relu6_ms:.0} ms",
         sum("1x1"),
         sum("depthwise"),
         sum("stem")
