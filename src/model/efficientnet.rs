@@ -334,22 +334,29 @@ impl MbConv {
         let stride = if dilated { 1 } else { self.stride };
         // Without a residual the block's input is its own, which the in-place kernels need.
         let skip = self.residual.then(|| x.clone());
-        let mut h = x;
-        if ops.rust_depthwise {
-            if let Some(expand) = &self.expand {
-                h = expand.forward(h, 1, 1, ops);
-            }
-            h = self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some());
-        } else {
-            if let Some(expand) = &self.expand {
-                h = ops.relu6(expand.forward(h, 1, 1, ops));
-            }
-            h = ops.relu6(self.depthwise.forward(h, stride, dilation, ops));
-        }
-        h = self.project.forward(h, 1, 1, ops);
+        let h = self.expand_stage(x, ops);
+        let h = self.project.forward(self.depthwise_stage(h, stride, dilation, ops), 1, 1, ops);
         match skip {
             Some(x) => h + x,
             None => h,
+        }
+    }
+
+    /// The expanding 1x1 layer and its ReLU6, which flex leaves to [`Self::depthwise_stage`].
+    pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
+        match &self.expand {
+            Some(expand) if ops.rust_depthwise => expand.forward(x, 1, 1, ops),
+            Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
+            None => x,
+        }
+    }
+
+    /// The depthwise layer and its ReLU6; on flex one pass that also applies the expanding
+    /// layer's ReLU6 ([`Depthwise`]).
+    pub fn depthwise_stage(&self, h: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
+        match ops.rust_depthwise {
+            true => self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some()),
+            false => ops.relu6(self.depthwise.forward(h, stride, dilation, ops)),
         }
     }
 }
