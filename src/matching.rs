@@ -155,16 +155,7 @@ fn nearest_on_cpu(sim: &[f32], nb: usize, want_second: bool) -> Nearest {
             Block { rows, column_best, column_row }
         })
         .collect();
-    // Blocks in row order, so a tie keeps the first row.
-    let (mut column_best, mut best_i) = (vec![f32::NEG_INFINITY; nb], vec![0u32; nb]);
-    for block in &blocks {
-        for j in 0..nb {
-            if block.column_best[j] > column_best[j] {
-                column_best[j] = block.column_best[j];
-                best_i[j] = block.column_row[j];
-            }
-        }
-    }
+    let best_i = column_rows(blocks.iter().map(|b| (&b.column_best[..], &b.column_row[..])), nb);
     let rows = blocks.iter().flat_map(|b| &b.rows);
     Nearest {
         best: rows.clone().map(|r| r.0).collect(),
@@ -172,6 +163,21 @@ fn nearest_on_cpu(sim: &[f32], nb: usize, want_second: bool) -> Nearest {
         best_i,
         second: want_second.then(|| rows.map(|r| r.2).collect()),
     }
+}
+
+/// Per column, the row of its best value over blocks of rows, each given as its columns' best
+/// values and their rows; blocks in row order, so that a tie keeps the first row.
+fn column_rows<'a>(blocks: impl Iterator<Item = (&'a [f32], &'a [u32])>, nb: usize) -> Vec<u32> {
+    let (mut column_best, mut best_i) = (vec![f32::NEG_INFINITY; nb], vec![0u32; nb]);
+    for (values, rows) in blocks {
+        for j in 0..nb {
+            if values[j] > column_best[j] {
+                column_best[j] = values[j];
+                best_i[j] = rows[j];
+            }
+        }
+    }
+    best_i
 }
 
 /// The largest of the values that pass `keep`, in eight lanes, as float max does not

@@ -100,6 +100,19 @@ impl FineMap {
         [orig(net(c[0]), self.scale[0]), orig(net(c[1]), self.scale[1])]
     }
 
+    /// Unit-length samples at `at(x, y)` for x and y in `-half..=half`, row by row, into `out`.
+    #[inline(always)]
+    fn sample_square(&self, half: isize, at: impl Fn(f32, f32) -> [f32; 2], out: &mut Vec<f32>) {
+        let side = (2 * half + 1) as usize;
+        out.resize(side * side * self.channels, 0.0);
+        let mut samples = out.chunks_exact_mut(self.channels);
+        for y in -half..=half {
+            for x in -half..=half {
+                self.sample_into(at(x as f32, y as f32), samples.next().expect("side² samples"));
+            }
+        }
+    }
+
     /// The bilinear sample at `cell`, written into `out` (`channels` long).
     #[inline(always)]
     fn sample_into(&self, cell: [f32; 2], out: &mut [f32]) {
@@ -217,30 +230,12 @@ fn refine_level(
     let (ca, cb) = (a.channels, b.channels);
     let patch_side = (2 * patch + 1) as usize;
     let da = &mut scratch.patch;
-    da.resize(patch_side * patch_side * ca, 0.0);
-    let mut cell = 0;
-    for y in -patch..=patch {
-        for x in -patch..=patch {
-            let (x, y) = (x as f32, y as f32);
-            a.sample_into([pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], &mut da[cell * ca..(cell + 1) * ca]);
-            cell += 1;
-        }
-    }
+    a.sample_square(patch, |x, y| [pa[0] + w0 * x + w1 * y, pa[1] + w2 * x + w3 * y], da);
     let c = b.to_cell(q);
     let m = n + patch * per_cell;
     let side = (2 * m + 1) as usize;
     let lattice = &mut scratch.lattice;
-    lattice.resize(side * side * cb, 0.0);
-    let mut sample = 0;
-    for y in -m..=m {
-        for x in -m..=m {
-            b.sample_into(
-                [c[0] + x as f32 * step, c[1] + y as f32 * step],
-                &mut lattice[sample * cb..(sample + 1) * cb],
-            );
-            sample += 1;
-        }
-    }
+    b.sample_square(m, |x, y| [c[0] + x * step, c[1] + y * step], lattice);
     // Each candidate's sum over the patch, cell by cell in the order the sums always took; a
     // cell's dots with one row of candidates read consecutive lattice samples.
     let row = (2 * n + 1) as usize;

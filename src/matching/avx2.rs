@@ -6,7 +6,7 @@ use std::arch::x86_64::*;
 
 use rayon::prelude::*;
 
-use super::Nearest;
+use super::{Nearest, column_rows};
 
 /// Rows of A and of B per register tile.
 const MR: usize = 6;
@@ -40,16 +40,7 @@ pub fn nearest(a: &[f32], b: &[f32], dim: usize) -> Nearest {
         // SAFETY: `available()` was checked by the caller.
         .map(|(t, rows)| unsafe { task(rows, t * ROWS_PER_TASK, &packed_b, nb, dim) })
         .collect();
-    // Tasks in row order, so a tie keeps the first row.
-    let (mut column_best, mut best_i) = (vec![f32::NEG_INFINITY; nb], vec![0u32; nb]);
-    for t in &tasks {
-        for j in 0..nb {
-            if t.column_best[j] > column_best[j] {
-                column_best[j] = t.column_best[j];
-                best_i[j] = t.column_row[j];
-            }
-        }
-    }
+    let best_i = column_rows(tasks.iter().map(|t| (&t.column_best[..], &t.column_row[..])), nb);
     let best = tasks.iter().flat_map(|t| t.row_best.iter().copied()).take(na).collect();
     let best_j = tasks.iter().flat_map(|t| t.row_column.iter().copied()).take(na).collect();
     Nearest { best, best_j, best_i, second: None }
