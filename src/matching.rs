@@ -46,10 +46,11 @@ pub async fn mutual_nearest(
         return Ok(Correspondences::default());
     }
     let want_second = config.ratio.is_some() && nb > 1;
-    let nearest = match (on_cpu(device), fused_available() && !want_second) {
-        #[cfg(target_arch = "x86_64")]
-        (true, true) => avx2::nearest(a, b, dim),
-        (cpu, _) => {
+    let cpu = on_cpu(device);
+    let fused = if cpu && !want_second { fused_nearest(a, b, dim) } else { None };
+    let nearest = match fused {
+        Some(nearest) => nearest,
+        None => {
             let ta = Tensor::<2>::from_data(TensorData::new(a.to_vec(), [na, dim]), device);
             let tb = Tensor::<2>::from_data(TensorData::new(b.to_vec(), [nb, dim]), device);
             let sim = split_matmul(ta, tb.transpose(), matmul_parts(device));
@@ -78,13 +79,15 @@ pub async fn mutual_nearest(
     Ok(out)
 }
 
-/// Whether the CPU backends compute the similarity and its reductions in one pass
-/// (`avx2::nearest`) rather than through the backend's matmul.
-fn fused_available() -> bool {
+/// The similarity and its reductions in one pass on the CPU backends, where this CPU has a
+/// kernel for it (`avx2::nearest`); `None` leaves them to the backend's matmul.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))] // no kernel there
+fn fused_nearest(a: &[f32], b: &[f32], dim: usize) -> Option<Nearest> {
     #[cfg(target_arch = "x86_64")]
-    return avx2::available();
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    if avx2::available() {
+        return Some(avx2::nearest(a, b, dim));
+    }
+    None
 }
 
 /// Per row of the similarity matrix its best value, that value's column and (for the ratio

@@ -192,7 +192,6 @@ impl ConvBn {
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     relu6: Relu6,
-    rust_depthwise: bool,
     on_ndarray: bool,
     matmul_parts: usize,
     symmetric_stride2: bool,
@@ -214,8 +213,13 @@ impl Ops {
             (false, _) => Relu6::Clamp,
         };
         let on_ndarray = *device == Device::ndarray();
-        let rust_depthwise = relu6 == Relu6::InPlace;
-        Self { relu6, rust_depthwise, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
+        Self { relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
+    }
+
+    /// Where ReLU6 runs in place (flex outside autodiff), the depthwise layers run in Rust with
+    /// the ReLU6 on either side fused in ([`Depthwise`]).
+    fn rust_depthwise(self) -> bool {
+        self.relu6 == Relu6::InPlace
     }
 
     pub fn relu6(self, x: Tensor<4>) -> Tensor<4> {
@@ -345,7 +349,7 @@ impl MbConv {
     /// The expanding 1x1 layer and its ReLU6, which flex leaves to [`Self::depthwise_stage`].
     pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match &self.expand {
-            Some(expand) if ops.rust_depthwise => expand.forward(x, 1, 1, ops),
+            Some(expand) if ops.rust_depthwise() => expand.forward(x, 1, 1, ops),
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
         }
@@ -354,7 +358,7 @@ impl MbConv {
     /// The depthwise layer and its ReLU6; on flex one pass that also applies the expanding
     /// layer's ReLU6 ([`Depthwise`]).
     pub fn depthwise_stage(&self, h: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
-        match ops.rust_depthwise {
+        match ops.rust_depthwise() {
             true => self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some()),
             false => ops.relu6(self.depthwise.forward(h, stride, dilation, ops)),
         }
@@ -445,22 +449,16 @@ impl Backbone {
 mod tests {
     use super::*;
 
+    /// burn's own forms of every op, the reference the others are checked against.
+    const BURN_FORMS: Ops = Ops { relu6: Relu6::Clamp, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+
     #[test]
     #[cfg(feature = "native")]
     fn the_fused_depthwise_layer_matches_burns_convolution_and_clamps() {
         let device = Device::flex();
-        let mut state = 99u64;
-        let mut next = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
-        let burn = Ops {
-            relu6: Relu6::Clamp,
-            rust_depthwise: false,
-            on_ndarray: false,
-            matmul_parts: 1,
-            symmetric_stride2: false,
-        };
+        let mut rng = crate::rng::Rng(99);
+        let mut next = move || rng.unit();
+        let burn = BURN_FORMS;
         // Odd and even sides, both strides, dilation, and the asymmetric "same" padding.
         for (k, stride, dilation, h, w) in
             [(3, 1, 1, 7, 9), (3, 2, 1, 8, 10), (5, 2, 1, 9, 8), (5, 1, 2, 11, 6), (3, 2, 1, 7, 7)]
@@ -473,13 +471,10 @@ mod tests {
             let x = Tensor::<4>::from_data(TensorData::new(x, [1, c, h, w]), &device);
             for relu6_input in [false, true] {
                 let input = if relu6_input { burn.relu6(x.clone()) } else { x.clone() };
-                let want = burn.relu6(conv.forward(input, stride, dilation, burn)).into_data();
-                let got = conv.depthwise_relu6(x.clone(), stride, dilation, relu6_input).into_data();
-                assert_eq!(got.shape(), want.shape(), "k {k} stride {stride} dilation {dilation} {h}x{w}");
-                let (got, want) = (got.try_to_vec::<f32>().unwrap(), want.try_to_vec::<f32>().unwrap());
-                for (g, e) in got.iter().zip(&want) {
-                    assert!((g - e).abs() < 1e-5, "k {k} stride {stride} dilation {dilation} {h}x{w}: {g} vs {e}");
-                }
+                let want = burn.relu6(conv.forward(input, stride, dilation, burn));
+                let got = conv.depthwise_relu6(x.clone(), stride, dilation, relu6_input);
+                let diff = max_diff(got, want);
+                assert!(diff < 1e-5, "k {k} stride {stride} dilation {dilation} {h}x{w}: {diff}");
             }
         }
     }
@@ -535,13 +530,7 @@ mod tests {
     #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
     fn ndarray_forms_of_a_convolution_match_conv2d() {
         let device = Device::ndarray();
-        let direct = Ops {
-            relu6: Relu6::Clamp,
-            rust_depthwise: false,
-            on_ndarray: false,
-            matmul_parts: 1,
-            symmetric_stride2: false,
-        };
+        let direct = BURN_FORMS;
         // Dense layers (1x1 too) as matmuls, split in 1-3 parts; depthwise ones padded here when asymmetric.
         for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
             (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
@@ -569,13 +558,7 @@ mod tests {
     #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
-        let asymmetric = Ops {
-            relu6: Relu6::OneSided,
-            rust_depthwise: false,
-            on_ndarray: false,
-            matmul_parts: 1,
-            symmetric_stride2: false,
-        };
+        let asymmetric = Ops { relu6: Relu6::OneSided, ..BURN_FORMS };
         let symmetric = Ops { symmetric_stride2: true, ..asymmetric };
         for (k, groups, cin, cout, h, w) in
             [(3, 8, 8, 8, 20, 26), (5, 6, 6, 6, 17, 22), (3, 1, 3, 5, 16, 15), (5, 4, 4, 4, 9, 9)]
