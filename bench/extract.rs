@@ -100,14 +100,8 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
         rows.push(Layer { name, macs, bytes, ms });
         y
     };
-    let mut relu6_ms = 0.0;
-    let mut relu = |x: Tensor<4>| {
-        let (y, ms) = time(model, runs, || ops.relu6(x.clone()));
-        relu6_ms += ms;
-        y
-    };
-    let stem = |x| net.stem.forward(x, 2, 1, ops);
-    let mut h = relu(conv("stem 3x3/2".into(), &net.stem, model.input_tensor(&input), &stem));
+    let stem = |x| net.stem_stage(x, ops);
+    let mut h = conv("stem 3x3/2".into(), &net.stem, model.input_tensor(&input), &stem);
     for (i, block) in net.blocks.iter().enumerate() {
         let x = h.clone();
         if let Some(expand) = &block.expand {
@@ -144,7 +138,7 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
     }
     let sum = |kind: &str| rows.iter().filter(|r| r.name.contains(kind)).map(|r| r.ms).sum::<f64>();
     println!(
-        "convolutions {total:.0} ms (with the ReLU6 of the blocks): 1x1 {:.0} ms, depthwise {:.0} ms, stem {:.0} ms; the stem's ReLU6 {relu6_ms:.0} ms",
+        "convolutions {total:.0} ms (with their ReLU6): 1x1 {:.0} ms, depthwise {:.0} ms, stem {:.0} ms",
         sum("1x1"),
         sum("depthwise"),
         sum("stem")

@@ -3,13 +3,15 @@
 //! the largest maps of the network. Here the input's ReLU6 (the expanding layer's), the bias
 //! and the output's ReLU6 are fused in: the expanded map is read once and written never.
 
+use std::borrow::Cow;
+
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-/// A depthwise layer's shape: kernel side, stride, dilation, zero padding before the first row
+/// A convolution's window: kernel side, stride, dilation, zero padding before the first row
 /// and column (the rest follows from the output size).
 #[derive(Clone, Copy, Debug)]
-pub struct Depthwise {
+pub struct Window {
     pub kernel: usize,
     pub stride: usize,
     pub dilation: usize,
@@ -17,17 +19,14 @@ pub struct Depthwise {
     pub out: [usize; 2],
 }
 
-impl Depthwise {
-    /// `relu6(conv(relu6_input ? relu6(x) : x) + bias)`, `weight` as burn's `[c, 1, k, k]`.
-    pub fn relu6(&self, x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, relu6_input: bool) -> Tensor<4> {
+impl Window {
+    /// `relu6(conv(relu6_input ? relu6(x) : x) + bias)`, depthwise, `weight` as burn's `[c, 1, k, k]`.
+    pub fn depthwise_relu6(&self, x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, relu6_input: bool) -> Tensor<4> {
         let [n, c, h, w] = x.dims();
         let device = x.device();
         let (weight, bias) = (floats(weight), floats(bias));
         let input = x.into_data();
-        let input = match input.as_slice::<f32>() {
-            Ok(v) => std::borrow::Cow::Borrowed(v),
-            Err(_) => std::borrow::Cow::Owned(input.try_to_vec::<f32>().expect("a float map")),
-        };
+        let input = float_slice(&input);
         let [oh, ow] = self.out;
         let mut out = vec![0f32; n * c * oh * ow];
         let taps = self.kernel * self.kernel;
@@ -143,6 +142,14 @@ pub fn relu6(v: &mut [f32]) {
     v.iter_mut().for_each(|x| *x = x.max(0.0).min(6.0));
 }
 
-fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(super) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().expect("float weights")
+}
+
+/// A map's floats, borrowed where its bytes are f32 already (flex hands them over unique).
+pub(super) fn float_slice(data: &TensorData) -> Cow<'_, [f32]> {
+    match data.as_slice::<f32>() {
+        Ok(v) => Cow::Borrowed(v),
+        Err(_) => Cow::Owned(data.try_to_vec::<f32>().expect("a float map")),
+    }
 }

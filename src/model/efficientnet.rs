@@ -11,7 +11,7 @@ use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
-use super::depthwise::Depthwise;
+use super::depthwise::Window;
 use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
@@ -143,15 +143,24 @@ impl ConvBn {
         [pad(h), pad(w)]
     }
 
-    /// `relu6` of this depthwise layer on `relu6(x)` (or on `x`), in one pass ([`Depthwise`]).
-    fn depthwise_relu6(&self, x: Tensor<4>, stride: usize, dilation: usize, relu6_input: bool) -> Tensor<4> {
-        let [_, _, h, w] = x.dims();
+    /// The "same" window of this layer on an `h` x `w` map.
+    fn window(&self, [h, w]: [usize; 2], stride: usize, dilation: usize) -> Window {
         let [ph, pw] = self.same_padding([h, w], stride, dilation);
         let span = (self.kernel() - 1) * dilation + 1;
         let out = |n: usize, (a, b): (usize, usize)| (n + a + b - span) / stride + 1;
-        let shape =
-            Depthwise { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] };
-        shape.relu6(x, self.weight.val(), self.bias.val(), relu6_input)
+        Window { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] }
+    }
+
+    /// `relu6` of this depthwise layer on `relu6(x)` (or on `x`), in one pass ([`Window::depthwise_relu6`]).
+    fn depthwise_relu6(&self, x: Tensor<4>, stride: usize, dilation: usize, relu6_input: bool) -> Tensor<4> {
+        let [_, _, h, w] = x.dims();
+        self.window([h, w], stride, dilation).depthwise_relu6(x, self.weight.val(), self.bias.val(), relu6_input)
+    }
+
+    /// `relu6` of this dense layer ([`Window::dense_relu6`]), for few input channels (the stem).
+    fn dense_relu6(&self, x: Tensor<4>, stride: usize) -> Tensor<4> {
+        let [_, _, h, w] = x.dims();
+        self.window([h, w], stride, 1).dense_relu6(x, self.weight.val(), self.bias.val())
     }
 
     pub fn forward(&self, x: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
@@ -216,9 +225,9 @@ impl Ops {
         Self { relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
     }
 
-    /// Where ReLU6 runs in place (flex outside autodiff), the depthwise layers run in Rust with
-    /// the ReLU6 on either side fused in ([`Depthwise`]).
-    fn rust_depthwise(self) -> bool {
+    /// Where ReLU6 runs in place (flex outside autodiff), the stem and the depthwise layers run
+    /// in Rust with the ReLU6 on either side fused in ([`Window`]).
+    fn rust_kernels(self) -> bool {
         self.relu6 == Relu6::InPlace
     }
 
@@ -349,16 +358,16 @@ impl MbConv {
     /// The expanding 1x1 layer and its ReLU6, which flex leaves to [`Self::depthwise_stage`].
     pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match &self.expand {
-            Some(expand) if ops.rust_depthwise() => expand.forward(x, 1, 1, ops),
+            Some(expand) if ops.rust_kernels() => expand.forward(x, 1, 1, ops),
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
         }
     }
 
     /// The depthwise layer and its ReLU6; on flex one pass that also applies the expanding
-    /// layer's ReLU6 ([`Depthwise`]).
+    /// layer's ReLU6 ([`Window::depthwise_relu6`]).
     pub fn depthwise_stage(&self, h: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
-        match ops.rust_depthwise() {
+        match ops.rust_kernels() {
             true => self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some()),
             false => ops.relu6(self.depthwise.forward(h, stride, dilation, ops)),
         }
@@ -404,6 +413,14 @@ impl Backbone {
         Self { stem: ConvBn::zeros(3, 32, 3, 1, device), blocks, stage_ends: ends }
     }
 
+    /// The stem and its ReLU6, fused on flex ([`Window::dense_relu6`]).
+    pub fn stem_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
+        match ops.rust_kernels() {
+            true => self.stem.dense_relu6(x, 2),
+            false => ops.relu6(self.stem.forward(x, 2, 1, ops)),
+        }
+    }
+
     /// Runs the network on normalised NCHW input. Stages 3-5 run no coarser than
     /// `local_stride` (4, 8 or 16): each stride-2 block past it runs at stride 1 and the
     /// layers after it dilated (à trous), so c2 and c3 come at `local_stride` on the grid of
@@ -412,7 +429,7 @@ impl Backbone {
     pub fn forward(&self, x: Tensor<4>, local_stride: usize) -> Stages {
         let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
         let ops = Ops::for_device(&x.device());
-        let mut h = ops.relu6(self.stem.forward(x, 2, 1, ops));
+        let mut h = self.stem_stage(x, ops);
         let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(5);
         for (i, block) in self.blocks.iter().enumerate() {
@@ -476,6 +493,28 @@ mod tests {
                 let diff = max_diff(got, want);
                 assert!(diff < 1e-5, "k {k} stride {stride} dilation {dilation} {h}x{w}: {diff}");
             }
+        }
+    }
+
+    #[test]
+    #[cfg(feature = "native")]
+    fn the_fused_stem_matches_burns_convolution_and_clamps() {
+        let device = Device::flex();
+        let mut rng = crate::rng::Rng(7);
+        let mut next = move || rng.unit();
+        let burn = BURN_FORMS;
+        // Odd and even sides (the "same" padding both ways), rows wider and narrower than a register block.
+        for (k, stride, cin, cout, h, w) in
+            [(3, 2, 3, 32, 9, 70), (3, 2, 3, 5, 8, 10), (5, 1, 2, 4, 7, 33), (3, 2, 1, 3, 5, 5)]
+        {
+            let weight: Vec<f32> = (0..cout * cin * k * k).map(|_| next() - 0.5).collect();
+            let bias: Vec<f32> = (0..cout).map(|_| next() * 2.0 - 1.0).collect();
+            let conv = ConvBn::from_folded(weight, [cout, cin, k, k], bias, 1, &device);
+            let x: Vec<f32> = (0..2 * cin * h * w).map(|_| next() * 12.0 - 3.0).collect();
+            let x = Tensor::<4>::from_data(TensorData::new(x, [2, cin, h, w]), &device);
+            let want = burn.relu6(conv.forward(x.clone(), stride, 1, burn));
+            let diff = max_diff(conv.dense_relu6(x, stride), want);
+            assert!(diff < 1e-5, "k {k} stride {stride} {cin}->{cout} {h}x{w}: {diff}");
         }
     }
 

@@ -3,6 +3,7 @@
 mod classifier;
 mod depthwise;
 mod efficientnet;
+mod stem;
 
 pub use classifier::Classifier;
 pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Ops, Stages, Variant, dense_conv2d};
