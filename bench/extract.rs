@@ -53,6 +53,28 @@ fn time<T>(model: &ur2kid::Ur2kid, runs: usize, f: impl Fn() -> T) -> (T, f64) {
     (out, median(ms))
 }
 
+/// As [`time`] for a layer on `x`: each run gets its own copy of `x`, made before the clock
+/// starts, so that a kernel that takes over its input's buffer pays no copy for it.
+fn time_layer(
+    model: &ur2kid::Ur2kid,
+    runs: usize,
+    x: &Tensor<4>,
+    f: impl Fn(Tensor<4>) -> Tensor<4>,
+) -> (Tensor<4>, f64) {
+    let own = || Tensor::<4>::from_data(x.to_data(), model.device());
+    let mut out = f(own());
+    let mut ms = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let input = own();
+        model.device().sync().expect("sync");
+        let t = std::time::Instant::now();
+        out = f(input);
+        model.device().sync().expect("sync");
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    (out, median(ms))
+}
+
 /// One row of the roofline: a layer, its multiply-accumulates and the bytes it must move.
 struct Layer {
     name: String,
@@ -93,7 +115,7 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
     // `run` is the layer as the network runs it (with the ReLU6 that it fuses, if any).
     let mut conv = |name: String, layer: &ur2kid::model::ConvBn, x: Tensor<4>, run: &dyn Fn(Tensor<4>) -> Tensor<4>| {
         let w = layer.weight.dims();
-        let (y, ms) = time(model, runs, || run(x.clone()));
+        let (y, ms) = time_layer(model, runs, &x, run);
         let [_, _, h, wd] = y.dims();
         let macs = (w[0] * w[1] * w[2] * w[3] * h * wd) as f64;
         let bytes = 4.0 * (elems(&x) + elems(&y) + (w[0] * w[1] * w[2] * w[3]) as f64);

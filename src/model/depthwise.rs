@@ -4,6 +4,7 @@
 //! and the output's ReLU6 are fused in: the expanded map is read once and written never.
 
 use std::borrow::Cow;
+use std::mem::MaybeUninit;
 
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
@@ -20,119 +21,158 @@ pub struct Window {
 }
 
 impl Window {
-    /// `relu6(conv(relu6_input ? relu6(x) : x) + bias)`, depthwise, `weight` as burn's `[c, 1, k, k]`.
-    pub fn depthwise_relu6(&self, x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, relu6_input: bool) -> Tensor<4> {
+    /// `relu6(conv(x') + bias)`, depthwise, `weight` as burn's `[c, 1, k, k]`, where `x'` is
+    /// `relu6(x + expand_bias)` after an expanding layer (its bias and ReLU6 left to this pass),
+    /// else `x`.
+    pub fn depthwise_relu6(
+        &self,
+        x: Tensor<4>,
+        weight: Tensor<4>,
+        bias: Tensor<1>,
+        expand_bias: Option<Tensor<1>>,
+    ) -> Tensor<4> {
         let [n, c, h, w] = x.dims();
         let device = x.device();
-        let (weight, bias) = (floats(weight), floats(bias));
+        let (weight, bias, expand_bias) = (floats(weight), floats(bias), expand_bias.map(floats));
         let input = x.into_data();
         let input = float_slice(&input);
         let [oh, ow] = self.out;
-        let mut out = vec![0f32; n * c * oh * ow];
+        let len = n * c * oh * ow;
+        let mut out = Vec::with_capacity(len);
         let taps = self.kernel * self.kernel;
-        out.par_chunks_mut(oh * ow).zip(input.par_chunks(h * w)).enumerate().for_each_init(
+        out.spare_capacity_mut()[..len].par_chunks_mut(oh * ow).zip(input.par_chunks(h * w)).enumerate().for_each_init(
             Vec::new,
-            |scratch, (plane, (out, x))| {
+            |lines, (plane, (out, x))| {
                 let ch = plane % c;
                 let (weight, bias) = (&weight[ch * taps..(ch + 1) * taps], bias[ch]);
+                let pre = expand_bias.as_ref().map(|b| b[ch]);
                 #[cfg(target_arch = "x86_64")]
                 if is_x86_feature_detected!("avx2") {
                     // SAFETY: this CPU has AVX2.
-                    return unsafe { self.plane_avx2(x, [h, w], weight, bias, relu6_input, scratch, out) };
+                    unsafe {
+                        let line = self.lay_out_avx2(x, [h, w], pre, lines);
+                        return self.sum_plane_avx2(lines, line, h, weight, bias, out);
+                    }
                 }
-                self.plane(x, [h, w], weight, bias, relu6_input, scratch, out)
+                let line = self.lay_out(x, [h, w], pre, lines);
+                self.sum_plane(lines, line, h, weight, bias, out)
             },
         );
+        // SAFETY: `sum_plane` wrote every output value.
+        unsafe { out.set_len(len) };
         Tensor::from_data(TensorData::new(out, [n, c, oh, ow]), &device)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    fn plane_avx2(
-        &self,
-        x: &[f32],
-        size: [usize; 2],
-        weight: &[f32],
-        bias: f32,
-        relu6_input: bool,
-        scratch: &mut Vec<f32>,
-        out: &mut [f32],
-    ) {
-        self.plane(x, size, weight, bias, relu6_input, scratch, out)
+    fn lay_out_avx2(&self, x: &[f32], size: [usize; 2], pre: Option<f32>, lines: &mut Vec<f32>) -> usize {
+        self.lay_out(x, size, pre, lines)
     }
 
-    /// One channel. Its rows are first split by column phase (at stride 2: the even columns,
-    /// then the odd ones), clamped if asked, so that every tap reads a contiguous run; each
-    /// output row starts at the bias and takes each tap as one pass along the row, which
-    /// vectorises. Padding is where the index ranges end. (Summing a row's column taps in one
-    /// pass was 10% slower.)
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn plane(
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn sum_plane_avx2(
         &self,
-        x: &[f32],
-        [h, w]: [usize; 2],
+        lines: &[f32],
+        line: usize,
+        h: usize,
         weight: &[f32],
         bias: f32,
-        relu6_input: bool,
-        scratch: &mut Vec<f32>,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
     ) {
+        self.sum_plane(lines, line, h, weight, bias, out)
+    }
+
+    /// One channel's input rows as zero-padded lines, one per column phase (at stride 2: the
+    /// even columns, then the odd ones), as `relu6(x + pre)` if `pre`, so that each tap of a
+    /// block of `LANES` output columns reads `LANES` contiguous values. Returns a line's length.
+    #[inline(always)]
+    fn lay_out(&self, x: &[f32], [h, w]: [usize; 2], pre: Option<f32>, lines: &mut Vec<f32>) -> usize {
         let [_, ow] = self.out;
-        let (k, s, d) = (self.kernel, self.stride, self.dilation);
-        let [pt, pl] = self.pad.map(|p| p as isize);
-        // Where phase p of a row starts: the columns p, p + s, ... come after the earlier phases'.
-        let phase_start: Vec<usize> = (0..s).map(|p| (0..p).map(|q| (w - q).div_ceil(s)).sum()).collect();
-        let x: &[f32] = if s == 1 && !relu6_input {
-            x
-        } else {
-            scratch.resize(h * w, 0.0);
-            for (row, split) in x.chunks_exact(w).zip(scratch.chunks_exact_mut(w)) {
+        let (k, s, d, pl) = (self.kernel, self.stride, self.dilation, self.pad[1]);
+        // Phase p's line holds padded columns p, p + s, ...; tap kx reads from kx * d / s on.
+        let line = ow.div_ceil(LANES) * LANES + (k - 1) * d / s;
+        lines.resize(h * s * line, 0.0);
+        for (row, phases) in x.chunks_exact(w).zip(lines.chunks_exact_mut(s * line)) {
+            for (p, phase) in phases.chunks_exact_mut(line).enumerate() {
+                // Padded column s * i + p is input column s * i + p - pl.
+                let first = pl.saturating_sub(p).div_ceil(s);
+                let end = (w + pl).saturating_sub(p).div_ceil(s).min(line).max(first);
+                phase[..first].fill(0.0);
+                phase[end..].fill(0.0);
+                let inside = &mut phase[first..end];
                 match s {
-                    1 => split.copy_from_slice(row),
-                    _ => {
-                        for (p, &start) in phase_start.iter().enumerate() {
-                            split[start..].iter_mut().zip(row[p..].iter().step_by(s)).for_each(|(o, v)| *o = *v);
-                        }
-                    }
+                    1 => inside.copy_from_slice(&row[first - pl..end - pl]),
+                    _ => inside.iter_mut().zip(row[s * first + p - pl..].iter().step_by(s)).for_each(|(o, v)| *o = *v),
                 }
-                if relu6_input {
-                    relu6(split);
+                if let Some(b) = pre {
+                    relu6_shifted(inside, b);
                 }
             }
-            scratch
-        };
-        // Per column tap: the output columns whose input column ox * s + offset lies in 0..w,
-        // and where the first of them reads in the phase-split row.
-        let runs: Vec<(usize, usize, usize)> = (0..k)
-            .map(|kx| {
-                let offset = (kx * d) as isize - pl;
-                let first = if offset < 0 { (-offset as usize).div_ceil(s) } else { 0 };
-                let end = if (w as isize) > offset { ((w as isize - offset) as usize).div_ceil(s).min(ow) } else { 0 };
-                let column = ((first * s) as isize + offset).max(0) as usize;
-                (first, end.max(first), phase_start[column % s] + column / s)
-            })
-            .collect();
+        }
+        line
+    }
+
+    /// Each block of `LANES` output columns sums all its taps in registers and is stored once,
+    /// clamped. (A pass along the row per tap, adding into the stored row, was bound by its
+    /// stores and by the rows' tails.)
+    #[inline(always)]
+    fn sum_plane(&self, lines: &[f32], line: usize, h: usize, weight: &[f32], bias: f32, out: &mut [MaybeUninit<f32>]) {
+        let [_, ow] = self.out;
+        let (k, s, d, pt) = (self.kernel, self.stride, self.dilation, self.pad[0] as isize);
+        // Each tap's offset from the line of kernel row 0 (which may lie in the padding).
+        let tap = |ky: usize, kx: usize| (weight[ky * k + kx], (ky * d * s + (kx * d) % s) * line + kx * d / s);
+        let all: Vec<(f32, usize)> = (0..k).flat_map(|ky| (0..k).map(move |kx| tap(ky, kx))).collect();
+        let mut some = Vec::with_capacity(k * k);
         for (oy, row) in out.chunks_exact_mut(ow).enumerate() {
-            row.fill(bias);
-            for ky in 0..k {
-                let iy = (oy * s + ky * d) as isize - pt;
-                if !(0..h as isize).contains(&iy) {
-                    continue;
-                }
-                let line = &x[iy as usize * w..(iy as usize + 1) * w];
-                for (&(first, end, start), &tap) in runs.iter().zip(&weight[ky * k..(ky + 1) * k]) {
-                    if first == end {
-                        continue;
+            let top = (oy * s) as isize - pt;
+            let rows = (0..k).filter(|ky| (0..h as isize).contains(&(top + (ky * d) as isize)));
+            let inside = top >= 0 && top + (((k - 1) * d) as isize) < h as isize;
+            let (taps, at) = match inside {
+                true => (&all, top as usize * s * line),
+                // At the top and bottom, only the kernel rows inside, from the first one's line.
+                false => {
+                    let first = rows.clone().next().expect("a kernel row inside the map");
+                    let base = (top + (first * d) as isize) as usize * s * line;
+                    some.clear();
+                    for ky in rows {
+                        let skip = first * d * s * line;
+                        some.extend((0..k).map(|kx| tap(ky, kx)).map(|(w, offset)| (w, offset - skip)));
                     }
-                    let line = &line[start..start + (end - first)];
-                    row[first..end].iter_mut().zip(line).for_each(|(o, v)| *o += tap * v);
+                    (&some, base)
                 }
+            };
+            for (block, out) in row.chunks_mut(LANES).enumerate() {
+                let acc = sum_block(lines, taps, at + block * LANES, bias);
+                out.iter_mut().zip(acc).for_each(|(o, v)| _ = o.write(v));
             }
-            relu6(row);
         }
     }
+}
+
+/// `relu6(bias + sum of weight * lines[offset + at..][..LANES])` over `taps` of (weight, offset),
+/// the block's sums held in registers.
+#[inline(always)]
+pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f32) -> [f32; LANES] {
+    let mut acc = [bias; LANES];
+    for &(weight, offset) in taps {
+        let values: &[f32; LANES] = lines[offset + at..][..LANES].try_into().expect("a full block");
+        for (a, v) in acc.iter_mut().zip(values) {
+            *a += weight * v;
+        }
+    }
+    relu6(&mut acc);
+    acc
+}
+
+/// Output columns summed together in registers.
+pub(super) const LANES: usize = 32;
+
+/// `min(max(v + b, 0), 6)` in place.
+#[inline(always)]
+#[allow(clippy::manual_clamp)]
+fn relu6_shifted(v: &mut [f32], b: f32) {
+    v.iter_mut().for_each(|x| *x = (*x + b).max(0.0).min(6.0));
 }
 
 /// `min(max(v, 0), 6)` in place. Not `f32::clamp`, which does not vectorise.

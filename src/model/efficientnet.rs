@@ -151,10 +151,27 @@ impl ConvBn {
         Window { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] }
     }
 
-    /// `relu6` of this depthwise layer on `relu6(x)` (or on `x`), in one pass ([`Window::depthwise_relu6`]).
-    fn depthwise_relu6(&self, x: Tensor<4>, stride: usize, dilation: usize, relu6_input: bool) -> Tensor<4> {
+    /// `relu6` of this depthwise layer on `relu6(x + expand_bias)` (or on `x`), in one pass
+    /// ([`Window::depthwise_relu6`]).
+    fn depthwise_relu6(
+        &self,
+        x: Tensor<4>,
+        stride: usize,
+        dilation: usize,
+        expand_bias: Option<Tensor<1>>,
+    ) -> Tensor<4> {
         let [_, _, h, w] = x.dims();
-        self.window([h, w], stride, dilation).depthwise_relu6(x, self.weight.val(), self.bias.val(), relu6_input)
+        self.window([h, w], stride, dilation).depthwise_relu6(x, self.weight.val(), self.bias.val(), expand_bias)
+    }
+
+    /// This 1x1 layer without its bias.
+    fn pointwise_unbiased(&self, x: Tensor<4>) -> Tensor<4> {
+        conv2d(
+            x,
+            self.weight.val(),
+            None,
+            ConvOptions { stride: [1, 1], padding: [(0, 0), (0, 0)], dilation: [1, 1], groups: 1 },
+        )
     }
 
     /// `relu6` of this dense layer ([`Window::dense_relu6`]), for few input channels (the stem).
@@ -355,20 +372,21 @@ impl MbConv {
         }
     }
 
-    /// The expanding 1x1 layer and its ReLU6, which flex leaves to [`Self::depthwise_stage`].
+    /// The expanding 1x1 layer and its ReLU6; flex leaves the bias and the ReLU6 to
+    /// [`Self::depthwise_stage`].
     pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match &self.expand {
-            Some(expand) if ops.rust_kernels() => expand.forward(x, 1, 1, ops),
+            Some(expand) if ops.rust_kernels() => expand.pointwise_unbiased(x),
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
         }
     }
 
     /// The depthwise layer and its ReLU6; on flex one pass that also applies the expanding
-    /// layer's ReLU6 ([`Window::depthwise_relu6`]).
+    /// layer's bias and ReLU6 ([`Window::depthwise_relu6`]).
     pub fn depthwise_stage(&self, h: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
         match ops.rust_kernels() {
-            true => self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.is_some()),
+            true => self.depthwise.depthwise_relu6(h, stride, dilation, self.expand.as_ref().map(|e| e.bias.val())),
             false => ops.relu6(self.depthwise.forward(h, stride, dilation, ops)),
         }
     }
@@ -476,20 +494,31 @@ mod tests {
         let mut rng = crate::rng::Rng(99);
         let mut next = move || rng.unit();
         let burn = BURN_FORMS;
-        // Odd and even sides, both strides, dilation, and the asymmetric "same" padding.
-        for (k, stride, dilation, h, w) in
-            [(3, 1, 1, 7, 9), (3, 2, 1, 8, 10), (5, 2, 1, 9, 8), (5, 1, 2, 11, 6), (3, 2, 1, 7, 7)]
-        {
+        // Odd and even sides, both strides, dilation, the asymmetric "same" padding, and rows of
+        // several register blocks.
+        for (k, stride, dilation, h, w) in [
+            (3, 1, 1, 7, 9),
+            (3, 2, 1, 8, 10),
+            (5, 2, 1, 9, 8),
+            (5, 1, 2, 11, 6),
+            (3, 2, 1, 7, 7),
+            (5, 1, 1, 6, 70),
+            (3, 2, 1, 5, 131),
+            (5, 2, 1, 4, 64),
+        ] {
             let c = 3;
             let weight: Vec<f32> = (0..c * k * k).map(|_| next() - 0.5).collect();
             let bias: Vec<f32> = (0..c).map(|_| next() * 2.0 - 1.0).collect();
             let conv = ConvBn::from_folded(weight, [c, 1, k, k], bias, c, &device);
             let x: Vec<f32> = (0..c * h * w).map(|_| next() * 12.0 - 3.0).collect();
             let x = Tensor::<4>::from_data(TensorData::new(x, [1, c, h, w]), &device);
-            for relu6_input in [false, true] {
-                let input = if relu6_input { burn.relu6(x.clone()) } else { x.clone() };
+            let expand_bias: Vec<f32> = (0..c).map(|_| next() * 4.0 - 2.0).collect();
+            let expand_bias = Tensor::<1>::from_data(TensorData::new(expand_bias, [c]), &device);
+            for expanded in [false, true] {
+                let shift = expand_bias.clone().reshape([1, c, 1, 1]);
+                let input = if expanded { burn.relu6(x.clone() + shift) } else { x.clone() };
                 let want = burn.relu6(conv.forward(input, stride, dilation, burn));
-                let got = conv.depthwise_relu6(x.clone(), stride, dilation, relu6_input);
+                let got = conv.depthwise_relu6(x.clone(), stride, dilation, expanded.then(|| expand_bias.clone()));
                 let diff = max_diff(got, want);
                 assert!(diff < 1e-5, "k {k} stride {stride} dilation {dilation} {h}x{w}: {diff}");
             }

@@ -7,10 +7,7 @@
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::depthwise::{Window, float_slice, floats, relu6};
-
-/// Output columns summed together in registers.
-const LANES: usize = 32;
+use super::depthwise::{LANES, Window, float_slice, floats, sum_block};
 
 impl Window {
     /// `relu6(conv(x) + bias)` for a dense `weight` `[cout, cin, k, k]` (dilation 1).
@@ -103,16 +100,12 @@ fn sum_rows_avx2(lines: &[f32], weight: &[f32], bias: &[f32], ow: usize, store: 
 fn sum_rows(lines: &[f32], weight: &[f32], bias: &[f32], ow: usize, store: &dyn Fn(usize, usize, &[f32])) {
     let width = padded(ow);
     let taps = lines.len() / width;
+    let mut offsets = Vec::with_capacity(taps);
     for (oc, (weights, &b)) in weight.chunks_exact(taps).zip(bias).enumerate() {
+        offsets.clear();
+        offsets.extend(weights.iter().enumerate().map(|(tap, &w)| (w, tap * width)));
         for start in (0..width).step_by(LANES) {
-            let mut acc = [b; LANES];
-            for (tap, &wt) in weights.iter().enumerate() {
-                let line: &[f32; LANES] = lines[tap * width + start..][..LANES].try_into().expect("a full chunk");
-                for (a, v) in acc.iter_mut().zip(line) {
-                    *a += wt * v;
-                }
-            }
-            relu6(&mut acc);
+            let acc = sum_block(lines, &offsets, start, b);
             store(oc, start, &acc[..LANES.min(ow - start)]);
         }
     }
