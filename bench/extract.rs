@@ -132,10 +132,11 @@ fn layers(model: &ur2kid::Ur2kid, img: &image::RgbImage, runs: usize) {
         let k = block.depthwise.weight.dims()[2];
         let name = format!("block {i} depthwise {k}x{k}/{}", block.stride);
         h = conv(name, &block.depthwise, h, &|x| block.depthwise_stage(x, block.stride, 1, ops));
-        h = conv(format!("block {i} project 1x1"), &block.project, h, &|x| block.project.forward(x, 1, 1, ops));
-        if block.residual {
-            h = h + x;
-        }
+        // The residual, where there is one, is added by the projecting layer (on flex in its GEMM).
+        let skip = block.residual.then_some(x);
+        let own = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
+        let name = format!("block {i} project 1x1{}", if block.residual { " + residual" } else { "" });
+        h = conv(name, &block.project, h, &|h| block.project_stage(h, skip.as_ref().map(own), ops));
     }
     let [_, _, hh, ww] = model.input_tensor(&input).dims();
     println!(

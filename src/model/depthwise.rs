@@ -101,12 +101,17 @@ impl Window {
                 phase[..first].fill(0.0);
                 phase[end..].fill(0.0);
                 let inside = &mut phase[first..end];
-                match s {
-                    1 => inside.copy_from_slice(&row[first - pl..end - pl]),
-                    _ => inside.iter_mut().zip(row[s * first + p - pl..].iter().step_by(s)).for_each(|(o, v)| *o = *v),
-                }
-                if let Some(b) = pre {
-                    relu6_shifted(inside, b);
+                match (s, pre) {
+                    (1, None) => inside.copy_from_slice(&row[first - pl..end - pl]),
+                    (1, Some(b)) => inside.iter_mut().zip(&row[first - pl..]).for_each(|(o, v)| *o = relu6_of(v + b)),
+                    (_, pre) => {
+                        let b = pre.unwrap_or(0.0);
+                        let values = row[s * first + p - pl..].iter().step_by(s);
+                        inside
+                            .iter_mut()
+                            .zip(values)
+                            .for_each(|(o, v)| *o = if pre.is_some() { relu6_of(v + b) } else { *v });
+                    }
                 }
             }
         }
@@ -168,11 +173,11 @@ pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f
 /// Output columns summed together in registers.
 pub(super) const LANES: usize = 32;
 
-/// `min(max(v + b, 0), 6)` in place.
+/// `min(max(v, 0), 6)`.
 #[inline(always)]
 #[allow(clippy::manual_clamp)]
-fn relu6_shifted(v: &mut [f32], b: f32) {
-    v.iter_mut().for_each(|x| *x = (*x + b).max(0.0).min(6.0));
+fn relu6_of(v: f32) -> f32 {
+    v.max(0.0).min(6.0)
 }
 
 /// `min(max(v, 0), 6)` in place. Not `f32::clamp`, which does not vectorise.

@@ -11,7 +11,9 @@ use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
-use super::depthwise::Window;
+use super::depthwise::{Window, float_slice, floats};
+#[cfg(feature = "native")]
+use super::pointwise;
 use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
@@ -162,16 +164,6 @@ impl ConvBn {
     ) -> Tensor<4> {
         let [_, _, h, w] = x.dims();
         self.window([h, w], stride, dilation).depthwise_relu6(x, self.weight.val(), self.bias.val(), expand_bias)
-    }
-
-    /// This 1x1 layer without its bias.
-    fn pointwise_unbiased(&self, x: Tensor<4>) -> Tensor<4> {
-        conv2d(
-            x,
-            self.weight.val(),
-            None,
-            ConvOptions { stride: [1, 1], padding: [(0, 0), (0, 0)], dilation: [1, 1], groups: 1 },
-        )
     }
 
     /// `relu6` of this dense layer ([`Window::dense_relu6`]), for few input channels (the stem).
@@ -362,23 +354,86 @@ impl MbConv {
     /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
     pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, ops: Ops) -> Tensor<4> {
         let stride = if dilated { 1 } else { self.stride };
-        // Without a residual the block's input is its own, which the in-place kernels need.
+        #[cfg(feature = "native")]
+        if ops.rust_kernels() {
+            return self.forward_on_buffers(x, stride, dilation);
+        }
         let skip = self.residual.then(|| x.clone());
         let h = self.expand_stage(x, ops);
-        let h = self.project.forward(self.depthwise_stage(h, stride, dilation, ops), 1, 1, ops);
-        match skip {
-            Some(x) => h + x,
-            None => h,
-        }
+        self.project_stage(self.depthwise_stage(h, stride, dilation, ops), skip, ops)
+    }
+
+    /// The block as [`Self::expand_stage`], [`Self::depthwise_stage`] and
+    /// [`Self::project_stage`] run it on flex, over the maps' own buffers: the input is read
+    /// once for the expanding layer, and where there is a residual it becomes the output.
+    #[cfg(feature = "native")]
+    fn forward_on_buffers(&self, x: Tensor<4>, stride: usize, dilation: usize) -> Tensor<4> {
+        let device = x.device();
+        let [n, _, h, w] = x.dims();
+        let input = x.into_data();
+        let (expanded, skip) = match &self.expand {
+            Some(expand) => {
+                let mid = expand.weight.dims()[0];
+                let values = self.expand_on(&input, h * w);
+                (Tensor::from_data(TensorData::new(values, [n, mid, h, w]), &device), self.residual.then_some(input))
+            }
+            None => {
+                let skip = self.residual.then(|| input.clone());
+                (Tensor::from_data(input, &device), skip)
+            }
+        };
+        let h = self.depthwise.depthwise_relu6(expanded, stride, dilation, self.expand.as_ref().map(|e| e.bias.val()));
+        self.project_on(h, skip.map(|s| s.try_into_vec::<f32>().expect("a float map")).unwrap_or_default())
+    }
+
+    /// The expanding layer on flex, without its bias: `weight · x` for maps of `hw` cells.
+    #[cfg(feature = "native")]
+    fn expand_on(&self, x: &TensorData, hw: usize) -> Vec<f32> {
+        let expand = self.expand.as_ref().expect("an expanding layer");
+        let [mid, cin, _, _] = expand.weight.dims();
+        let n = x.num_elements() / (cin * hw);
+        pointwise::product(&float_slice(x), &floats(expand.weight.val()), [n, cin, mid, hw], Vec::new())
+    }
+
+    /// The projecting layer on flex: `out + bias + weight · h`, `out` empty for zeros.
+    #[cfg(feature = "native")]
+    fn project_on(&self, h: Tensor<4>, out: Vec<f32>) -> Tensor<4> {
+        let [n, mid, oh, ow] = h.dims();
+        let cout = self.project.weight.dims()[0];
+        let out = pointwise::add_bias(out, &floats(self.project.bias.val()), [n, cout, oh * ow]);
+        let device = h.device();
+        let h = h.into_data();
+        let out =
+            pointwise::product(&float_slice(&h), &floats(self.project.weight.val()), [n, mid, cout, oh * ow], out);
+        Tensor::from_data(TensorData::new(out, [n, cout, oh, ow]), &device)
     }
 
     /// The expanding 1x1 layer and its ReLU6; flex leaves the bias and the ReLU6 to
     /// [`Self::depthwise_stage`].
     pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match &self.expand {
-            Some(expand) if ops.rust_kernels() => expand.pointwise_unbiased(x),
+            #[cfg(feature = "native")]
+            Some(expand) if ops.rust_kernels() => {
+                let ([n, _, h, w], mid, device) = (x.dims(), expand.weight.dims()[0], x.device());
+                let values = self.expand_on(&x.into_data(), h * w);
+                Tensor::from_data(TensorData::new(values, [n, mid, h, w]), &device)
+            }
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
+        }
+    }
+
+    /// The projecting 1x1 layer and the residual; on flex one GEMM onto the bias and `skip`.
+    pub fn project_stage(&self, h: Tensor<4>, skip: Option<Tensor<4>>, ops: Ops) -> Tensor<4> {
+        #[cfg(feature = "native")]
+        if ops.rust_kernels() {
+            let skip = skip.map(|s| s.into_data().try_into_vec::<f32>().expect("a float map"));
+            return self.project_on(h, skip.unwrap_or_default());
+        }
+        let h = self.project.forward(h, 1, 1, ops);
+        match skip {
+            Some(x) => h + x,
+            None => h,
         }
     }
 
@@ -445,8 +500,12 @@ impl Backbone {
     /// the stride-`local_stride` layer. Stage 6 then runs on the cells of the trained
     /// stride-16 lattice.
     pub fn forward(&self, x: Tensor<4>, local_stride: usize) -> Stages {
-        let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
         let ops = Ops::for_device(&x.device());
+        self.forward_with(x, local_stride, ops)
+    }
+
+    fn forward_with(&self, x: Tensor<4>, local_stride: usize, ops: Ops) -> Stages {
+        let [e1, e2, e3, e4] = [self.stage_ends[0], self.stage_ends[1], self.stage_ends[2], self.stage_ends[3]];
         let mut h = self.stem_stage(x, ops);
         let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(5);
@@ -639,6 +698,28 @@ mod tests {
             let (a, b) = (conv.forward(x.clone(), 2, 1, asymmetric), conv.forward(x, 2, 1, symmetric));
             assert_eq!(a.dims(), [1, cout, h.div_ceil(2), w.div_ceil(2)]);
             assert!(max_diff(a, b) < 1e-4, "k {k}, {h}x{w}");
+        }
+    }
+
+    #[test]
+    fn the_network_on_flex_kernels_matches_burns_forms() {
+        let device = Device::flex();
+        let net = random_backbone(&device);
+        let x = Tensor::<4>::random([1, 3, 70, 90], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+        let flex = Ops::for_device(&device);
+        assert!(flex.rust_kernels());
+        for local_stride in [8, 16] {
+            let (got, want) = (
+                net.forward_with(x.clone(), local_stride, flex),
+                net.forward_with(x.clone(), local_stride, BURN_FORMS),
+            );
+            for (got, want) in
+                [(got.c0, want.c0), (got.c1, want.c1), (got.c2, want.c2), (got.c3, want.c3), (got.c4, want.c4)]
+            {
+                let scale: f32 = want.clone().abs().max().into_scalar();
+                let diff = max_diff(got, want);
+                assert!(diff <= 1e-4 * scale.max(1.0), "local stride {local_stride}: {diff} of {scale}");
+            }
         }
     }
 

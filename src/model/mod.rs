@@ -3,6 +3,8 @@
 mod classifier;
 mod depthwise;
 mod efficientnet;
+#[cfg(feature = "native")]
+mod pointwise;
 mod stem;
 
 pub use classifier::Classifier;

@@ -19,7 +19,8 @@ impl Window {
         let input = x.into_data();
         let input = float_slice(&input);
         let [oh, ow] = self.out;
-        let mut out = vec![0f32; n * cout * oh * ow];
+        let len = n * cout * oh * ow;
+        let mut out = Vec::with_capacity(len);
         let rows = RowWriter(out.as_mut_ptr());
         (0..n * oh).into_par_iter().for_each_init(Vec::new, |lines, row| {
             let (image, oy) = (row / oh, row % oh);
@@ -36,6 +37,8 @@ impl Window {
             }
             sum_rows(lines, &weight, &bias, ow, &store)
         });
+        // SAFETY: every row of every plane was written.
+        unsafe { out.set_len(len) };
         Tensor::from_data(TensorData::new(out, [n, cout, oh, ow]), &device)
     }
 

@@ -1,0 +1,73 @@
+//! The 1x1 layers for flex, as calls of burn-flex's own GEMM on the maps' buffers. burn-flex
+//! zeroes each output, multiplies, and adds the bias in a second pass; a block's residual is a
+//! third. Here the expanding layer's output is written once, unbiased (its bias joins the
+//! depthwise pass), and the projecting layer accumulates onto its bias, or onto the block's
+//! input itself when there is a residual.
+
+use std::mem::MaybeUninit;
+
+/// `out + weight · x` for each image, `x` as `[n, cin, hw]`, `weight` as `[cout, cin]`; an
+/// empty `out` stands for zeros (its values are then written once, never read).
+pub fn product(x: &[f32], weight: &[f32], [n, cin, cout, hw]: [usize; 4], mut out: Vec<f32>) -> Vec<f32> {
+    let len = n * cout * hw;
+    let read = !out.is_empty();
+    assert!(x.len() == n * cin * hw && weight.len() == cout * cin && (!read || out.len() == len));
+    out.reserve_exact(len - out.len());
+    let dst: &mut [MaybeUninit<f32>] = match read {
+        // SAFETY: f32 is plain data; the initialised values are read as themselves.
+        true => unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast(), len) },
+        false => &mut out.spare_capacity_mut()[..len],
+    };
+    // burn-flex's own threshold for threading a GEMM.
+    let parallelism = match cout * cin * hw >= 192 * 192 * 192 {
+        true => gemm::Parallelism::Rayon(0),
+        false => gemm::Parallelism::None,
+    };
+    for (x, dst) in x.chunks_exact(cin * hw).zip(dst.chunks_exact_mut(cout * hw)) {
+        // SAFETY: the three matrices lie in these slices with the strides given (row-major
+        // [cout, hw], [cout, cin], [cin, hw]); without `read` gemm writes every value of dst.
+        unsafe {
+            gemm::gemm(
+                cout,
+                hw,
+                cin,
+                dst.as_mut_ptr().cast::<f32>(),
+                1,
+                hw as isize,
+                read,
+                weight.as_ptr(),
+                1,
+                cin as isize,
+                x.as_ptr(),
+                1,
+                hw as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            )
+        };
+    }
+    // SAFETY: all `len` values are initialised (read, or written by gemm).
+    unsafe { out.set_len(len) };
+    out
+}
+
+/// `out` (or zeros, where empty) plus `bias` along each image's `[cout, hw]` planes.
+pub fn add_bias(mut out: Vec<f32>, bias: &[f32], [n, cout, hw]: [usize; 3]) -> Vec<f32> {
+    if out.is_empty() {
+        out.reserve_exact(n * cout * hw);
+        for _ in 0..n {
+            for &b in bias {
+                out.extend(std::iter::repeat_n(b, hw));
+            }
+        }
+        return out;
+    }
+    for (plane, &b) in out.chunks_exact_mut(hw).zip(bias.iter().cycle()) {
+        plane.iter_mut().for_each(|v| *v += b);
+    }
+    out
+}
