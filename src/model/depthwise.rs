@@ -188,7 +188,7 @@ pub fn relu6(v: &mut [f32]) {
 }
 
 pub(super) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_to_vec::<f32>().expect("float weights")
+    t.into_data().try_into_vec::<f32>().expect("float weights")
 }
 
 /// A map's floats, borrowed where its bytes are f32 already (flex hands them over unique).

@@ -11,9 +11,12 @@ use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
-use super::depthwise::{Window, float_slice, floats};
+use super::depthwise::Window;
 #[cfg(feature = "native")]
-use super::pointwise;
+use super::{
+    depthwise::{float_slice, floats},
+    pointwise,
+};
 use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
