@@ -67,6 +67,13 @@ pub fn dot(u: &[f32], v: &[f32]) -> f32 {
 /// stride-s cell i sits at coarse cell (i - 1) / 2, so odd cells copy and even cells average
 /// their two neighbours (the first one repeats the border).
 pub fn upsample2_aligned(x: Tensor<4>) -> Tensor<4> {
+    match crate::backend::on_cpu(&x.device()) {
+        true => upsample2_aligned_on_cpu(x),
+        false => upsample2_aligned_as_tensors(x),
+    }
+}
+
+fn upsample2_aligned_as_tensors(x: Tensor<4>) -> Tensor<4> {
     fn along(x: Tensor<4>, dim: usize) -> Tensor<4> {
         let n = x.dims()[dim];
         let shifted = Tensor::cat(vec![x.clone().narrow(dim, 0, 1), x.clone().narrow(dim, 0, n - 1)], dim);
@@ -77,6 +84,38 @@ pub fn upsample2_aligned(x: Tensor<4>) -> Tensor<4> {
         pairs.reshape(dims)
     }
     along(along(x, 3), 2)
+}
+
+/// [`upsample2_aligned`] as one pass per plane over its buffer (the same sums, so the same
+/// values): the tensor form was seven passes and 7 ms for the stride-16 map at 800x640.
+fn upsample2_aligned_on_cpu(x: Tensor<4>) -> Tensor<4> {
+    use rayon::prelude::*;
+    let ([n, c, h, w], device) = (x.dims(), x.device());
+    let data = x.into_data();
+    let input = data
+        .as_slice::<f32>()
+        .map(std::borrow::Cow::Borrowed)
+        .unwrap_or_else(|_| std::borrow::Cow::Owned(data.try_to_vec::<f32>().expect("a float map")));
+    let mut out = vec![0f32; n * c * 4 * h * w];
+    out.par_chunks_mut(4 * h * w).zip(input.par_chunks(h * w)).for_each(|(out, plane)| {
+        // Odd rows: each row widened; even rows: the mean of the widened rows either side.
+        for (j, row) in plane.chunks_exact(w).enumerate() {
+            let wide = &mut out[(2 * j + 1) * 2 * w..(2 * j + 2) * 2 * w];
+            for (i, pair) in wide.chunks_exact_mut(2).enumerate() {
+                pair[0] = (row[i.saturating_sub(1)] + row[i]) / 2.0;
+                pair[1] = row[i];
+            }
+        }
+        for j in 0..h {
+            let (above, rest) = out.split_at_mut((2 * j) * 2 * w);
+            let (even, below) = rest.split_at_mut(2 * w);
+            let previous = if j == 0 { &below[..2 * w] } else { &above[(2 * j - 1) * 2 * w..] };
+            for ((e, p), b) in even.iter_mut().zip(previous).zip(&below[..2 * w]) {
+                *e = (p + b) / 2.0;
+            }
+        }
+    });
+    Tensor::from_data(burn::tensor::TensorData::new(out, [n, c, 2 * h, 2 * w]), &device)
 }
 
 #[cfg(test)]
@@ -93,6 +132,15 @@ mod tests {
         let row0 = [0.0, 0.0, 1.0, 2.0, 3.0, 4.0];
         let expect: Vec<f32> = [0.0, 0.0, 5.0, 10.0].iter().flat_map(|r| row0.iter().map(move |v| v + r)).collect();
         assert_eq!(up, expect);
+    }
+
+    #[test]
+    fn aligned_upsampling_on_cpu_is_the_tensor_form() {
+        let device = burn::tensor::Device::flex();
+        let x = Tensor::<4>::random([2, 3, 5, 7], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+        let cpu: Vec<f32> = upsample2_aligned_on_cpu(x.clone()).into_data().iter::<f32>().collect();
+        let tensor: Vec<f32> = upsample2_aligned_as_tensors(x).into_data().iter::<f32>().collect();
+        assert_eq!(cpu, tensor);
     }
 
     #[test]

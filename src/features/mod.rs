@@ -39,17 +39,21 @@ pub async fn unit_channels_last(blocks: Vec<Tensor<4>>) -> Result<Vec<f32>> {
     }
     let c: usize = planes.iter().map(|p| p.len() / (h * w)).sum();
     let mut out = vec![0f32; h * w * c];
+    // A row at a time: each plane's row read in order, then each cell's blocks normalised.
     out.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
-        for (x, mut cell) in row.chunks_exact_mut(c).enumerate() {
-            for block in &planes {
-                let (part, rest) = cell.split_at_mut(block.len() / (h * w));
-                for (k, v) in part.iter_mut().enumerate() {
-                    *v = block[(k * h + y) * w + x];
-                }
+        let mut first = 0;
+        for block in &planes {
+            let channels = block.len() / (h * w);
+            for k in 0..channels {
+                let line = &block[(k * h + y) * w..][..w];
+                row[first + k..].iter_mut().step_by(c).zip(line).for_each(|(v, x)| *v = *x);
+            }
+            for cell in row.chunks_exact_mut(c) {
+                let part = &mut cell[first..first + channels];
                 let norm = part.iter().map(|v| v * v).sum::<f32>().sqrt().max(MIN_NORM);
                 part.iter_mut().for_each(|v| *v /= norm);
-                cell = rest;
             }
+            first += channels;
         }
     });
     Ok(out)
