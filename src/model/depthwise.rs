@@ -94,6 +94,18 @@ impl Window {
         let line = ow.div_ceil(LANES) * LANES + (k - 1) * d / s;
         lines.resize(h * s * line, 0.0);
         for (row, phases) in x.chunks_exact(w).zip(lines.chunks_exact_mut(s * line)) {
+            if s == 2 {
+                // Input column 2i is padded column 2i + pl: phase pl % 2 at i + pl / 2; column
+                // 2i + 1 lies in the other phase at i + (pl + 1) / 2. Both in one pass.
+                let (first, second) = phases.split_at_mut(line);
+                let (even, odd) = if pl % 2 == 0 { (first, second) } else { (second, first) };
+                let (even, odd) = (padded(even, pl / 2, w.div_ceil(2)), padded(odd, pl.div_ceil(2), w / 2));
+                match pre {
+                    Some(b) => deinterleave(row, even, odd, |v| relu6_of(v + b)),
+                    None => deinterleave(row, even, odd, |v| v),
+                }
+                continue;
+            }
             for (p, phase) in phases.chunks_exact_mut(line).enumerate() {
                 // Padded column s * i + p is input column s * i + p - pl.
                 let first = pl.saturating_sub(p).div_ceil(s);
@@ -172,6 +184,27 @@ pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f
 
 /// Output columns summed together in registers.
 pub(super) const LANES: usize = 32;
+
+/// `line` with zeros outside `count` values from `at` (as far as it reaches), and those values.
+#[inline(always)]
+fn padded(line: &mut [f32], at: usize, count: usize) -> &mut [f32] {
+    let (at, end) = (at.min(line.len()), (at + count).min(line.len()));
+    line[..at].fill(0.0);
+    line[end..].fill(0.0);
+    &mut line[at..end]
+}
+
+/// `row`'s even columns into `even` and odd ones into `odd`, through `f`.
+#[inline(always)]
+fn deinterleave(row: &[f32], even: &mut [f32], odd: &mut [f32], f: impl Fn(f32) -> f32) {
+    for ((pair, e), o) in row.chunks_exact(2).zip(even.iter_mut()).zip(odd.iter_mut()) {
+        *e = f(pair[0]);
+        *o = f(pair[1]);
+    }
+    if row.len() % 2 == 1 && even.len() == row.len().div_ceil(2) {
+        even[row.len() / 2] = f(row[row.len() - 1]);
+    }
+}
 
 /// `min(max(v, 0), 6)`.
 #[inline(always)]
