@@ -3,9 +3,10 @@
 //! cargo bench --bench extract -- [IMAGE] [OPTIONS] [--runs N] [--versus "OPTIONS"] [--layers]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value` (e.g. `--local-stride 8`).
 //! `--layers` times every convolution of the backbone (at the undilated stride) as the network
-//! runs it, with the ReLU6 that the backend fuses into it (on flex: the expanding layer's and
-//! the depthwise layer's, both in the depthwise row), and prints its MACs and GMAC/s beside
-//! this machine's GEMM peak and memory bandwidth (a roofline).
+//! runs it, on a copy of its input made before the clock starts, with what the backend fuses
+//! into it (on flex: the expanding layer's bias and ReLU6 and the depthwise layer's ReLU6, all
+//! in the depthwise row; the residual in the projecting row), and prints its MACs and GMAC/s
+//! beside this machine's GEMM peak and memory bandwidth (a roofline).
 //! `--versus` times a second configuration too, the two runs interleaved so that both see the
 //! same machine, and prints the ratio (e.g. `--versus "--global gem"`: what the trained global
 //! head costs). Default IMAGE: graf img1, 800x640, from the shared data.
