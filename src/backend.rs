@@ -1,7 +1,7 @@
 //! Which device runs the pipeline, chosen at run time. The pipeline itself never asks.
 
 use crate::error::{Error, Result};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BackendChoice {
@@ -60,6 +60,15 @@ impl Backend {
             Ok(name) => Self::new(name.parse()?).await,
             Err(_) => Ok(cpu()),
         }
+    }
+}
+
+/// A map's floats, borrowed where its bytes are f32 already (the CPU backends hand a tensor
+/// that nothing else holds over as its own buffer).
+pub fn float_slice(data: &TensorData) -> std::borrow::Cow<'_, [f32]> {
+    match data.as_slice::<f32>() {
+        Ok(v) => std::borrow::Cow::Borrowed(v),
+        Err(_) => std::borrow::Cow::Owned(data.try_to_vec::<f32>().expect("a float map")),
     }
 }
 

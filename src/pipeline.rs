@@ -355,19 +355,21 @@ impl Ur2kid {
         let input = NetInput::new(img, config.max_size);
         let t1 = now_ms();
         let (stages, stride) = self.stages(&input, config.local_stride);
-        let undilated = config.local_stride >= 16;
+        // c3 on c2's grid, for GeM and the local features.
+        let c3 = match config.local_stride >= 16 {
+            true => local::upsample2_aligned(stages.c3.clone()),
+            false => stages.c3.clone(),
+        };
         let global = match config.global {
             GlobalHead::Fpn => self.heads()?.fpn.global(&Self::pyramid_input(&stages)),
             GlobalHead::Gem => {
-                let c3 = if undilated { local::upsample2_aligned(stages.c3.clone()) } else { stages.c3.clone() };
-                global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3, stages.c4.clone()])
+                global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3.clone(), stages.c4.clone()])
             }
         };
         let global = readback::floats(global).await?;
         check_finite(&global)?;
         let t2 = now_ms();
 
-        let c3 = if undilated { local::upsample2_aligned(stages.c3) } else { stages.c3 };
         let c2 = stages.c2;
         // The teacher map: each block unit length. Detection reads the raw blocks.
         let [_, c2_channels, h, w] = c2.dims();

@@ -92,10 +92,7 @@ fn upsample2_aligned_on_cpu(x: Tensor<4>) -> Tensor<4> {
     use rayon::prelude::*;
     let ([n, c, h, w], device) = (x.dims(), x.device());
     let data = x.into_data();
-    let input = data
-        .as_slice::<f32>()
-        .map(std::borrow::Cow::Borrowed)
-        .unwrap_or_else(|_| std::borrow::Cow::Owned(data.try_to_vec::<f32>().expect("a float map")));
+    let input = crate::backend::float_slice(&data);
     let mut out = vec![0f32; n * c * 4 * h * w];
     out.par_chunks_mut(4 * h * w).zip(input.par_chunks(h * w)).for_each(|(out, plane)| {
         // Odd rows: each row widened; even rows: the mean of the widened rows either side.

@@ -3,10 +3,11 @@
 //! the largest maps of the network. Here the input's ReLU6 (the expanding layer's), the bias
 //! and the output's ReLU6 are fused in: the expanded map is read once and written never.
 
-use std::borrow::Cow;
 use std::mem::MaybeUninit;
 
 use burn::tensor::{Tensor, TensorData};
+
+use crate::backend::float_slice;
 use rayon::prelude::*;
 
 /// A convolution's window: kernel side, stride, dilation, zero padding before the first row
@@ -217,17 +218,9 @@ fn relu6_of(v: f32) -> f32 {
 #[inline(always)]
 #[allow(clippy::manual_clamp)]
 pub fn relu6(v: &mut [f32]) {
-    v.iter_mut().for_each(|x| *x = x.max(0.0).min(6.0));
+    v.iter_mut().for_each(|x| *x = relu6_of(*x));
 }
 
 pub(super) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("float weights")
-}
-
-/// A map's floats, borrowed where its bytes are f32 already (flex hands them over unique).
-pub(super) fn float_slice(data: &TensorData) -> Cow<'_, [f32]> {
-    match data.as_slice::<f32>() {
-        Ok(v) => Cow::Borrowed(v),
-        Err(_) => Cow::Owned(data.try_to_vec::<f32>().expect("a float map")),
-    }
 }

@@ -13,10 +13,9 @@ use serde::{Deserialize, Serialize};
 
 use super::depthwise::Window;
 #[cfg(feature = "native")]
-use super::{
-    depthwise::{float_slice, floats},
-    pointwise,
-};
+use super::{depthwise::floats, pointwise};
+#[cfg(feature = "native")]
+use crate::backend::float_slice;
 use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
@@ -372,38 +371,35 @@ impl MbConv {
     /// once for the expanding layer, and where there is a residual it becomes the output.
     #[cfg(feature = "native")]
     fn forward_on_buffers(&self, x: Tensor<4>, stride: usize, dilation: usize) -> Tensor<4> {
-        let device = x.device();
-        let [n, _, h, w] = x.dims();
+        let (dims, device) = (x.dims(), x.device());
         let input = x.into_data();
         let (expanded, skip) = match &self.expand {
-            Some(expand) => {
-                let mid = expand.weight.dims()[0];
-                let values = self.expand_on(&input, h * w);
-                (Tensor::from_data(TensorData::new(values, [n, mid, h, w]), &device), self.residual.then_some(input))
-            }
+            Some(expand) => (self.expand_on(expand, &input, dims, &device), self.residual.then_some(input)),
             None => {
                 let skip = self.residual.then(|| input.clone());
                 (Tensor::from_data(input, &device), skip)
             }
         };
         let h = self.depthwise.depthwise_relu6(expanded, stride, dilation, self.expand.as_ref().map(|e| e.bias.val()));
-        self.project_on(h, skip.map(|s| s.try_into_vec::<f32>().expect("a float map")).unwrap_or_default())
+        self.project_on(h, skip)
     }
 
-    /// The expanding layer on flex, without its bias: `weight · x` for maps of `hw` cells.
+    /// The expanding layer on flex, without its bias: `weight · x` for `x` of `[n, cin, h, w]`.
     #[cfg(feature = "native")]
-    fn expand_on(&self, x: &TensorData, hw: usize) -> Vec<f32> {
-        let expand = self.expand.as_ref().expect("an expanding layer");
-        let [mid, cin, _, _] = expand.weight.dims();
-        let n = x.num_elements() / (cin * hw);
-        pointwise::product(&float_slice(x), &floats(expand.weight.val()), [n, cin, mid, hw], Vec::new())
+    fn expand_on(&self, expand: &ConvBn, x: &TensorData, [n, cin, h, w]: [usize; 4], device: &Device) -> Tensor<4> {
+        let mid = expand.weight.dims()[0];
+        let values =
+            pointwise::product(&float_slice(x), &floats(expand.weight.val()), [n, cin, mid, h * w], Vec::new());
+        Tensor::from_data(TensorData::new(values, [n, mid, h, w]), device)
     }
 
-    /// The projecting layer on flex: `out + bias + weight · h`, `out` empty for zeros.
+    /// The projecting layer on flex: `skip + bias + weight · h` (no `skip`: zeros), in `skip`'s
+    /// own buffer.
     #[cfg(feature = "native")]
-    fn project_on(&self, h: Tensor<4>, out: Vec<f32>) -> Tensor<4> {
+    fn project_on(&self, h: Tensor<4>, skip: Option<TensorData>) -> Tensor<4> {
         let [n, mid, oh, ow] = h.dims();
         let cout = self.project.weight.dims()[0];
+        let out = skip.map(|s| s.try_into_vec::<f32>().expect("a float map")).unwrap_or_default();
         let out = pointwise::add_bias(out, &floats(self.project.bias.val()), [n, cout, oh * ow]);
         let device = h.device();
         let h = h.into_data();
@@ -418,9 +414,8 @@ impl MbConv {
         match &self.expand {
             #[cfg(feature = "native")]
             Some(expand) if ops.rust_kernels() => {
-                let ([n, _, h, w], mid, device) = (x.dims(), expand.weight.dims()[0], x.device());
-                let values = self.expand_on(&x.into_data(), h * w);
-                Tensor::from_data(TensorData::new(values, [n, mid, h, w]), &device)
+                let (dims, device) = (x.dims(), x.device());
+                self.expand_on(expand, &x.into_data(), dims, &device)
             }
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
@@ -431,8 +426,7 @@ impl MbConv {
     pub fn project_stage(&self, h: Tensor<4>, skip: Option<Tensor<4>>, ops: Ops) -> Tensor<4> {
         #[cfg(feature = "native")]
         if ops.rust_kernels() {
-            let skip = skip.map(|s| s.into_data().try_into_vec::<f32>().expect("a float map"));
-            return self.project_on(h, skip.unwrap_or_default());
+            return self.project_on(h, skip.map(Tensor::into_data));
         }
         let h = self.project.forward(h, 1, 1, ops);
         match skip {

@@ -7,7 +7,8 @@
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::depthwise::{LANES, Window, float_slice, floats, sum_block};
+use super::depthwise::{LANES, Window, floats, sum_block};
+use crate::backend::float_slice;
 
 impl Window {
     /// `relu6(conv(x) + bias)` for a dense `weight` `[cout, cin, k, k]` (dilation 1).
