@@ -359,29 +359,56 @@ impl MbConv {
         let stride = if dilated { 1 } else { self.stride };
         #[cfg(feature = "native")]
         if ops.rust_kernels() {
-            return self.forward_on_buffers(x, stride, dilation);
+            return self.forward_on_buffers(x, stride, dilation).0;
         }
         let skip = self.residual.then(|| x.clone());
         let h = self.expand_stage(x, ops);
         self.project_stage(self.depthwise_stage(h, stride, dilation, ops), skip, ops)
     }
 
+    /// [`Self::forward`], and its input back. On flex a tensor that something else holds is
+    /// copied twice to be read (burn-flex's `into_data` copies it, then aligns the copy), so a
+    /// stage's output goes into the next block alone and comes back from it.
+    pub fn forward_keeping_input(
+        &self,
+        x: Tensor<4>,
+        dilation: usize,
+        dilated: bool,
+        ops: Ops,
+    ) -> (Tensor<4>, Tensor<4>) {
+        #[cfg(feature = "native")]
+        if ops.rust_kernels() && self.expand.is_some() && !self.residual {
+            let device = x.device();
+            let stride = if dilated { 1 } else { self.stride };
+            let (out, input) = self.forward_on_buffers(x, stride, dilation);
+            return (out, Tensor::from_data(input.expect("an expanding block only reads its input"), &device));
+        }
+        (self.forward(x.clone(), dilation, dilated, ops), x)
+    }
+
     /// The block as [`Self::expand_stage`], [`Self::depthwise_stage`] and
     /// [`Self::project_stage`] run it on flex, over the maps' own buffers: the input is read
-    /// once for the expanding layer, and where there is a residual it becomes the output.
+    /// once for the expanding layer, and where there is a residual it becomes the output. The
+    /// input comes back where it was only read.
     #[cfg(feature = "native")]
-    fn forward_on_buffers(&self, x: Tensor<4>, stride: usize, dilation: usize) -> Tensor<4> {
+    fn forward_on_buffers(&self, x: Tensor<4>, stride: usize, dilation: usize) -> (Tensor<4>, Option<TensorData>) {
         let (dims, device) = (x.dims(), x.device());
         let input = x.into_data();
-        let (expanded, skip) = match &self.expand {
-            Some(expand) => (self.expand_on(expand, &input, dims, &device), self.residual.then_some(input)),
+        let (expanded, skip, unused) = match &self.expand {
+            Some(expand) => {
+                let expanded = self.expand_on(expand, &input, dims, &device);
+                match self.residual {
+                    true => (expanded, Some(input), None),
+                    false => (expanded, None, Some(input)),
+                }
+            }
             None => {
                 let skip = self.residual.then(|| input.clone());
-                (Tensor::from_data(input, &device), skip)
+                (Tensor::from_data(input, &device), skip, None)
             }
         };
         let h = self.depthwise.depthwise_relu6(expanded, stride, dilation, self.expand.as_ref().map(|e| e.bias.val()));
-        self.project_on(h, skip)
+        (self.project_on(h, skip), unused)
     }
 
     /// The expanding layer on flex, without its bias: `weight · x` for `x` of `[n, cin, h, w]`.
@@ -507,25 +534,33 @@ impl Backbone {
         let mut h = self.stem_stage(x, ops);
         let (mut stride, mut dilation) = (2, 1);
         let mut outs = Vec::with_capacity(5);
+        // A stage's output, kept once the next block has read it.
+        let mut keep = false;
         for (i, block) in self.blocks.iter().enumerate() {
             if i == e3 + 1 && dilation > 1 {
                 // Trained stride-16 cell j is centred on dense cell d*j + d - 1, as each
                 // stride-2 "same" layer centres output j on input 2j + 1.
                 let d = dilation;
+                outs.extend(std::mem::take(&mut keep).then(|| h.clone()));
                 h = h.slice(s![.., .., (d - 1)..;d, (d - 1)..;d]);
                 dilation = 1;
             }
-            if block.stride == 2 && i <= e3 && stride >= local_stride {
-                h = block.forward(h, dilation, true, ops);
-                dilation *= 2;
-            } else {
-                h = block.forward(h, dilation, false, ops);
-                stride *= block.stride;
+            let dilated = block.stride == 2 && i <= e3 && stride >= local_stride;
+            h = match std::mem::take(&mut keep) {
+                true => {
+                    let (out, input) = block.forward_keeping_input(h, dilation, dilated, ops);
+                    outs.push(input);
+                    out
+                }
+                false => block.forward(h, dilation, dilated, ops),
+            };
+            match dilated {
+                true => dilation *= 2,
+                false => stride *= block.stride,
             }
-            if i == 0 || [e1, e2, e3, e4].contains(&i) {
-                outs.push(h.clone());
-            }
+            keep = i == 0 || [e1, e2, e3, e4].contains(&i);
         }
+        outs.extend(keep.then_some(h));
         let mut it = outs.into_iter();
         Stages {
             c0: it.next().unwrap(),
