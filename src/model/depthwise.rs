@@ -48,15 +48,15 @@ impl Window {
                 let (weight, bias) = (&weight[ch * taps..(ch + 1) * taps], bias[ch]);
                 let pre = expand_bias.as_ref().map(|b| b[ch]);
                 #[cfg(target_arch = "x86_64")]
-                if is_x86_feature_detected!("avx2") {
-                    // SAFETY: this CPU has AVX2.
+                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                    // SAFETY: this CPU has AVX2 and FMA.
                     unsafe {
                         let line = self.lay_out_avx2(x, [h, w], pre, lines);
                         return self.sum_plane_avx2(lines, line, h, weight, bias, out);
                     }
                 }
                 let line = self.lay_out(x, [h, w], pre, lines);
-                self.sum_plane(lines, line, h, weight, bias, out)
+                self.sum_plane::<false>(lines, line, h, weight, bias, out)
             },
         );
         // SAFETY: `sum_plane` wrote every output value.
@@ -71,7 +71,7 @@ impl Window {
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     fn sum_plane_avx2(
         &self,
         lines: &[f32],
@@ -81,7 +81,7 @@ impl Window {
         bias: f32,
         out: &mut [MaybeUninit<f32>],
     ) {
-        self.sum_plane(lines, line, h, weight, bias, out)
+        self.sum_plane::<true>(lines, line, h, weight, bias, out)
     }
 
     /// One channel's input rows as zero-padded lines, one per column phase (at stride 2: the
@@ -133,9 +133,18 @@ impl Window {
 
     /// Each block of `LANES` output columns sums all its taps in registers and is stored once,
     /// clamped. (A pass along the row per tap, adding into the stored row, was bound by its
-    /// stores and by the rows' tails.)
+    /// stores and by the rows' tails.) `FMA`: with [`sum_block_fma`], only where the CPU has
+    /// AVX2 and FMA.
     #[inline(always)]
-    fn sum_plane(&self, lines: &[f32], line: usize, h: usize, weight: &[f32], bias: f32, out: &mut [MaybeUninit<f32>]) {
+    fn sum_plane<const FMA: bool>(
+        &self,
+        lines: &[f32],
+        line: usize,
+        h: usize,
+        weight: &[f32],
+        bias: f32,
+        out: &mut [MaybeUninit<f32>],
+    ) {
         let [_, ow] = self.out;
         let (k, s, d, pt) = (self.kernel, self.stride, self.dilation, self.pad[0] as isize);
         // Each tap's offset from the line of kernel row 0 (which may lie in the padding).
@@ -161,6 +170,12 @@ impl Window {
                 }
             };
             for (block, out) in row.chunks_mut(LANES).enumerate() {
+                #[cfg(target_arch = "x86_64")]
+                if FMA {
+                    // SAFETY: `FMA` is only set where the CPU has AVX2 and FMA.
+                    unsafe { sum_block_fma(lines, taps, at + block * LANES, bias, out) };
+                    continue;
+                }
                 let acc = sum_block(lines, taps, at + block * LANES, bias);
                 out.iter_mut().zip(acc).for_each(|(o, v)| _ = o.write(v));
             }
@@ -181,6 +196,43 @@ pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f
     }
     relu6(&mut acc);
     acc
+}
+
+/// [`sum_block`] into `out` (at most `LANES` long) in four AVX registers, with FMA. The
+/// portable loop compiles to separate multiplies and adds, builds its starting sums through the
+/// stack, and stores a block through a call of memcpy.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn sum_block_fma(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f32, out: &mut [MaybeUninit<f32>]) {
+    use std::arch::x86_64::*;
+    const REGISTERS: usize = LANES / 8;
+    let mut acc = [_mm256_set1_ps(bias); REGISTERS];
+    for &(weight, offset) in taps {
+        let values: &[f32; LANES] = lines[offset + at..][..LANES].try_into().expect("a full block");
+        let weight = _mm256_set1_ps(weight);
+        for (i, a) in acc.iter_mut().enumerate() {
+            // SAFETY: lanes 8i..8i + 8 lie in `values`.
+            *a = _mm256_fmadd_ps(weight, unsafe { _mm256_loadu_ps(values.as_ptr().add(8 * i)) }, *a);
+        }
+    }
+    let (zero, six) = (_mm256_setzero_ps(), _mm256_set1_ps(6.0));
+    for a in acc.iter_mut() {
+        *a = _mm256_min_ps(_mm256_max_ps(*a, zero), six);
+    }
+    if out.len() == LANES {
+        for (i, a) in acc.iter().enumerate() {
+            // SAFETY: lanes 8i..8i + 8 lie in `out`.
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr().add(8 * i).cast(), *a) };
+        }
+        return;
+    }
+    let mut block = [0f32; LANES];
+    for (i, a) in acc.iter().enumerate() {
+        // SAFETY: lanes 8i..8i + 8 lie in `block`.
+        unsafe { _mm256_storeu_ps(block.as_mut_ptr().add(8 * i), *a) };
+    }
+    out.iter_mut().zip(block).for_each(|(o, v)| _ = o.write(v));
 }
 
 /// Output columns summed together in registers.
