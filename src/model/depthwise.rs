@@ -220,19 +220,17 @@ fn sum_block_fma(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f32, out
     for a in acc.iter_mut() {
         *a = _mm256_min_ps(_mm256_max_ps(*a, zero), six);
     }
-    if out.len() == LANES {
-        for (i, a) in acc.iter().enumerate() {
-            // SAFETY: lanes 8i..8i + 8 lie in `out`.
-            unsafe { _mm256_storeu_ps(out.as_mut_ptr().add(8 * i).cast(), *a) };
-        }
-        return;
-    }
+    // A whole block is stored in place; the row's last, shorter one through a copy.
     let mut block = [0f32; LANES];
+    let whole = out.len() == LANES;
+    let dst: *mut f32 = if whole { out.as_mut_ptr().cast() } else { block.as_mut_ptr() };
     for (i, a) in acc.iter().enumerate() {
-        // SAFETY: lanes 8i..8i + 8 lie in `block`.
-        unsafe { _mm256_storeu_ps(block.as_mut_ptr().add(8 * i), *a) };
+        // SAFETY: lanes 8i..8i + 8 lie in `dst` (a whole block of `out`, or `block`).
+        unsafe { _mm256_storeu_ps(dst.add(8 * i), *a) };
     }
-    out.iter_mut().zip(block).for_each(|(o, v)| _ = o.write(v));
+    if !whole {
+        out.iter_mut().zip(block).for_each(|(o, v)| _ = o.write(v));
+    }
 }
 
 /// Output columns summed together in registers.
