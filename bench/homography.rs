@@ -125,13 +125,14 @@ fn evaluate(
             let h_gt = scale[k + 1] * h;
             let (a, b) = (&feats[0], &feats[k + 1]);
             // With `--views auto|thorough`, synthesised views of B; their time counts as extraction's.
-            let vm = pollster::block_on(model.match_views(a, b, &images[k + 1], model.config())).expect("match");
+            let vm = pollster::block_on(model.match_views(a, Some(&images[0]), b, &images[k + 1], model.config()))
+                .expect("match");
             t.seconds += vm.views_ms / 1e3;
             let r = &vm.result;
             t.matches += r.matches.len();
             let errors = reprojection_errors(
                 &h_gt,
-                r.matches.iter().zip(&r.points1).map(|(&[i, _], &q)| (a.sparse.keypoints[i as usize], q)),
+                r.matches.iter().zip(&r.points1).map(|(&[i, _], &q)| (vm.a.keypoints[i as usize], q)),
             );
             let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), &h_gt, a.sparse.width, a.sparse.height));
             if per_pair {

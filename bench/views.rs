@@ -118,7 +118,7 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
                 let fb = pollster::block_on(model.extract(&b)).expect("extract");
                 for (k, views) in [ViewMode::Fast, mode].into_iter().enumerate() {
                     let config = Config { views, ..homography.clone() };
-                    let vm = pollster::block_on(model.match_views(fa, &fb, &b, &config)).expect("match");
+                    let vm = pollster::block_on(model.match_views(fa, Some(img), &fb, &b, &config)).expect("match");
                     let error = vm.result.model.map_or(f64::INFINITY, |m| {
                         corner_error(&Matrix3::from_row_slice(&m), &truth.matrix(), img.width(), img.height())
                     });
@@ -160,12 +160,12 @@ fn easy(model: &Ur2kid, base: &Config, runs: usize) {
     let (mut pairs, mut skipped, mut extract_ms) = (0, Vec::new(), 0.0);
     let mut ms = [0.0; 2];
     for seq in common::OXFORD {
-        let (a, _) = extract(seq, 1);
+        let (a, a_image) = extract(seq, 1);
         for k in [2, 3] {
             let (b, img) = extract(seq, k);
             let run = |config: &Config| {
                 let t = std::time::Instant::now();
-                let vm = pollster::block_on(model.match_views(&a, &b, &img, config)).expect("match");
+                let vm = pollster::block_on(model.match_views(&a, Some(&a_image), &b, &img, config)).expect("match");
                 (vm, t.elapsed().as_secs_f64() * 1e3)
             };
             let (first, _) = run(&fast);
@@ -259,9 +259,9 @@ fn main() {
             let config = Config { views, ..base.clone() };
             let mut row = Row { pairs: 0, judged_same: 0, inliers: 0, views: 0, seconds: 0.0 };
             for &(i, j) in set.iter() {
-                let (fa, _) = load(i);
+                let (fa, ia) = load(i);
                 let (fb, ib) = load(j);
-                let vm = pollster::block_on(model.match_views(&fa, &fb, &ib, &config)).expect("match");
+                let vm = pollster::block_on(model.match_views(&fa, Some(&ia), &fb, &ib, &config)).expect("match");
                 row.pairs += 1;
                 row.judged_same += vm.result.same_place as usize;
                 row.inliers += vm.result.num_inliers;
@@ -282,12 +282,15 @@ fn main() {
     }
     let dir = common::data_dir().join("pairs");
     let open = |name: &str| ur2kid::image::open(dir.join(name)).unwrap_or_else(|e| panic!("{e}"));
-    let a = pollster::block_on(model.extract(&open("sacre_coeur1.jpg"))).expect("extract");
+    let a_image = open("sacre_coeur1.jpg");
+    let a = pollster::block_on(model.extract(&a_image)).expect("extract");
     for other in ["sacre_coeur2.jpg", "dsc_0410.jpg"] {
         let img = open(other);
         let fb = pollster::block_on(model.extract(&img)).expect("extract");
         for views in [ViewMode::Fast, mode] {
-            let vm = pollster::block_on(model.match_views(&a, &fb, &img, &Config { views, ..base.clone() })).unwrap();
+            let vm =
+                pollster::block_on(model.match_views(&a, Some(&a_image), &fb, &img, &Config { views, ..base.clone() }))
+                    .unwrap();
             println!(
                 "sacre_coeur1 / {other}, {views:?}: {} inliers, {}; view {} ({} tried, {:.1} s)",
                 vm.result.num_inliers,

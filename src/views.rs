@@ -1,8 +1,10 @@
-//! Matching under synthesised views of the second photo (ASIFT, Morel and Yu; MODS, Mishkin
-//! et al.): ImageNet features are neither rotation- nor tilt-invariant, so when the first match
-//! is not confident photo B is turned, zoomed and tilted, each view is matched against A's
-//! features (computed once), and the view with the most verified inliers is kept, its matches
-//! and model carried back to B's own pixels. One code path for native and wasm.
+//! Matching under synthesised views (ASIFT, Morel and Yu; MODS, Mishkin et al.): ImageNet
+//! features are neither rotation- nor tilt-invariant, so when the first match is not confident
+//! photo B is turned, zoomed and tilted, each view is matched against A's features (computed
+//! once), and the view with the most verified inliers is kept, its matches and model carried
+//! back to the photos' own pixels. A tilt that would stretch B past the network's input is made
+//! as A compressed instead (ASIFT compresses too): the same geometry at a fraction of the
+//! pixels. One code path for native and wasm.
 //!
 //! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
 //! match is not confident and stops at the first view that is, or, when it is confident but
@@ -19,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Config, ViewMode};
 use crate::error::{Error, Result};
 use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
-use crate::image::warp::{resize, warp_affine};
+use crate::image::warp::{canvas_size, resize, warp_affine, warp_affine_averaged};
 use crate::image::{MIN_SIDE, NetInput};
 use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
 use crate::timing::now_ms;
@@ -192,8 +194,6 @@ impl<'a> ViewSource<'a> {
     /// The photo under `view`, the map from its pixels to the view's, and the extraction
     /// settings for the view (zoom and tilts change the network's input size).
     pub fn synthesise(&self, view: &View, config: &Config) -> Result<(RgbImage, Affine, Config)> {
-        let img = self.original;
-        let (w, h) = img.dimensions();
         view.check().map_err(|why| Error::InvalidArgument(format!("view {}: {why}", view.name())))?;
         match *view {
             View::Rotate { degrees } => {
@@ -201,12 +201,8 @@ impl<'a> ViewSource<'a> {
                 Ok((out, self.to_base.then(&turn), config.clone()))
             }
             View::Zoom { factor, degrees } => {
-                let longer = w.max(h) as f64;
-                let target = (longer.min(config.max_size as f64) * factor).clamp(MIN_SIDE as f64, 8192.0);
-                let r = target / longer;
-                let size =
-                    [((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)];
-                let (zoomed, map) = resize(img, size);
+                let (size, target) = self.zoomed_size(factor);
+                let (zoomed, map) = resize(self.original, size);
                 let max_size = (target.round() as u32).clamp(32, 8192);
                 let (out, map) = if degrees.rem_euclid(360.0) == 0.0 {
                     (zoomed, map)
@@ -217,8 +213,7 @@ impl<'a> ViewSource<'a> {
                 Ok((out, map, Config { max_size, ..config.clone() }))
             }
             View::Tilt { t, degrees } => {
-                let stretch = Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees));
-                let (out, map) = warp_affine(&self.base, &stretch)?;
+                let (out, map) = warp_affine(&self.base, &stretch(t, degrees))?;
                 // A larger input keeps the photo's detail at about the scale it had (at sqrt(t)
                 // the cost; up to t for axis-aligned tilts).
                 let max_size = ((config.max_size as f64 * t.sqrt()).round() as u32).min(8192);
@@ -226,25 +221,69 @@ impl<'a> ViewSource<'a> {
             }
         }
     }
+
+    /// The photo under the inverse of a tilt (compressed `t` times along `degrees`, each pixel
+    /// averaging those it merges), for A while B stays as it is: the same geometry between the
+    /// two as the tilt of B.
+    pub fn squeeze(&self, t: f64, degrees: f64) -> Result<(RgbImage, Affine)> {
+        View::Tilt { t, degrees }.check().map_err(|why| Error::InvalidArgument(format!("tilt: {why}")))?;
+        let squeeze =
+            stretch(t, degrees).inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+        let (out, map) = warp_affine_averaged(&self.base, &squeeze)?;
+        Ok((out, self.to_base.then(&map)))
+    }
+
+    /// Whether `view` is better made of A, by its inverse: a tilt that would stretch this photo
+    /// past the network's input (`max_size`), which compressing A undoes as well at a fraction
+    /// of the pixels, and as precisely (each photo keeps its detail across the slant). Zoom-ins
+    /// stay with B: A shrunk instead would lose the detail that places its keypoints (on the
+    /// tilt curve of `bench/views.rs` such views verified with corners 3-4 px off).
+    pub fn better_of_a(&self, view: &View, max_size: u32) -> bool {
+        match *view {
+            View::Tilt { t, degrees } => {
+                let [w, h] = canvas_size([self.base.width(), self.base.height()], &stretch(t, degrees));
+                w.max(h) > max_size as f64
+            }
+            _ => false,
+        }
+    }
+
+    /// The original's size zoomed by `factor` from the network's size, and its longer side.
+    fn zoomed_size(&self, factor: f64) -> ([u32; 2], f64) {
+        let (w, h) = self.original.dimensions();
+        let longer = w.max(h) as f64;
+        let target = (self.base.width().max(self.base.height()) as f64 * factor).clamp(MIN_SIDE as f64, 8192.0);
+        let r = target / longer;
+        ([((w as f64 * r).round() as u32).max(MIN_SIDE), ((h as f64 * r).round() as u32).max(MIN_SIDE)], target)
+    }
 }
 
-/// A match that may have come from a synthesised view of B.
+/// ASIFT's tilt as a map: stretched `t` times along the direction `degrees` from x.
+fn stretch(t: f64, degrees: f64) -> Affine {
+    Affine::rotation(-degrees).then(&Affine::scale(t, 1.0)).then(&Affine::rotation(degrees))
+}
+
+/// A match that may have come from a synthesised view.
 #[derive(Clone, Debug)]
 pub struct ViewMatch {
-    /// Matches, points and model in B's own pixels.
+    /// Matches, points and model in the photos' own pixels.
     pub result: MatchResult,
-    /// B's keypoints that `result.matches` index, in B's own pixels (the winning view's).
+    /// A's keypoints that `result.matches` index, in A's own pixels: A's, or the winning view's
+    /// where the view was made of A.
+    pub a: SparseFeatures,
+    /// B's keypoints that `result.matches` index, in B's own pixels (the winning view's where
+    /// it was made of B).
     pub b: SparseFeatures,
-    /// The view that won; `None`: B as it is.
+    /// The view that won (of B, or its inverse of A: the same geometry); `None`: B as it is.
     pub view: Option<View>,
     pub views_tried: usize,
     pub views_ms: f64,
 }
 
 impl ViewMatch {
-    /// A match of B as it is.
-    pub fn as_is(result: MatchResult, b: SparseFeatures) -> Self {
-        ViewMatch { result, b, view: None, views_tried: 0, views_ms: 0.0 }
+    /// A match of the photos as they are.
+    pub fn as_is(result: MatchResult, a: SparseFeatures, b: SparseFeatures) -> Self {
+        ViewMatch { result, a, b, view: None, views_tried: 0, views_ms: 0.0 }
     }
 }
 
@@ -266,15 +305,18 @@ pub struct ViewProgress {
 
 impl Ur2kid {
     /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
-    /// as `config.views` says, with synthesised views of B ([`schedule`]).
+    /// as `config.views` says, with synthesised views ([`schedule`]). A tilt that would stretch
+    /// B past the network's input is made of A instead, compressed, when `a_image` (the photo
+    /// `a` was extracted from) is given: the same geometry at a fraction of the pixels.
     pub async fn match_views(
         &self,
         a: &Features,
+        a_image: Option<&RgbImage>,
         b: &Features,
         b_image: &RgbImage,
         config: &Config,
     ) -> Result<ViewMatch> {
-        self.match_views_reporting(a, b, b_image, config, |_| Ok(())).await
+        self.match_views_reporting(a, a_image, b, b_image, config, |_| Ok(())).await
     }
 
     /// [`Self::match_views`], telling `on_view` before each view; an error from it ends the
@@ -282,6 +324,7 @@ impl Ur2kid {
     pub async fn match_views_reporting(
         &self,
         a: &Features,
+        a_image: Option<&RgbImage>,
         b: &Features,
         b_image: &RgbImage,
         config: &Config,
@@ -290,11 +333,12 @@ impl Ur2kid {
         let first = self.match_with(a, b, config).await?;
         let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
         let b_size = [b_image.width(), b_image.height()];
-        let undoing =
-            |r: &MatchResult, view: Option<&View>| view_undoing_match(r, &a.sparse, b_size, config.max_size, view);
+        let undoing = |r: &MatchResult, a: &SparseFeatures, view: Option<&View>| {
+            view_undoing_match(r, a, b_size, config.max_size, view)
+        };
         let undo = match config.views {
             ViewMode::Fast => None,
-            _ => undoing(&first, None),
+            _ => undoing(&first, &a.sparse, None),
         };
         let wanted = match config.views {
             ViewMode::Fast => false,
@@ -302,14 +346,15 @@ impl Ur2kid {
             ViewMode::Thorough => true,
         };
         let (score, verdict) = (first.retrieval_score, first.same_place);
-        let source = ViewSource::new(b_image, config.max_size);
-        let mut best = ViewMatch::as_is(first, b.sparse.clone());
+        let mut best = ViewMatch::as_is(first, a.sparse.clone(), b.sparse.clone());
         if !wanted {
             return Ok(best);
         }
         let t0 = now_ms();
-        let (w, h) = (b_image.width() as f64, b_image.height() as f64);
-        let inside = |p: [f64; 2]| {
+        let b_source = ViewSource::new(b_image, config.max_size);
+        let a_source = a_image.map(|img| (ViewSource::new(img, config.max_size), img));
+        let inside = |p: [f64; 2], (w, h): (u32, u32)| {
+            let (w, h) = (w as f64, h as f64);
             p[0] >= BORDER_MARGIN
                 && p[1] >= BORDER_MARGIN
                 && p[0] <= w - 1.0 - BORDER_MARGIN
@@ -338,12 +383,23 @@ impl Ur2kid {
                 best_inliers: best.result.num_inliers,
                 elapsed_ms: now_ms() - t0,
             })?;
-            let (img, to_view, view_config) = source.synthesise(&view, config)?;
+            let of_a = a_source.as_ref().filter(|_| b_source.better_of_a(&view, config.max_size));
+            let (img, to_view, view_config) = match (of_a, view) {
+                (Some((source, _)), View::Tilt { t, degrees }) => {
+                    let (img, map) = source.squeeze(t, degrees)?;
+                    (img, map, config.clone())
+                }
+                _ => b_source.synthesise(&view, config)?,
+            };
             let from_view =
                 to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
             let mut fv = self.extract_with(&img, &view_config).await?;
-            retain(&mut fv.sparse, |p| inside(from_view.apply(p)));
-            let mut r = self.match_with(a, &fv, config).await?;
+            let photo = of_a.map_or(b_image, |(_, img)| *img);
+            retain(&mut fv.sparse, |p| inside(from_view.apply(p), photo.dimensions()));
+            let mut r = match of_a {
+                Some(_) => self.match_with(&fv, b, config).await?,
+                None => self.match_with(a, &fv, config).await?,
+            };
             best.views_tried += 1;
             if let (View::Rotate { degrees }, true) = (view, adaptive) {
                 turns.push((degrees, r.num_inliers));
@@ -362,24 +418,34 @@ impl Ur2kid {
                     let q = from_view.apply([p[0] as f64, p[1] as f64]);
                     [q[0] as f32, q[1] as f32]
                 };
-                r.points1.iter_mut().for_each(|p| *p = back(*p));
-                r.model = r.model.and_then(|m| {
-                    let m = model_in_original(r.model_kind, &nalgebra::Matrix3::from_row_slice(&m), &to_view)?;
-                    Some(std::array::from_fn(|k| m[(k / 3, k % 3)]))
-                });
+                let mut sparse = fv.sparse;
+                sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
+                let original = if of_a.is_some() { &a.sparse } else { &b.sparse };
+                (sparse.width, sparse.height, sparse.global) =
+                    (original.width, original.height, original.global.clone());
+                let model = r.model.map(|m| nalgebra::Matrix3::from_row_slice(&m));
+                let model = match of_a {
+                    // x_B = H' x_A' and x_Bᵀ F' x_A' = 0 with x_A' = T x_A: both models times T.
+                    Some(_) => model.map(|m| m * to_view.matrix()),
+                    None => {
+                        r.points1.iter_mut().for_each(|p| *p = back(*p));
+                        model.and_then(|m| model_in_original(r.model_kind, &m, &to_view))
+                    }
+                };
+                r.model = model.map(|m| std::array::from_fn(|k| m[(k / 3, k % 3)]));
                 r.retrieval_score = score;
                 // The best of many views has more inliers than one try by chance alone: a view
                 // changes the verdict only when it is confident.
                 r.same_place =
                     if confident(&r) { self.same_place(config.global, score, r.num_inliers) } else { verdict };
-                let mut sparse = fv.sparse;
-                sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
-                (sparse.width, sparse.height, sparse.global) =
-                    (b.sparse.width, b.sparse.height, b.sparse.global.clone());
-                best = ViewMatch { result: r, b: sparse, view: Some(view), ..best };
+                let (a_kept, b_kept) = match of_a {
+                    Some(_) => (sparse, b.sparse.clone()),
+                    None => (a.sparse.clone(), sparse),
+                };
+                best = ViewMatch { result: r, a: a_kept, b: b_kept, view: Some(view), ..best };
                 // A confident view can still leave B turned (a photo turned 180° against
                 // another keeps 100-170 inliers): then the view that undoes the rest comes next.
-                if let Some(next) = undoing(&best.result, Some(&view)).filter(|v| !views[..k].contains(v)) {
+                if let Some(next) = undoing(&best.result, &best.a, Some(&view)).filter(|v| !views[..k].contains(v)) {
                     views.retain(|v| *v != next);
                     views.insert(k, next);
                     continue;
@@ -475,5 +541,29 @@ mod tests {
         let (turned, _, _) = synthesise(&View::Rotate { degrees: 90.0 }, &config).unwrap();
         assert_eq!(turned.dimensions(), (64, 96));
         assert!(synthesise(&View::Zoom { factor: f64::NAN, degrees: 0.0 }, &config).is_err());
+    }
+
+    #[test]
+    fn tilts_of_a_full_size_photo_are_made_of_the_other_compressed() {
+        let (big, small) = (RgbImage::new(1024, 768), RgbImage::new(200, 150));
+        let (big, small) = (ViewSource::new(&big, 1024), ViewSource::new(&small, 1024));
+        let tilt = View::Tilt { t: 4.0, degrees: 45.0 };
+        assert!(big.better_of_a(&tilt, 1024) && !small.better_of_a(&tilt, 1024));
+        for view in [View::Rotate { degrees: 45.0 }, View::Zoom { factor: 2.0, degrees: 0.0 }] {
+            assert!(!big.better_of_a(&view, 1024), "{view:?}");
+        }
+        // A compressed along the diagonal: a quarter of the pixels along it, and the map inverts.
+        let a = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
+        let source = ViewSource::new(&a, 1024);
+        let (out, map) = source.squeeze(4.0, 0.0).unwrap();
+        assert_eq!(out.dimensions(), (24, 64));
+        let p = map.apply([47.5, 31.5]);
+        let back = map.inverse().unwrap().apply(p);
+        assert!((back[0] - 47.5).abs() < 1e-9 && (back[1] - 31.5).abs() < 1e-9);
+        // Composed with the same tilt of B's pixels, the squeeze leaves no slant: a similarity.
+        let (_, squeezed) = source.squeeze(4.0, 30.0).unwrap();
+        let m = stretch(4.0, 30.0).then(&squeezed).0;
+        assert!((m[0] - m[4]).abs() < 1e-9 && (m[1] + m[3]).abs() < 1e-9, "{m:?}");
+        assert!(source.squeeze(0.5, 0.0).is_err());
     }
 }

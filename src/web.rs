@@ -489,7 +489,16 @@ impl Inner {
                 );
             }
         }
-        let (fa, extracted_a) = self.features(a, &config).await?;
+        // A's photo is kept for views made of A (zoom-ins and tilts of a full-size B).
+        let (fa, a_image) = match (is_features(a), config.views) {
+            (true, _) => (features_from_js(a)?, None),
+            (false, ViewMode::Fast) => (self.extract(a, &config).await?, None),
+            (false, _) => {
+                let img = decode(a, config.max_pixels).await?;
+                (self.engine.extract_with(&img, &config).await?, Some(img))
+            }
+        };
+        let extracted_a = !is_features(a);
         let (fb, vm) = if is_features(b) {
             if config.views != ViewMode::Fast {
                 return Err(Error::InvalidArgument(
@@ -498,8 +507,8 @@ impl Inner {
             }
             let fb = features_from_js(b)?;
             let result = self.engine.match_with(&fa, &fb, &config).await?;
-            let sparse = fb.sparse.clone();
-            (fb, ViewMatch::as_is(result, sparse))
+            let vm = ViewMatch::as_is(result, fa.sparse.clone(), fb.sparse.clone());
+            (fb, vm)
         } else {
             let img = decode(b, config.max_pixels).await?;
             let fb = self.engine.extract_with(&img, &config).await?;
@@ -510,7 +519,7 @@ impl Inner {
                     .map(drop)
                     .map_err(|e| Error::Stopped(format!("onView: {}", describe(&e))))
             };
-            let vm = self.engine.match_views_reporting(&fa, &fb, &img, &config, report).await?;
+            let vm = self.engine.match_views_reporting(&fa, a_image.as_ref(), &fb, &img, &config, report).await?;
             (fb, vm)
         };
         Ok(match_to_js(&fa, &fb, &vm, extracted_a, !is_features(b)).into())
@@ -748,7 +757,7 @@ fn match_to_js(a: &Features, b: &Features, vm: &ViewMatch, extracted_a: bool, ex
     set(&o, "height0", a.sparse.height);
     set(&o, "width1", b.sparse.width);
     set(&o, "height1", b.sparse.height);
-    set(&o, "keypoints0", flat_points(&a.sparse.keypoints));
+    set(&o, "keypoints0", flat_points(&vm.a.keypoints));
     set(&o, "keypoints1", flat_points(&vm.b.keypoints));
     set(&o, "matches", Uint32Array::from(r.matches.as_flattened()));
     set(&o, "points1", flat_points(&r.points1));

@@ -30,12 +30,18 @@ fn homography(rel: &str) -> Matrix3<f64> {
 
 /// Also checks what the match reported as it went: each view tried announced once, in order,
 /// with the best match so far.
-fn match_views(model: &Ur2kid, a: &Features, b: &image::RgbImage, config: &Config, views: ViewMode) -> ViewMatch {
+fn match_views(
+    model: &Ur2kid,
+    (a, a_image): (&Features, Option<&image::RgbImage>),
+    b: &image::RgbImage,
+    config: &Config,
+    views: ViewMode,
+) -> ViewMatch {
     let fb = extract(model, b);
     let mut reports: Vec<ViewProgress> = Vec::new();
     // No time budget: what is tried must not depend on the machine's speed.
     let config = Config { views, views_budget: 0.0, ..config.clone() };
-    let vm = pollster::block_on(model.match_views_reporting(a, &fb, b, &config, |p| {
+    let vm = pollster::block_on(model.match_views_reporting(a, a_image, &fb, b, &config, |p| {
         reports.push(p.clone());
         Ok(())
     }))
@@ -65,9 +71,10 @@ fn model_error(vm: &ViewMatch, truth: &Matrix3<f64>, width: u32, height: u32) ->
 #[test]
 fn an_easy_pair_tries_no_view() {
     let (model, config) = setup();
-    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let img = common::open("homography/oxford-affine/graf/img1.png");
+    let a = extract(&model, &img);
     let b = common::open("homography/oxford-affine/graf/img2.png");
-    let vm = match_views(&model, &a, &b, &config, ViewMode::Auto);
+    let vm = match_views(&model, (&a, Some(&img)), &b, &config, ViewMode::Auto);
     assert!(vm.result.num_inliers >= CONFIDENT_INLIERS, "{} inliers", vm.result.num_inliers);
     assert_eq!((vm.views_tried, vm.view), (0, None));
 }
@@ -75,14 +82,15 @@ fn an_easy_pair_tries_no_view() {
 #[test]
 fn turned_copies_match_like_the_photo_itself() {
     let (model, config) = setup();
-    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let img = common::open("homography/oxford-affine/graf/img1.png");
+    let a = extract(&model, &img);
     let b = common::open("homography/oxford-affine/graf/img2.png");
     let h = homography("homography/oxford-affine/graf/H1to2p");
-    let upright = match_views(&model, &a, &b, &config, ViewMode::Fast).result.num_inliers;
+    let upright = match_views(&model, (&a, Some(&img)), &b, &config, ViewMode::Fast).result.num_inliers;
     for degrees in [90.0, 180.0] {
         let (turned, to_turned) = warp_affine(&b, &Affine::rotation(degrees)).unwrap();
-        let fast = match_views(&model, &a, &turned, &config, ViewMode::Fast);
-        let auto = match_views(&model, &a, &turned, &config, ViewMode::Auto);
+        let fast = match_views(&model, (&a, Some(&img)), &turned, &config, ViewMode::Fast);
+        let auto = match_views(&model, (&a, Some(&img)), &turned, &config, ViewMode::Auto);
         let n = auto.result.num_inliers;
         eprintln!(
             "graf 1-2 turned {degrees}°: fast {} inliers, auto {n} ({:?} after {} views, {:.0} ms); upright {upright}",
@@ -92,7 +100,7 @@ fn turned_copies_match_like_the_photo_itself() {
         assert_eq!(auto.view, Some(View::Rotate { degrees: 360.0 - degrees }));
         // A schedule of one view: just that one.
         let only = Config { views_schedule: Some(vec![View::Rotate { degrees: 360.0 - degrees }]), ..config.clone() };
-        let one = match_views(&model, &a, &turned, &only, ViewMode::Thorough);
+        let one = match_views(&model, (&a, Some(&img)), &turned, &only, ViewMode::Thorough);
         assert_eq!((one.views_tried, one.result.num_inliers), (1, n));
         assert!(2 * n >= upright, "{degrees}°: {n} inliers against {upright} upright");
         // The model is in the turned copy's pixels: the truth is the turn after H.
@@ -116,8 +124,8 @@ fn a_turned_copy_that_verifies_anyway_is_turned_back() {
     let img = common::open("homography/oxford-affine/graf/img1.png");
     let a = extract(&model, &img);
     let (turned, to_turned) = warp_affine(&img, &Affine::rotation(180.0)).unwrap();
-    let fast = match_views(&model, &a, &turned, &config, ViewMode::Fast);
-    let auto = match_views(&model, &a, &turned, &config, ViewMode::Auto);
+    let fast = match_views(&model, (&a, Some(&img)), &turned, &config, ViewMode::Fast);
+    let auto = match_views(&model, (&a, Some(&img)), &turned, &config, ViewMode::Auto);
     let truth = to_turned.matrix();
     let (fast_error, error) = (model_error(&fast, &truth, 800, 640), model_error(&auto, &truth, 800, 640));
     eprintln!(
@@ -146,8 +154,8 @@ fn a_slanted_copy_needs_the_thorough_schedule() {
     // The photo seen at a slant that compresses it 4 times along the diagonal: tilt t = 4.
     let squeeze = Affine::rotation(-45.0).then(&Affine::scale(0.25, 1.0)).then(&Affine::rotation(45.0));
     let (slanted, to_slanted) = warp_affine(&img, &squeeze).unwrap();
-    let fast = match_views(&model, &a, &slanted, &config, ViewMode::Fast);
-    let thorough = match_views(&model, &a, &slanted, &config, ViewMode::Thorough);
+    let fast = match_views(&model, (&a, Some(&img)), &slanted, &config, ViewMode::Fast);
+    let thorough = match_views(&model, (&a, Some(&img)), &slanted, &config, ViewMode::Thorough);
     let n = thorough.result.num_inliers;
     eprintln!(
         "graf 1 slanted t = 4: fast {} inliers, thorough {n} ({:?}, {} views, {:.0} ms)",
@@ -165,12 +173,13 @@ fn a_slanted_copy_needs_the_thorough_schedule() {
 #[test]
 fn a_report_that_fails_stops_the_match() {
     let (model, config) = setup();
-    let a = extract(&model, &common::open("homography/oxford-affine/graf/img1.png"));
+    let img = common::open("homography/oxford-affine/graf/img1.png");
+    let a = extract(&model, &img);
     let (b, _) = warp_affine(&common::open("homography/oxford-affine/graf/img2.png"), &Affine::rotation(90.0)).unwrap();
     let fb = extract(&model, &b);
     let config = Config { views: ViewMode::Auto, views_budget: 0.0, ..config };
     let mut seen = 0;
-    let stopped = pollster::block_on(model.match_views_reporting(&a, &fb, &b, &config, |_| {
+    let stopped = pollster::block_on(model.match_views_reporting(&a, Some(&img), &fb, &b, &config, |_| {
         seen += 1;
         Err(ur2kid::Error::Stopped("enough".into()))
     }));

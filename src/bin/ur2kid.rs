@@ -449,17 +449,19 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             let (fb, ib) = features_of(&model, b)?;
             let vm = match &ib {
                 // Views may take seconds each: say which one runs, on stderr.
-                Some(ib) => pollster::block_on(model.match_views_reporting(&fa, &fb, ib, model.config(), |p| {
-                    eprintln!(
-                        "view {}/{}: {} ({} inliers so far, {:.1} s)",
-                        p.index,
-                        p.planned,
-                        p.view.name(),
-                        p.best_inliers,
-                        p.elapsed_ms / 1e3
-                    );
-                    Ok(())
-                }))?,
+                Some(ib) => {
+                    pollster::block_on(model.match_views_reporting(&fa, ia.as_ref(), &fb, ib, model.config(), |p| {
+                        eprintln!(
+                            "view {}/{}: {} ({} inliers so far, {:.1} s)",
+                            p.index,
+                            p.planned,
+                            p.view.name(),
+                            p.best_inliers,
+                            p.elapsed_ms / 1e3
+                        );
+                        Ok(())
+                    }))?
+                }
                 None if model.config().views != ur2kid::config::ViewMode::Fast => {
                     return Err(Error::InvalidArgument(format!(
                         "--views needs {} as a photo: features cannot be turned or tilted",
@@ -468,13 +470,14 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                 }
                 None => ur2kid::views::ViewMatch::as_is(
                     pollster::block_on(model.match_features(&fa, &fb))?,
+                    fa.sparse.clone(),
                     fb.sparse.clone(),
                 ),
             };
             let r = &vm.result;
             println!(
                 "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
-                fa.sparse.len(),
+                vm.a.len(),
                 vm.b.len(),
                 r.matches.len(),
                 r.num_inliers,
@@ -491,7 +494,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             }
             if let Some(path) = json {
                 let out = MatchJson {
-                    keypoints0: &fa.sparse.keypoints,
+                    keypoints0: &vm.a.keypoints,
                     keypoints1: &vm.b.keypoints,
                     result: r,
                     extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
@@ -510,7 +513,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                     .iter()
                     .zip(&r.points1)
                     .zip(&r.inliers)
-                    .map(|((&[i, _], &q), &inl)| (fa.sparse.keypoints[i as usize], q, inl))
+                    .map(|((&[i, _], &q), &inl)| (vm.a.keypoints[i as usize], q, inl))
                     .collect();
                 let canvas = ur2kid::viz::draw_matches(ia, ib, &lines, ia.height().max(ib.height()).min(800), false);
                 let format = image::ImageFormat::from_path(path)

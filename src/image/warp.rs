@@ -8,23 +8,74 @@ use crate::geometry::Affine;
 /// The photo under `map`, on the smallest canvas that holds all of it (black elsewhere,
 /// bilinear samples), and the map from the photo's pixels to the canvas's.
 pub fn warp_affine(img: &RgbImage, map: &Affine) -> Result<(RgbImage, Affine)> {
+    warp(img, map, [1, 1])
+}
+
+/// [`warp_affine`] for maps that shrink the photo (a tilt's compression): each canvas pixel
+/// averages bilinear samples spread over the photo's pixels it covers, so that detail finer
+/// than the canvas does not alias into it.
+pub fn warp_affine_averaged(img: &RgbImage, map: &Affine) -> Result<(RgbImage, Affine)> {
+    let [a, b, _, c, d, _] = map.inverse().ok_or_else(singular)?.0;
+    // The photo's pixels along each of the canvas's axes.
+    let along = |x: f64, y: f64| ((x.hypot(y) - 1e-9).ceil() as usize).clamp(1, 16);
+    warp(img, map, [along(a, c), along(b, d)])
+}
+
+/// The size of the smallest canvas that holds a `size` photo under `map`.
+pub fn canvas_size(size: [u32; 2], map: &Affine) -> [f64; 2] {
+    let (w, h) = (size[0] as f64, size[1] as f64);
+    let corners = [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]].map(|p| map.apply(p));
+    let span = |k: usize| {
+        let (lo, hi) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[k]), b.max(p[k])));
+        (hi - lo).round().max(1.0)
+    };
+    [span(0), span(1)]
+}
+
+fn singular() -> Error {
+    Error::InvalidArgument("a view's map is singular".into())
+}
+
+/// The warp with `samples[0] x samples[1]` bilinear samples a canvas pixel, spread evenly over
+/// the pixel's square mapped back into the photo.
+fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, Affine)> {
     let (w, h) = (img.width() as f64, img.height() as f64);
     let corners = [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]].map(|p| map.apply(p));
-    let (min_x, max_x) =
-        corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[0]), b.max(p[0])));
-    let (min_y, max_y) =
-        corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[1]), b.max(p[1])));
-    let (cw, ch) = ((max_x - min_x).round().max(1.0), (max_y - min_y).round().max(1.0));
+    let min_x = corners.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
+    let min_y = corners.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+    let [cw, ch] = canvas_size([img.width(), img.height()], map);
     if cw * ch > 100e6 {
         return Err(Error::InvalidArgument(format!("a synthesised view of {cw}x{ch} pixels is too large")));
     }
     let to_canvas = map.then(&Affine::translation(-0.5 - min_x, -0.5 - min_y));
-    let back = to_canvas.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+    let back = to_canvas.inverse().ok_or_else(singular)?;
+    let [nx, ny] = samples;
+    let offsets: Vec<[f64; 2]> = (0..ny)
+        .flat_map(|j| (0..nx).map(move |i| [(i as f64 + 0.5) / nx as f64 - 0.5, (j as f64 + 0.5) / ny as f64 - 0.5]))
+        .collect();
+    let inside = |[sx, sy]: [f64; 2]| sx >= -0.5 && sy >= -0.5 && sx <= w - 0.5 && sy <= h - 0.5;
     let mut out = RgbImage::new(cw as u32, ch as u32);
     for (x, y, px) in out.enumerate_pixels_mut() {
-        let [sx, sy] = back.apply([x as f64, y as f64]);
-        if sx >= -0.5 && sy >= -0.5 && sx <= w - 0.5 && sy <= h - 0.5 {
-            *px = bilinear(img, sx, sy);
+        let (x, y) = (x as f64, y as f64);
+        if offsets.len() == 1 {
+            let s = back.apply([x, y]);
+            if inside(s) {
+                *px = Rgb(bilinear(img, s[0], s[1]).map(|v| v.round() as u8));
+            }
+            continue;
+        }
+        let (mut sum, mut n) = ([0.0; 3], 0usize);
+        for o in &offsets {
+            let s = back.apply([x + o[0], y + o[1]]);
+            if inside(s) {
+                let v = bilinear(img, s[0], s[1]);
+                (0..3).for_each(|c| sum[c] += v[c]);
+                n += 1;
+            }
+        }
+        // Black where less than half the pixel's footprint lies in the photo, as one sample would be.
+        if 2 * n >= offsets.len() {
+            *px = Rgb(sum.map(|v| (v / n as f64).round() as u8));
         }
     }
     Ok((out, to_canvas))
@@ -45,18 +96,18 @@ pub fn resize(img: &RgbImage, size: [u32; 2]) -> (RgbImage, Affine) {
     (imageops::resize(img, size[0], size[1], filter), Affine::resize(from, size))
 }
 
-fn bilinear(img: &RgbImage, x: f64, y: f64) -> Rgb<u8> {
+fn bilinear(img: &RgbImage, x: f64, y: f64) -> [f64; 3] {
     let (w, h) = (img.width() as i64, img.height() as i64);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
     let at = |xi: i64, yi: i64| img.get_pixel(xi.clamp(0, w - 1) as u32, yi.clamp(0, h - 1) as u32);
     let (x0, y0) = (x0 as i64, y0 as i64);
     let (p00, p10, p01, p11) = (at(x0, y0), at(x0 + 1, y0), at(x0, y0 + 1), at(x0 + 1, y0 + 1));
-    Rgb(std::array::from_fn(|c| {
+    std::array::from_fn(|c| {
         let top = p00[c] as f64 * (1.0 - fx) + p10[c] as f64 * fx;
         let bottom = p01[c] as f64 * (1.0 - fx) + p11[c] as f64 * fx;
-        (top * (1.0 - fy) + bottom * fy).round() as u8
-    }))
+        top * (1.0 - fy) + bottom * fy
+    })
 }
 
 #[cfg(test)]
@@ -96,5 +147,23 @@ mod tests {
         let (small, m) = resize(&img, [14, 8]);
         assert_eq!(small.dimensions(), (14, 8));
         assert_eq!(m.apply([-0.5, -0.5]), [-0.5, -0.5]);
+    }
+
+    #[test]
+    fn a_compression_averages_what_it_merges() {
+        // Every third column white, compressed 4x along x: each pixel averages four columns
+        // (one or two white), where one sample a pixel picks some pixels all black.
+        let img = RgbImage::from_fn(64, 8, |x, _| Rgb([if x % 3 == 0 { 255 } else { 0 }; 3]));
+        let squeeze = Affine::scale(0.25, 1.0);
+        let (out, map) = warp_affine_averaged(&img, &squeeze).unwrap();
+        assert_eq!(out.dimensions(), (16, 8));
+        assert_eq!([out.width() as f64, out.height() as f64], canvas_size([64, 8], &squeeze));
+        assert!(out.pixels().all(|p| (60..=130).contains(&p[0])), "{:?}", out.pixels().collect::<Vec<_>>());
+        let (plain, plain_map) = warp_affine(&img, &squeeze).unwrap();
+        assert_eq!(map, plain_map);
+        assert!(plain.pixels().any(|p| p[0] == 0), "one sample a pixel aliases");
+        // A map that does not shrink takes one sample a pixel: the plain warp, exactly.
+        let turn = Affine::rotation(30.0);
+        assert_eq!(warp_affine_averaged(&photo(), &turn).unwrap().0, warp_affine(&photo(), &turn).unwrap().0);
     }
 }
