@@ -75,6 +75,9 @@ pub struct Config {
     pub views_budget: f64,
     /// The views to try, in order; `None`: `crate::views::schedule` and its zoomed turns.
     pub views_schedule: Option<Vec<crate::views::View>>,
+    /// `thorough` runs its schedule at a quarter of the pixels first, then at full size only
+    /// the views that did best there (`crate::views`).
+    pub views_coarse: bool,
 }
 
 /// Each option's name and what it does, for the CLI's help and the docs.
@@ -111,6 +114,10 @@ pub const OPTIONS: &[(&str, &str)] = &[
         "viewsSchedule",
         "the views to try, in order, as JSON ([{\"kind\": \"rotate\", \"degrees\": 90}, {\"kind\": \"zoom\", \"factor\": 2, \"degrees\": 45}, {\"kind\": \"tilt\", \"t\": 4, \"degrees\": 45}]); null: the default schedule",
     ),
+    (
+        "viewsCoarse",
+        "thorough screens its views with both photos at 512 px first, then tries the best at full size (about a third of the time); false: every view at full size",
+    ),
 ];
 
 impl Default for Config {
@@ -141,6 +148,7 @@ impl Default for Config {
             views: ViewMode::Fast,
             views_budget: 10.0,
             views_schedule: None,
+            views_coarse: true,
         }
     }
 }

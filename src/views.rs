@@ -235,16 +235,18 @@ impl<'a> ViewSource<'a> {
 
     /// Whether `view` is better made of A, by its inverse: a tilt that would stretch this photo
     /// past the network's input (`max_size`), which compressing A undoes as well at a fraction
-    /// of the pixels, and as precisely (each photo keeps its detail across the slant). Zoom-ins
-    /// stay with B: A shrunk instead would lose the detail that places its keypoints (on the
-    /// tilt curve of `bench/views.rs` such views verified with corners 3-4 px off).
-    pub fn better_of_a(&self, view: &View, max_size: u32) -> bool {
+    /// of the pixels, and as precisely (each photo keeps its detail across the slant); in a
+    /// `coarse` pass, where only the count of inliers matters, a zoom-in past it too. Zoom-ins
+    /// otherwise stay with B: A shrunk instead loses the detail that places its keypoints (on
+    /// the tilt curve of `bench/views.rs` such views verified with corners 3-4 px off).
+    pub fn better_of_a(&self, view: &View, max_size: u32, coarse: bool) -> bool {
         match *view {
+            View::Rotate { .. } => false,
+            View::Zoom { factor, .. } => coarse && factor > 1.0 && self.zoomed_size(factor).1 > max_size as f64,
             View::Tilt { t, degrees } => {
                 let [w, h] = canvas_size([self.base.width(), self.base.height()], &stretch(t, degrees));
                 w.max(h) > max_size as f64
             }
-            _ => false,
         }
     }
 
@@ -351,23 +353,28 @@ impl Ur2kid {
             return Ok(best);
         }
         let t0 = now_ms();
-        let b_source = ViewSource::new(b_image, config.max_size);
-        let a_source = a_image.map(|img| (ViewSource::new(img, config.max_size), img));
-        let inside = |p: [f64; 2], (w, h): (u32, u32)| {
-            let (w, h) = (w as f64, h as f64);
-            p[0] >= BORDER_MARGIN
-                && p[1] >= BORDER_MARGIN
-                && p[0] <= w - 1.0 - BORDER_MARGIN
-                && p[1] <= h - 1.0 - BORDER_MARGIN
-        };
+        let photo_a = Photo { features: a, source: a_image.map(|img| ViewSource::new(img, config.max_size)) };
+        let photo_b = Photo { features: b, source: Some(ViewSource::new(b_image, config.max_size)) };
         // A schedule given is tried as it is; the default one grows zoomed turns.
         let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
+        let mut adaptive = config.views_schedule.is_none();
+        let coarse_size = coarse_size(config.max_size);
+        // Only a schedule longer than the views taken on at full size has something to screen.
+        let screened = config.views_coarse && coarse_size < config.max_size && views.len() > FULL_SIZE_VIEWS;
+        if let (ViewMode::Thorough, Some(a_image), true) = (config.views, a_image, screened) {
+            // Counting inliers needs no refinement of the matched points.
+            let coarse = Config { max_size: coarse_size, refine: false, guided: false, ..config.clone() };
+            let ranked =
+                self.coarse_pass(a_image, b_image, &coarse, views, adaptive, t0, &mut best, &mut on_view).await?;
+            views = ranked.into_iter().take(FULL_SIZE_VIEWS).collect();
+            adaptive = false;
+        }
         if let Some(view) = undo {
             // First; `auto` stops after it, the first match being confident already.
             views.retain(|v| *v != view);
             views.insert(0, view);
         }
-        let adaptive = config.views_schedule.is_none();
+        let before = best.views_tried;
         // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns.
         let mut turns = vec![(0.0, best.result.num_inliers)];
         let mut k = 0;
@@ -378,71 +385,27 @@ impl Ur2kid {
             }
             on_view(&ViewProgress {
                 view,
-                index: k,
-                planned: views.len(),
+                index: before + k,
+                planned: before + views.len(),
                 best_inliers: best.result.num_inliers,
                 elapsed_ms: now_ms() - t0,
             })?;
-            let of_a = a_source.as_ref().filter(|_| b_source.better_of_a(&view, config.max_size));
-            let (img, to_view, view_config) = match (of_a, view) {
-                (Some((source, _)), View::Tilt { t, degrees }) => {
-                    let (img, map) = source.squeeze(t, degrees)?;
-                    (img, map, config.clone())
-                }
-                _ => b_source.synthesise(&view, config)?,
-            };
-            let from_view =
-                to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
-            let mut fv = self.extract_with(&img, &view_config).await?;
-            let photo = of_a.map_or(b_image, |(_, img)| *img);
-            retain(&mut fv.sparse, |p| inside(from_view.apply(p), photo.dimensions()));
-            let mut r = match of_a {
-                Some(_) => self.match_with(&fv, b, config).await?,
-                None => self.match_with(a, &fv, config).await?,
-            };
+            let of_a = photo_a.source.is_some()
+                && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size, false));
+            let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config).await?;
             best.views_tried += 1;
-            if let (View::Rotate { degrees }, true) = (view, adaptive) {
-                turns.push((degrees, r.num_inliers));
-                if !views[k..].iter().any(|v| matches!(v, View::Rotate { .. })) {
-                    // A turn counts only when it clearly beats B as it is, not by noise.
-                    let (turn, n) = turns.iter().copied().max_by_key(|t| t.1).unwrap_or((0.0, 0));
-                    let best_turn =
-                        if n as f64 >= (1.5 * turns[0].1 as f64).max(turns[0].1 as f64 + 5.0) { turn } else { 0.0 };
-                    let new: Vec<View> =
-                        zoomed_turns(best_turn).into_iter().filter(|v| !views[..k].contains(v)).collect();
-                    views.splice(k..k, new);
-                }
+            if adaptive {
+                grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns);
             }
-            if r.num_inliers > best.result.num_inliers {
-                let back = |p: [f32; 2]| {
-                    let q = from_view.apply([p[0] as f64, p[1] as f64]);
-                    [q[0] as f32, q[1] as f32]
-                };
-                let mut sparse = fv.sparse;
-                sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
-                let original = if of_a.is_some() { &a.sparse } else { &b.sparse };
-                (sparse.width, sparse.height, sparse.global) =
-                    (original.width, original.height, original.global.clone());
-                let model = r.model.map(|m| nalgebra::Matrix3::from_row_slice(&m));
-                let model = match of_a {
-                    // x_B = H' x_A' and x_Bᵀ F' x_A' = 0 with x_A' = T x_A: both models times T.
-                    Some(_) => model.map(|m| m * to_view.matrix()),
-                    None => {
-                        r.points1.iter_mut().for_each(|p| *p = back(*p));
-                        model.and_then(|m| model_in_original(r.model_kind, &m, &to_view))
-                    }
-                };
-                r.model = model.map(|m| std::array::from_fn(|k| m[(k / 3, k % 3)]));
-                r.retrieval_score = score;
+            if tried.result.num_inliers > best.result.num_inliers {
+                best = carry_back(tried, view, a, b, best)?;
+                best.result.retrieval_score = score;
                 // The best of many views has more inliers than one try by chance alone: a view
                 // changes the verdict only when it is confident.
-                r.same_place =
-                    if confident(&r) { self.same_place(config.global, score, r.num_inliers) } else { verdict };
-                let (a_kept, b_kept) = match of_a {
-                    Some(_) => (sparse, b.sparse.clone()),
-                    None => (a.sparse.clone(), sparse),
+                best.result.same_place = match confident(&best.result) {
+                    true => self.same_place(config.global, score, best.result.num_inliers),
+                    false => verdict,
                 };
-                best = ViewMatch { result: r, a: a_kept, b: b_kept, view: Some(view), ..best };
                 // A confident view can still leave B turned (a photo turned 180° against
                 // another keeps 100-170 inliers): then the view that undoes the rest comes next.
                 if let Some(next) = undoing(&best.result, &best.a, Some(&view)).filter(|v| !views[..k].contains(v)) {
@@ -458,6 +421,158 @@ impl Ur2kid {
         best.views_ms = now_ms() - t0;
         Ok(best)
     }
+
+    /// `thorough`'s first pass, as MODS does: the whole schedule with both photos at the
+    /// `coarse` size (a quarter of the pixels), each view made of whichever photo is cheaper,
+    /// counted in `best.views_tried` (whose match it leaves as it is). Returns the views that
+    /// verified clearly more inliers than the two photos as they are at that size, most first.
+    #[allow(clippy::too_many_arguments)]
+    async fn coarse_pass(
+        &self,
+        a_image: &RgbImage,
+        b_image: &RgbImage,
+        coarse: &Config,
+        mut views: Vec<View>,
+        adaptive: bool,
+        t0: f64,
+        best: &mut ViewMatch,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+    ) -> Result<Vec<View>> {
+        let a = self.extract_with(a_image, coarse).await?;
+        let b = self.extract_with(b_image, coarse).await?;
+        let as_is = self.match_with(&a, &b, coarse).await?.num_inliers;
+        let photo_a = Photo { features: &a, source: Some(ViewSource::new(a_image, coarse.max_size)) };
+        let photo_b = Photo { features: &b, source: Some(ViewSource::new(b_image, coarse.max_size)) };
+        let (mut turns, mut counts) = (vec![(0.0, as_is)], Vec::new());
+        let mut k = 0;
+        while let Some(&view) = views.get(k) {
+            k += 1;
+            if coarse.views_budget > 0.0 && now_ms() - t0 >= coarse.views_budget * 1e3 {
+                break;
+            }
+            on_view(&ViewProgress {
+                view,
+                index: best.views_tried + 1,
+                planned: best.views_tried + 1 + views.len() - k,
+                best_inliers: best.result.num_inliers,
+                elapsed_ms: now_ms() - t0,
+            })?;
+            let of_a = photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, coarse.max_size, true));
+            let n = self.try_view(&view, &photo_a, &photo_b, of_a, coarse).await?.result.num_inliers;
+            best.views_tried += 1;
+            if adaptive {
+                grow_zoomed_turns(&mut views, k, &view, n, &mut turns);
+            }
+            counts.push((view, n));
+        }
+        counts.retain(|c| clearly_beats(c.1, as_is));
+        counts.sort_by_key(|c| std::cmp::Reverse(c.1));
+        Ok(counts.into_iter().map(|c| c.0).collect())
+    }
+
+    /// Makes `view` of B, or where `of_a` says of A by its inverse, extracts the view's
+    /// features with `config` and matches them against the other photo's.
+    async fn try_view(&self, view: &View, a: &Photo<'_>, b: &Photo<'_>, of_a: bool, config: &Config) -> Result<Tried> {
+        let photo = if of_a { a } else { b };
+        let source = photo.source.as_ref().ok_or_else(|| Error::InvalidArgument("views need the photo".into()))?;
+        let (img, to_view, view_config) = match (of_a, *view) {
+            (true, View::Tilt { t, degrees }) => {
+                let (img, map) = source.squeeze(t, degrees)?;
+                (img, map, config.clone())
+            }
+            (true, View::Zoom { factor, degrees }) => {
+                source.synthesise(&View::Zoom { factor: 1.0 / factor, degrees: -degrees }, config)?
+            }
+            (true, View::Rotate { degrees }) => source.synthesise(&View::Rotate { degrees: -degrees }, config)?,
+            (false, _) => source.synthesise(view, config)?,
+        };
+        let from_view = to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+        let mut features = self.extract_with(&img, &view_config).await?;
+        let (w, h) = (photo.features.sparse.width as f64, photo.features.sparse.height as f64);
+        retain(&mut features.sparse, |p| {
+            let [x, y] = from_view.apply(p);
+            x >= BORDER_MARGIN && y >= BORDER_MARGIN && x <= w - 1.0 - BORDER_MARGIN && y <= h - 1.0 - BORDER_MARGIN
+        });
+        let result = match of_a {
+            true => self.match_with(&features, b.features, config).await?,
+            false => self.match_with(a.features, &features, config).await?,
+        };
+        Ok(Tried { result, features, to_view, of_a })
+    }
+}
+
+/// A photo views are made of: its features, and its pixels where they are at hand.
+struct Photo<'a> {
+    features: &'a Features,
+    source: Option<ViewSource<'a>>,
+}
+
+/// One view tried: the match (A first, as `match_with` gives it), the view's features, the
+/// map from the photo's pixels to the view's, and whether the view was made of A.
+struct Tried {
+    result: MatchResult,
+    features: Features,
+    to_view: Affine,
+    of_a: bool,
+}
+
+/// `thorough`'s coarse pass runs at this size (or the network's input, if smaller): half the
+/// default input, a quarter of its pixels.
+const COARSE_SIZE: u32 = 512;
+/// Views of the coarse pass that `thorough` tries again at full size, most inliers first.
+const FULL_SIZE_VIEWS: usize = 2;
+
+fn coarse_size(max_size: u32) -> u32 {
+    (max_size / 2).max(COARSE_SIZE).min(max_size)
+}
+
+/// After the schedule's last turn, the zoomed turns of the best one (see [`zoomed_turns`])
+/// go next; `turns` holds each turn's inliers so far, B as it is first.
+fn grow_zoomed_turns(views: &mut Vec<View>, k: usize, view: &View, inliers: usize, turns: &mut Vec<(f64, usize)>) {
+    let View::Rotate { degrees } = *view else { return };
+    turns.push((degrees, inliers));
+    if views[k..].iter().any(|v| matches!(v, View::Rotate { .. })) {
+        return;
+    }
+    let (turn, n) = turns.iter().copied().max_by_key(|t| t.1).unwrap_or((0.0, 0));
+    let best_turn = if clearly_beats(n, turns[0].1) { turn } else { 0.0 };
+    let new: Vec<View> = zoomed_turns(best_turn).into_iter().filter(|v| !views[..k].contains(v)).collect();
+    views.splice(k..k, new);
+}
+
+/// Whether a view's inliers beat those of the photos as they are by more than noise: half as
+/// many again, and at least five more.
+fn clearly_beats(inliers: usize, as_is: usize) -> bool {
+    inliers as f64 >= (1.5 * as_is as f64).max(as_is as f64 + 5.0)
+}
+
+/// The match of a view that beat `best`, carried back to the photos' own pixels.
+fn carry_back(tried: Tried, view: View, a: &Features, b: &Features, best: ViewMatch) -> Result<ViewMatch> {
+    let Tried { mut result, features, to_view, of_a } = tried;
+    let from_view = to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+    let back = |p: [f32; 2]| {
+        let q = from_view.apply([p[0] as f64, p[1] as f64]);
+        [q[0] as f32, q[1] as f32]
+    };
+    let mut sparse = features.sparse;
+    sparse.keypoints.iter_mut().for_each(|p| *p = back(*p));
+    let original = if of_a { &a.sparse } else { &b.sparse };
+    (sparse.width, sparse.height, sparse.global) = (original.width, original.height, original.global.clone());
+    let model = result.model.map(|m| nalgebra::Matrix3::from_row_slice(&m));
+    let model = match of_a {
+        // x_B = H' x_A' and x_Bᵀ F' x_A' = 0 with x_A' = T x_A: both models times T.
+        true => model.map(|m| m * to_view.matrix()),
+        false => {
+            result.points1.iter_mut().for_each(|p| *p = back(*p));
+            model.and_then(|m| model_in_original(result.model_kind, &m, &to_view))
+        }
+    };
+    result.model = model.map(|m| std::array::from_fn(|k| m[(k / 3, k % 3)]));
+    let (a_kept, b_kept) = match of_a {
+        true => (sparse, b.sparse.clone()),
+        false => (a.sparse.clone(), sparse),
+    };
+    Ok(ViewMatch { result, a: a_kept, b: b_kept, view: Some(view), ..best })
 }
 
 /// Keeps the keypoints (with their scores and descriptors) at which `keep` holds.
@@ -548,10 +663,13 @@ mod tests {
         let (big, small) = (RgbImage::new(1024, 768), RgbImage::new(200, 150));
         let (big, small) = (ViewSource::new(&big, 1024), ViewSource::new(&small, 1024));
         let tilt = View::Tilt { t: 4.0, degrees: 45.0 };
-        assert!(big.better_of_a(&tilt, 1024) && !small.better_of_a(&tilt, 1024));
+        assert!(big.better_of_a(&tilt, 1024, false) && !small.better_of_a(&tilt, 1024, false));
         for view in [View::Rotate { degrees: 45.0 }, View::Zoom { factor: 2.0, degrees: 0.0 }] {
-            assert!(!big.better_of_a(&view, 1024), "{view:?}");
+            assert!(!big.better_of_a(&view, 1024, false), "{view:?}");
         }
+        // Where only the count of inliers matters, zoom-ins past the input are made of A too.
+        let zoom = View::Zoom { factor: 2.0, degrees: 45.0 };
+        assert!(big.better_of_a(&zoom, 1024, true) && !small.better_of_a(&zoom, 1024, true));
         // A compressed along the diagonal: a quarter of the pixels along it, and the map inverts.
         let a = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
         let source = ViewSource::new(&a, 1024);

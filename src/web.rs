@@ -61,6 +61,8 @@ export interface Options {
   viewsBudget?: number;
   /** The views to try, in order; null (default): rotations, zoomed turns, then tilts. */
   viewsSchedule?: View[] | null;
+  /** "thorough" screens its views with both photos at 512 px first, then tries the best at full size (default true, about a third of the time); false: every view at full size. */
+  viewsCoarse?: boolean;
 }
 /** A synthesised view: turned counter-clockwise by `degrees`; zoomed (the network sees it `factor` times larger), then turned; or stretched `t` times along the direction `degrees`. */
 export type View = { kind: "rotate"; degrees: number } | { kind: "zoom"; factor: number; degrees?: number } | { kind: "tilt"; t: number; degrees: number };

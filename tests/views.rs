@@ -171,6 +171,40 @@ fn a_slanted_copy_needs_the_thorough_schedule() {
 }
 
 #[test]
+fn thorough_finds_a_full_size_slant_in_its_coarse_pass() {
+    // At full size `thorough` runs the schedule at half the input first, then the best views
+    // at full size: the slant is found there and verified as precisely as a single view would.
+    let (model, config) = setup();
+    let img = common::open("homography/oxford-affine/boat/img1.png");
+    let a = extract(&model, &img);
+    let squeeze = Affine::rotation(-45.0).then(&Affine::scale(0.25, 1.0)).then(&Affine::rotation(45.0));
+    let (slanted, to_slanted) = warp_affine(&img, &squeeze).unwrap();
+    let fast = match_views(&model, (&a, Some(&img)), &slanted, &config, ViewMode::Fast);
+    let thorough = match_views(&model, (&a, Some(&img)), &slanted, &config, ViewMode::Thorough);
+    let truth = to_slanted.matrix();
+    let error = model_error(&thorough, &truth, img.width(), img.height());
+    eprintln!(
+        "boat 1 slanted t = 4: fast {} inliers; thorough {} ({:?}, {} views, {:.0} ms), corners {error:.1} px",
+        fast.result.num_inliers, thorough.result.num_inliers, thorough.view, thorough.views_tried, thorough.views_ms
+    );
+    assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
+    assert!(thorough.result.num_inliers >= 5 * CONFIDENT_INLIERS, "thorough found {}", thorough.result.num_inliers);
+    assert!(matches!(thorough.view, Some(View::Tilt { t: 4.0, .. })), "{:?}", thorough.view);
+    assert!(error < 3.0, "corners {error:.1} px off");
+    // The whole schedule at the coarse size, then at most two views (and one that undoes) again.
+    let schedule = ur2kid::views::schedule().len();
+    assert!((schedule..=schedule + 8).contains(&thorough.views_tried), "{} views", thorough.views_tried);
+    // A's keypoints of a view made of A are in A's own pixels.
+    assert!(
+        thorough
+            .a
+            .keypoints
+            .iter()
+            .all(|p| p[0] >= 0.0 && p[1] >= 0.0 && p[0] < img.width() as f32 && p[1] < img.height() as f32)
+    );
+}
+
+#[test]
 fn a_report_that_fails_stops_the_match() {
     let (model, config) = setup();
     let img = common::open("homography/oxford-affine/graf/img1.png");
