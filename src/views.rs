@@ -359,9 +359,12 @@ impl Ur2kid {
         let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
         let mut adaptive = config.views_schedule.is_none();
         let coarse_size = coarse_size(config.max_size);
-        // Only a schedule longer than the views taken on at full size has something to screen.
-        let screened = config.views_coarse && coarse_size < config.max_size && views.len() > FULL_SIZE_VIEWS;
-        if let (ViewMode::Thorough, Some(a_image), true) = (config.views, a_image, screened) {
+        // Only a schedule longer than the views taken on at full size has something to screen,
+        // and only photos larger than the coarse size would shrink (one alone would change the
+        // scale between them).
+        let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
+        let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
+        if let (ViewMode::Thorough, Some(a_image), true) = (config.views, a_image.filter(|a| larger(a)), screened) {
             // Counting inliers needs no refinement of the matched points.
             let coarse = Config { max_size: coarse_size, refine: false, guided: false, ..config.clone() };
             let ranked =
