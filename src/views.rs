@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Config, ViewMode};
 use crate::error::{Error, Result};
 use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
-use crate::image::warp::{canvas_size, resize, warp_affine, warp_affine_averaged};
+use crate::image::warp::{canvas_size, resize, singular, warp_affine, warp_affine_averaged};
 use crate::image::{MIN_SIDE, NetInput};
 use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
 use crate::timing::now_ms;
@@ -227,8 +227,7 @@ impl<'a> ViewSource<'a> {
     /// two as the tilt of B.
     pub fn squeeze(&self, t: f64, degrees: f64) -> Result<(RgbImage, Affine)> {
         View::Tilt { t, degrees }.check().map_err(|why| Error::InvalidArgument(format!("tilt: {why}")))?;
-        let squeeze =
-            stretch(t, degrees).inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+        let squeeze = stretch(t, degrees).inverse().ok_or_else(singular)?;
         let (out, map) = warp_affine_averaged(&self.base, &squeeze)?;
         Ok((out, self.to_base.then(&map)))
     }
@@ -383,7 +382,7 @@ impl Ur2kid {
         let mut k = 0;
         while let Some(&view) = views.get(k) {
             k += 1;
-            if config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3 {
+            if out_of_time(config, t0) {
                 break;
             }
             on_view(&ViewProgress {
@@ -450,7 +449,7 @@ impl Ur2kid {
         let mut k = 0;
         while let Some(&view) = views.get(k) {
             k += 1;
-            if coarse.views_budget > 0.0 && now_ms() - t0 >= coarse.views_budget * 1e3 {
+            if out_of_time(coarse, t0) {
                 break;
             }
             on_view(&ViewProgress {
@@ -489,7 +488,7 @@ impl Ur2kid {
             (true, View::Rotate { degrees }) => source.synthesise(&View::Rotate { degrees: -degrees }, config)?,
             (false, _) => source.synthesise(view, config)?,
         };
-        let from_view = to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+        let from_view = to_view.inverse().ok_or_else(singular)?;
         let mut features = self.extract_with(&img, &view_config).await?;
         let (w, h) = (photo.features.sparse.width as f64, photo.features.sparse.height as f64);
         retain(&mut features.sparse, |p| {
@@ -500,7 +499,7 @@ impl Ur2kid {
             true => self.match_with(&features, b.features, config).await?,
             false => self.match_with(a.features, &features, config).await?,
         };
-        Ok(Tried { result, features, to_view, of_a })
+        Ok(Tried { result, features, to_view, from_view, of_a })
     }
 }
 
@@ -511,11 +510,12 @@ struct Photo<'a> {
 }
 
 /// One view tried: the match (A first, as `match_with` gives it), the view's features, the
-/// map from the photo's pixels to the view's, and whether the view was made of A.
+/// maps between the photo's pixels and the view's, and whether the view was made of A.
 struct Tried {
     result: MatchResult,
     features: Features,
     to_view: Affine,
+    from_view: Affine,
     of_a: bool,
 }
 
@@ -543,6 +543,11 @@ fn grow_zoomed_turns(views: &mut Vec<View>, k: usize, view: &View, inliers: usiz
     views.splice(k..k, new);
 }
 
+/// Whether the views started at `t0` have spent `config.views_budget`.
+fn out_of_time(config: &Config, t0: f64) -> bool {
+    config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3
+}
+
 /// Whether a view's inliers beat those of the photos as they are by more than noise: half as
 /// many again, and at least five more.
 fn clearly_beats(inliers: usize, as_is: usize) -> bool {
@@ -551,8 +556,7 @@ fn clearly_beats(inliers: usize, as_is: usize) -> bool {
 
 /// The match of a view that beat `best`, carried back to the photos' own pixels.
 fn carry_back(tried: Tried, view: View, a: &Features, b: &Features, best: ViewMatch) -> Result<ViewMatch> {
-    let Tried { mut result, features, to_view, of_a } = tried;
-    let from_view = to_view.inverse().ok_or_else(|| Error::InvalidArgument("a view's map is singular".into()))?;
+    let Tried { mut result, features, to_view, from_view, of_a } = tried;
     let back = |p: [f32; 2]| {
         let q = from_view.apply([p[0] as f64, p[1] as f64]);
         [q[0] as f32, q[1] as f32]

@@ -378,7 +378,8 @@ impl Index {
         future_to_promise(async move {
             let id = id_of(&id).map_err(js_error)?;
             let config = inner.engine.config();
-            let (f, extracted) = inner.features(&image, config).await.map_err(js_error)?;
+            let (f, extracted) =
+                inner.features(&image, config).await.map(|(f, img)| (f, img.is_some())).map_err(js_error)?;
             index.borrow_mut().add(&id, &f.sparse, 0, config).map_err(js_error)?;
             let o = Object::new();
             set(&o, "id", id);
@@ -468,13 +469,13 @@ impl Inner {
         self.engine.extract_with(&img, config).await
     }
 
-    /// Features given as a plain object, or extracted here from an image.
-    async fn features(&self, value: &JsValue, config: &Config) -> Result<(Features, bool)> {
+    /// Features given as a plain object, or extracted here from an image (then returned too).
+    async fn features(&self, value: &JsValue, config: &Config) -> Result<(Features, Option<::image::RgbImage>)> {
         if is_features(value) {
-            Ok((features_from_js(value)?, false))
-        } else {
-            Ok((self.extract(value, config).await?, true))
+            return Ok((features_from_js(value)?, None));
         }
+        let img = decode(value, config.max_pixels).await?;
+        Ok((self.engine.extract_with(&img, config).await?, Some(img)))
     }
 
     async fn match_pair(&self, a: &JsValue, b: &JsValue, options: &JsValue) -> Result<JsValue> {
@@ -491,16 +492,10 @@ impl Inner {
                 );
             }
         }
-        // A's photo is kept for views made of A (zoom-ins and tilts of a full-size B).
-        let (fa, a_image) = match (is_features(a), config.views) {
-            (true, _) => (features_from_js(a)?, None),
-            (false, ViewMode::Fast) => (self.extract(a, &config).await?, None),
-            (false, _) => {
-                let img = decode(a, config.max_pixels).await?;
-                (self.engine.extract_with(&img, &config).await?, Some(img))
-            }
-        };
-        let extracted_a = !is_features(a);
+        let (fa, a_image) = self.features(a, &config).await?;
+        let extracted_a = a_image.is_some();
+        // A's photo is kept for views made of A (tilts of a full-size B, `thorough`'s coarse pass).
+        let a_image = a_image.filter(|_| config.views != ViewMode::Fast);
         let (fb, vm) = if is_features(b) {
             if config.views != ViewMode::Fast {
                 return Err(Error::InvalidArgument(

@@ -23,16 +23,20 @@ pub fn warp_affine_averaged(img: &RgbImage, map: &Affine) -> Result<(RgbImage, A
 
 /// The size of the smallest canvas that holds a `size` photo under `map`.
 pub fn canvas_size(size: [u32; 2], map: &Affine) -> [f64; 2] {
-    let (w, h) = (size[0] as f64, size[1] as f64);
-    let corners = [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]].map(|p| map.apply(p));
-    let span = |k: usize| {
-        let (lo, hi) = corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[k]), b.max(p[k])));
-        (hi - lo).round().max(1.0)
-    };
-    [span(0), span(1)]
+    bounds(size, map).1
 }
 
-fn singular() -> Error {
+/// Where the photo's outer corners land under `map`: their least x and y, and the canvas size.
+fn bounds(size: [u32; 2], map: &Affine) -> ([f64; 2], [f64; 2]) {
+    let (w, h) = (size[0] as f64, size[1] as f64);
+    let corners = [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]].map(|p| map.apply(p));
+    let range =
+        |k: usize| corners.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[k]), b.max(p[k])));
+    let ([x0, x1], [y0, y1]) = (range(0).into(), range(1).into());
+    ([x0, y0], [(x1 - x0).round().max(1.0), (y1 - y0).round().max(1.0)])
+}
+
+pub(crate) fn singular() -> Error {
     Error::InvalidArgument("a view's map is singular".into())
 }
 
@@ -40,10 +44,7 @@ fn singular() -> Error {
 /// the pixel's square mapped back into the photo.
 fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, Affine)> {
     let (w, h) = (img.width() as f64, img.height() as f64);
-    let corners = [[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]].map(|p| map.apply(p));
-    let min_x = corners.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min);
-    let min_y = corners.iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
-    let [cw, ch] = canvas_size([img.width(), img.height()], map);
+    let ([min_x, min_y], [cw, ch]) = bounds([img.width(), img.height()], map);
     if cw * ch > 100e6 {
         return Err(Error::InvalidArgument(format!("a synthesised view of {cw}x{ch} pixels is too large")));
     }
@@ -57,13 +58,6 @@ fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, 
     let mut out = RgbImage::new(cw as u32, ch as u32);
     for (x, y, px) in out.enumerate_pixels_mut() {
         let (x, y) = (x as f64, y as f64);
-        if offsets.len() == 1 {
-            let s = back.apply([x, y]);
-            if inside(s) {
-                *px = Rgb(bilinear(img, s[0], s[1]).map(|v| v.round() as u8));
-            }
-            continue;
-        }
         let (mut sum, mut n) = ([0.0; 3], 0usize);
         for o in &offsets {
             let s = back.apply([x + o[0], y + o[1]]);
@@ -73,7 +67,8 @@ fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, 
                 n += 1;
             }
         }
-        // Black where less than half the pixel's footprint lies in the photo, as one sample would be.
+        // Black where less than half the pixel's footprint lies in the photo (with one sample:
+        // where it lies outside).
         if 2 * n >= offsets.len() {
             *px = Rgb(sum.map(|v| (v / n as f64).round() as u8));
         }
