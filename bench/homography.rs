@@ -137,7 +137,7 @@ fn evaluate(
             let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), &h_gt, a.sparse.width, a.sparse.height));
             if per_pair {
                 let shown = e.map_or("no model".to_string(), |e| format!("{e:.2} px"));
-                let view = vm.view.map_or("as it is".to_string(), |v| v.name());
+                let view = ur2kid::views::try_name(vm.view.as_ref(), vm.aligned);
                 eprintln!(
                     "{} 1-{}: {} matches, {} inliers, corner error {shown}; view {view} ({} tried, {:.0} ms)",
                     seq.name,

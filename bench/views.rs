@@ -124,7 +124,7 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
                     });
                     solved[k] += (error <= 3.0) as usize;
                     if per_pair {
-                        let view = vm.view.map_or("as it is".into(), |v| v.name());
+                        let view = ur2kid::views::try_name(vm.view.as_ref(), vm.aligned);
                         eprintln!(
                             "{name} {kind} {size} {views:?}: {} inliers, corners {error:.1} px, view {view}",
                             vm.result.num_inliers
@@ -295,7 +295,7 @@ fn main() {
                 "sacre_coeur1 / {other}, {views:?}: {} inliers, {}; view {} ({} tried, {:.1} s)",
                 vm.result.num_inliers,
                 if vm.result.same_place { "same place" } else { "not the same place" },
-                vm.view.map_or("as it is".into(), |v| v.name()),
+                ur2kid::views::try_name(vm.view.as_ref(), vm.aligned),
                 vm.views_tried,
                 vm.views_ms / 1e3
             );

@@ -70,6 +70,8 @@ pub struct Config {
     pub refine_levels: usize,
     pub model: GeometryModel,
     pub threshold: f64,
+    /// RANSAC's most iterations (it stops sooner once confident).
+    pub ransac_iterations: usize,
     pub views: ViewMode,
     /// Seconds the views may take after the first attempt; 0: no limit.
     pub views_budget: f64,
@@ -105,6 +107,7 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("refineLevels", "refinement levels, coarse first, 0..=3"),
     ("model", "geometry verified by RANSAC: fundamental or homography"),
     ("threshold", "RANSAC inlier threshold in pixels, (0, 100]"),
+    ("ransacIterations", "RANSAC's most iterations, 1..=100000 (fewer: faster on pairs that fail)"),
     (
         "views",
         "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident, or finds B turned or zoomed) or thorough (all)",
@@ -145,6 +148,7 @@ impl Default for Config {
             refine_levels: refine.levels,
             model: GeometryModel::Fundamental,
             threshold: 3.0,
+            ransac_iterations: 5000,
             views: ViewMode::Fast,
             views_budget: 10.0,
             views_schedule: None,
@@ -278,6 +282,9 @@ impl Config {
         if !(finite(self.threshold) && self.threshold > 0.0 && self.threshold <= 100.0) {
             return bad("threshold", "in (0, 100]", self.threshold.to_string());
         }
+        if !(1..=100_000).contains(&self.ransac_iterations) {
+            return bad("ransacIterations", "in 1..=100000", self.ransac_iterations.to_string());
+        }
         if !(finite(self.views_budget) && self.views_budget >= 0.0) {
             return bad("viewsBudget", "a number of seconds >= 0", self.views_budget.to_string());
         }
@@ -315,7 +322,7 @@ impl Config {
     }
 
     pub fn verify(&self) -> crate::VerifyConfig {
-        crate::VerifyConfig { model: self.model, threshold_px: self.threshold }
+        crate::VerifyConfig { model: self.model, threshold_px: self.threshold, max_iterations: self.ransac_iterations }
     }
 
     /// A one-line summary for benchmark headers and logs.
@@ -398,6 +405,7 @@ mod tests {
             ("maxSize", "big"),
             ("ratio", "2"),
             ("threshold", "0"),
+            ("ransacIterations", "0"),
             ("edgeRatio", "1"),
             ("groups", "0"),
             ("descriptor", "sift"),

@@ -144,6 +144,7 @@ pub struct ExtractTimings {
 pub struct VerifyConfig {
     pub model: crate::geometry::GeometryModel,
     pub threshold_px: f64,
+    pub max_iterations: usize,
 }
 
 impl Default for VerifyConfig {
@@ -511,7 +512,7 @@ impl Ur2kid {
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(sa.keypoints[i as usize])).collect();
         let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
-        let ransac = Ransac::new(verify.model, verify.threshold_px);
+        let ransac = Ransac { max_iterations: verify.max_iterations, ..Ransac::new(verify.model, verify.threshold_px) };
         let mut fit = ransac.fit(&src, &dst);
         // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
         // by the local affine map of their inlier neighbours, which lines the patches up under

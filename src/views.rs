@@ -7,11 +7,12 @@
 //! pixels. One code path for native and wasm.
 //!
 //! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
-//! match is not confident and stops at the first view that is, or, when it is confident but
-//! its inliers say B is turned or zoomed against A, tries the one view that undoes that
-//! ([`undoing_view`]); `thorough` tries them all, that view first;
-//! `viewsBudget` bounds the time either spends on views (checked before each view). The
-//! same-place verdict follows a view only when the view is confident.
+//! match is not confident and stops at the first view that is, or when it is confident but its
+//! inliers say B is turned or zoomed against A. A view that finds the pair is followed by the
+//! pair aligned by its match ([`alignment`]), which undoes what the views' coarse steps leave;
+//! failing that, by the view that undoes it ([`undoing_view`]). `thorough` tries them all;
+//! `viewsBudget` bounds the time either spends on views (checked before each). The same-place
+//! verdict follows a view only when the view is confident.
 
 use std::borrow::Cow;
 
@@ -21,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{Config, ViewMode};
 use crate::error::{Error, Result};
 use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
-use crate::image::warp::{canvas_size, resize, singular, warp_affine, warp_affine_averaged};
+use crate::image::warp::{canvas_size, resize, singular, warp_affine, warp_affine_averaged, warp_onto};
 use crate::image::{MIN_SIDE, NetInput};
 use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
 use crate::timing::now_ms;
@@ -85,6 +86,13 @@ impl View {
             View::Tilt { t, degrees } => format!("tilt {t} at {degrees}°"),
         }
     }
+}
+
+/// What a try or a winning match was: `view` (`None`: B as it is), then with `aligned` the
+/// pair aligned by its match ([`alignment`]).
+pub fn try_name(view: Option<&View>, aligned: bool) -> String {
+    let name = view.map_or("the photo as it is".to_string(), View::name);
+    if aligned { format!("{name}, then the pair aligned by its match") } else { name }
 }
 
 /// The views tried, cheapest and likeliest first: quarter turns, B at half size (a quarter of
@@ -156,17 +164,24 @@ fn view_undoing_match(
 
 /// Zoom, and zoom with a turn (Oxford's bark and boat: a quarter of the size, and turned),
 /// which the turns alone only half undo: zoom in at the best turn and without one, zoom out at
-/// the best turn, then zoom in at its neighbours 45° either side.
-pub fn zoomed_turns(best_turn: f64) -> Vec<View> {
+/// the best turn, then zoom in at its neighbours 45° either side; with `every_turn`, then at the
+/// other turns too (a turn that fails at zoom 1 tells little: bark 1-4, at 0.4 of the size and
+/// turned 120°, is best at 135° by noise, and is found zoomed in at 225° or 270°).
+pub fn zoomed_turns(best_turn: f64, every_turn: bool) -> Vec<View> {
     let turn = |d: f64| (best_turn + d).rem_euclid(360.0);
-    let mut views = vec![View::Zoom { factor: 2.0, degrees: turn(0.0) }, View::Zoom { factor: 2.0, degrees: 0.0 }];
-    views.extend([
-        View::Zoom { factor: 0.5, degrees: turn(0.0) },
-        View::Zoom { factor: 2.0, degrees: turn(45.0) },
-        View::Zoom { factor: 2.0, degrees: turn(-45.0) },
-    ]);
-    views.dedup();
-    views
+    let zoom = |factor: f64, degrees: f64| View::Zoom { factor, degrees };
+    let mut views = vec![zoom(2.0, turn(0.0)), zoom(2.0, 0.0), zoom(0.5, turn(0.0))];
+    views.extend([45.0, -45.0].map(|d| zoom(2.0, turn(d))));
+    if every_turn {
+        views.extend([90.0, -90.0, 135.0, -135.0, 180.0].map(|d| zoom(2.0, turn(d))));
+    }
+    let mut unique = Vec::with_capacity(views.len());
+    views.into_iter().for_each(|v| {
+        if !unique.contains(&v) {
+            unique.push(v)
+        }
+    });
+    unique
 }
 
 /// A photo to synthesise views of: zoom reads the original's detail; turns and tilts start
@@ -232,16 +247,17 @@ impl<'a> ViewSource<'a> {
         Ok((out, self.to_base.then(&map)))
     }
 
-    /// Whether `view` is better made of A, by its inverse: a tilt that would stretch this photo
-    /// past the network's input (`max_size`), which compressing A undoes as well at a fraction
-    /// of the pixels, and as precisely (each photo keeps its detail across the slant); in a
-    /// `coarse` pass, where only the count of inliers matters, a zoom-in past it too. Zoom-ins
-    /// otherwise stay with B: A shrunk instead loses the detail that places its keypoints (on
-    /// the tilt curve of `bench/views.rs` such views verified with corners 3-4 px off).
-    pub fn better_of_a(&self, view: &View, max_size: u32, coarse: bool) -> bool {
+    /// Whether `view` is better made of A, by its inverse: a tilt or a zoom-in that would
+    /// stretch this photo past the network's input (`max_size`), which shrinking A undoes at a
+    /// fraction of the pixels. A tilt stays as precise (each photo keeps its detail across the
+    /// slant). A zoom-in loses the detail that places A's keypoints (corners 3-4 px off on the
+    /// tilt curve of `bench/views.rs`) but finds more (bark 1-4 zoomed in at 225°: 39 inliers
+    /// of B enlarged, a confident match of A shrunk), and the alignment that follows a match
+    /// found so ([`alignment`]) brings both photos' detail back.
+    pub fn better_of_a(&self, view: &View, max_size: u32) -> bool {
         match *view {
             View::Rotate { .. } => false,
-            View::Zoom { factor, .. } => coarse && factor > 1.0 && self.zoomed_size(factor).1 > max_size as f64,
+            View::Zoom { factor, .. } => factor > 1.0 && self.zoomed_size(factor).1 > max_size as f64,
             View::Tilt { t, degrees } => {
                 let [w, h] = canvas_size([self.base.width(), self.base.height()], &stretch(t, degrees));
                 w.max(h) > max_size as f64
@@ -277,6 +293,9 @@ pub struct ViewMatch {
     pub b: SparseFeatures,
     /// The view that won (of B, or its inverse of A: the same geometry); `None`: B as it is.
     pub view: Option<View>,
+    /// Whether the match is then of one photo warped onto the other by the match of `view`
+    /// ([`alignment`]).
+    pub aligned: bool,
     pub views_tried: usize,
     pub views_ms: f64,
 }
@@ -284,7 +303,7 @@ pub struct ViewMatch {
 impl ViewMatch {
     /// A match of the photos as they are.
     pub fn as_is(result: MatchResult, a: SparseFeatures, b: SparseFeatures) -> Self {
-        ViewMatch { result, a, b, view: None, views_tried: 0, views_ms: 0.0 }
+        ViewMatch { result, a, b, view: None, aligned: false, views_tried: 0, views_ms: 0.0 }
     }
 }
 
@@ -292,8 +311,11 @@ impl ViewMatch {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "camelCase")]
 pub struct ViewProgress {
-    /// The view about to be tried.
-    pub view: View,
+    /// The view about to be tried; with `aligning`, the view whose match aligns the pair
+    /// (`None`: B as it is).
+    pub view: Option<View>,
+    /// The try is one photo warped onto the other by the best match so far ([`alignment`]).
+    pub aligning: bool,
     /// Its place in the schedule, from 1.
     pub index: usize,
     /// The schedule's length as it stands (zoomed turns and undoing views may still be added;
@@ -347,6 +369,17 @@ impl Ur2kid {
             ViewMode::Thorough => true,
         };
         let (score, verdict) = (first.retrieval_score, first.same_place);
+        let adopt = |mut vm: ViewMatch| {
+            vm.result.retrieval_score = score;
+            // The best of many views has more inliers than one try by chance alone: a view
+            // changes the verdict only when it is confident.
+            vm.result.same_place = match confident(&vm.result) {
+                true => self.same_place(config.global, score, vm.result.num_inliers),
+                false => verdict,
+            };
+            vm
+        };
+        let as_is = first.num_inliers;
         let mut best = ViewMatch::as_is(first, a.sparse.clone(), b.sparse.clone());
         if !wanted {
             return Ok(best);
@@ -363,22 +396,40 @@ impl Ur2kid {
         // scale between them).
         let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
         let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
-        if let (ViewMode::Thorough, Some(a_image), true) = (config.views, a_image.filter(|a| larger(a)), screened) {
-            // Counting inliers needs no refinement of the matched points.
-            let coarse = Config { max_size: coarse_size, refine: false, guided: false, ..config.clone() };
+        if let (ViewMode::Thorough, Some(_), true) = (config.views, a_image.filter(|a| larger(a)), screened) {
+            // Counting inliers needs no refinement of the matched points, and the views that
+            // fail, most of them, spend RANSAC's iterations to the last.
+            let coarse = Config {
+                max_size: coarse_size,
+                refine: false,
+                guided: false,
+                ransac_iterations: COARSE_RANSAC_ITERATIONS,
+                ..config.clone()
+            };
+            let full = [&photo_a, &photo_b];
             let ranked =
-                self.coarse_pass(a_image, b_image, &coarse, views, adaptive, t0, &mut best, &mut on_view).await?;
+                self.coarse_pass(full, config.max_size, &coarse, views, adaptive, t0, &mut best, &mut on_view).await?;
             views = ranked.into_iter().take(FULL_SIZE_VIEWS).collect();
             adaptive = false;
         }
-        if let Some(view) = undo {
+        if undo.is_some() {
+            best = self.align(best, as_is, &photo_a, &photo_b, config, t0, views.len(), &mut on_view, &adopt).await?;
+        }
+        if best.aligned && config.views == ViewMode::Auto {
+            best.views_ms = now_ms() - t0;
+            return Ok(best);
+        }
+        if let Some(view) = undo.filter(|_| !best.aligned) {
             // First; `auto` stops after it, the first match being confident already.
             views.retain(|v| *v != view);
             views.insert(0, view);
         }
-        let before = best.views_tried;
-        // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns.
+        // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns; at every turn
+        // when zoom-ins are made of A, at a quarter of an extraction.
         let mut turns = vec![(0.0, best.result.num_inliers)];
+        let zoom_in = View::Zoom { factor: 2.0, degrees: 0.0 };
+        let zoom_ins_of_a = photo_a.source.is_some()
+            && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&zoom_in, config.max_size));
         let mut k = 0;
         while let Some(&view) = views.get(k) {
             k += 1;
@@ -386,31 +437,30 @@ impl Ur2kid {
                 break;
             }
             on_view(&ViewProgress {
-                view,
-                index: before + k,
-                planned: before + views.len(),
+                view: Some(view),
+                aligning: false,
+                index: best.views_tried + 1,
+                planned: best.views_tried + 1 + views.len() - k,
                 best_inliers: best.result.num_inliers,
                 elapsed_ms: now_ms() - t0,
             })?;
             let of_a = photo_a.source.is_some()
-                && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size, false));
+                && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
             let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config).await?;
             best.views_tried += 1;
             if adaptive {
-                grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns);
+                grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns, zoom_ins_of_a);
             }
             if tried.result.num_inliers > best.result.num_inliers {
-                best = carry_back(tried, view, a, b, best)?;
-                best.result.retrieval_score = score;
-                // The best of many views has more inliers than one try by chance alone: a view
-                // changes the verdict only when it is confident.
-                best.result.same_place = match confident(&best.result) {
-                    true => self.same_place(config.global, score, best.result.num_inliers),
-                    false => verdict,
-                };
+                best = adopt(carry_back(tried, Some(view), a, b, best)?);
+                let planned = views.len() - k;
+                best = self.align(best, as_is, &photo_a, &photo_b, config, t0, planned, &mut on_view, &adopt).await?;
                 // A confident view can still leave B turned (a photo turned 180° against
-                // another keeps 100-170 inliers): then the view that undoes the rest comes next.
-                if let Some(next) = undoing(&best.result, &best.a, Some(&view)).filter(|v| !views[..k].contains(v)) {
+                // another keeps 100-170 inliers): unless aligned, the view that undoes the
+                // rest comes next.
+                let next =
+                    undoing(&best.result, &best.a, Some(&view)).filter(|v| !best.aligned && !views[..k].contains(v));
+                if let Some(next) = next {
                     views.retain(|v| *v != next);
                     views.insert(k, next);
                     continue;
@@ -424,6 +474,64 @@ impl Ur2kid {
         Ok(best)
     }
 
+    /// `best` aligned (see [`alignment`]) where it promises enough and time is left, if that
+    /// verifies more inliers; else `best` as it is. `planned`: the views still scheduled.
+    #[allow(clippy::too_many_arguments)]
+    async fn align(
+        &self,
+        mut best: ViewMatch,
+        as_is: usize,
+        a: &Photo<'_>,
+        b: &Photo<'_>,
+        config: &Config,
+        t0: f64,
+        planned: usize,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+        adopt: &impl Fn(ViewMatch) -> ViewMatch,
+    ) -> Result<ViewMatch> {
+        let b_size = [b.features.sparse.width, b.features.sparse.height];
+        let align = alignment(&best, as_is, b_size, config.max_size).filter(|_| !out_of_time(config, t0));
+        let Some((of_a, to_other)) = align.filter(|(of_a, _)| !of_a || a.source.is_some()) else { return Ok(best) };
+        on_view(&ViewProgress {
+            view: best.view,
+            aligning: true,
+            index: best.views_tried + 1,
+            planned: best.views_tried + 1 + planned,
+            best_inliers: best.result.num_inliers,
+            elapsed_ms: now_ms() - t0,
+        })?;
+        let (photo, other) = if of_a { (a, b) } else { (b, a) };
+        let tried = self.try_aligned(&to_other, photo, other.features, of_a, config).await?;
+        best.views_tried += 1;
+        if tried.result.num_inliers <= best.result.num_inliers {
+            return Ok(best);
+        }
+        let view = best.view;
+        let mut aligned = adopt(carry_back(tried, view, a.features, b.features, best)?);
+        aligned.aligned = true;
+        Ok(aligned)
+    }
+
+    /// `photo` (A where `of_a` says so) warped by `to_other` (its pixels to the other photo's)
+    /// onto the other's canvas as the network saw it, its features extracted and matched
+    /// against the other's.
+    async fn try_aligned(
+        &self,
+        to_other: &Affine,
+        photo: &Photo<'_>,
+        other: &Features,
+        of_a: bool,
+        config: &Config,
+    ) -> Result<Tried> {
+        let source = photo.source.as_ref().ok_or_else(|| Error::InvalidArgument("views need the photo".into()))?;
+        let size = [other.sparse.width, other.sparse.height];
+        let r = NetInput::scale_for(size[0], size[1], config.max_size);
+        let canvas = size.map(|n| ((n as f64 * r).round() as u32).max(1));
+        let to_view = to_other.then(&Affine::resize(size, canvas));
+        let img = warp_onto(source.original, &to_view, canvas)?;
+        self.match_view(img, to_view, config.clone(), photo, other, of_a, config).await
+    }
+
     /// `thorough`'s first pass, as MODS does: the whole schedule with both photos at the
     /// `coarse` size (a quarter of the pixels), each view made of whichever photo is cheaper,
     /// counted in `best.views_tried` (whose match it leaves as it is). Returns the views that
@@ -431,8 +539,8 @@ impl Ur2kid {
     #[allow(clippy::too_many_arguments)]
     async fn coarse_pass(
         &self,
-        a_image: &RgbImage,
-        b_image: &RgbImage,
+        full: [&Photo<'_>; 2],
+        max_size: u32,
         coarse: &Config,
         mut views: Vec<View>,
         adaptive: bool,
@@ -440,6 +548,12 @@ impl Ur2kid {
         best: &mut ViewMatch,
         on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<Vec<View>> {
+        let (Some(a_image), Some(b_image)) = (full[0].source.as_ref(), full[1].source.as_ref()) else {
+            return Err(Error::InvalidArgument("views need the photo".into()));
+        };
+        // Zoom views are as cheap at full size (of the photo that shrinks) and find more there.
+        let zoom_config = Config { max_size, ..coarse.clone() };
+        let (a_image, b_image) = (a_image.original, b_image.original);
         let a = self.extract_with(a_image, coarse).await?;
         let b = self.extract_with(b_image, coarse).await?;
         let as_is = self.match_with(&a, &b, coarse).await?.num_inliers;
@@ -453,21 +567,27 @@ impl Ur2kid {
                 break;
             }
             on_view(&ViewProgress {
-                view,
+                view: Some(view),
+                aligning: false,
                 index: best.views_tried + 1,
                 planned: best.views_tried + 1 + views.len() - k,
                 best_inliers: best.result.num_inliers,
                 elapsed_ms: now_ms() - t0,
             })?;
-            let of_a = photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, coarse.max_size, true));
-            let n = self.try_view(&view, &photo_a, &photo_b, of_a, coarse).await?.result.num_inliers;
+            let ([pa, pb], config, baseline) = match view {
+                View::Zoom { .. } => (full, &zoom_config, best.result.num_inliers),
+                _ => ([&photo_a, &photo_b], coarse, as_is),
+            };
+            let of_a = pb.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
+            let n = self.try_view(&view, pa, pb, of_a, config).await?.result.num_inliers;
             best.views_tried += 1;
             if adaptive {
-                grow_zoomed_turns(&mut views, k, &view, n, &mut turns);
+                // Both photos are larger than the coarse size here: zoom-ins are made of A.
+                grow_zoomed_turns(&mut views, k, &view, n, &mut turns, true);
             }
-            counts.push((view, n));
+            counts.push((view, n, baseline));
         }
-        counts.retain(|c| clearly_beats(c.1, as_is));
+        counts.retain(|c| clearly_beats(c.1, c.2));
         counts.sort_by_key(|c| std::cmp::Reverse(c.1));
         Ok(counts.into_iter().map(|c| c.0).collect())
     }
@@ -488,6 +608,23 @@ impl Ur2kid {
             (true, View::Rotate { degrees }) => source.synthesise(&View::Rotate { degrees: -degrees }, config)?,
             (false, _) => source.synthesise(view, config)?,
         };
+        let other = if of_a { b.features } else { a.features };
+        self.match_view(img, to_view, view_config, photo, other, of_a, config).await
+    }
+
+    /// Extracts the features of `img`, a view of `photo` (`to_view`: the photo's pixels to the
+    /// view's) with `view_config`, and matches them against `other`'s with `config`.
+    #[allow(clippy::too_many_arguments)]
+    async fn match_view(
+        &self,
+        img: RgbImage,
+        to_view: Affine,
+        view_config: Config,
+        photo: &Photo<'_>,
+        other: &Features,
+        of_a: bool,
+        config: &Config,
+    ) -> Result<Tried> {
         let from_view = to_view.inverse().ok_or_else(singular)?;
         let mut features = self.extract_with(&img, &view_config).await?;
         let (w, h) = (photo.features.sparse.width as f64, photo.features.sparse.height as f64);
@@ -496,10 +633,43 @@ impl Ur2kid {
             x >= BORDER_MARGIN && y >= BORDER_MARGIN && x <= w - 1.0 - BORDER_MARGIN && y <= h - 1.0 - BORDER_MARGIN
         });
         let result = match of_a {
-            true => self.match_with(&features, b.features, config).await?,
-            false => self.match_with(a.features, &features, config).await?,
+            true => self.match_with(&features, other, config).await?,
+            false => self.match_with(other, &features, config).await?,
         };
         Ok(Tried { result, features, to_view, from_view, of_a })
+    }
+}
+
+/// A view short of confident that still clearly beats the photos as they are is aligned by
+/// when it has this many inliers.
+const ALIGN_MIN_INLIERS: usize = 25;
+
+/// After a view that finds the pair (or a confident match as it is that finds B turned or
+/// zoomed): the affine map its inliers fit, from the photo that shows the
+/// scene smaller (as the network sees the two) to the other's pixels, and whether that photo
+/// is A. Under the map it lands on the other's canvas at the other's scale and turn, with none
+/// of the views' steps of 45° and quarter zooms left, and neither photo's detail lost (a view
+/// shrinking B 2x for B zoomed 3x: 118-184 inliers, corners 1.4-5.1 px off, on the curves of
+/// `bench/views.rs`).
+fn alignment(best: &ViewMatch, as_is: usize, b_size: [u32; 2], max_size: u32) -> Option<(bool, Affine)> {
+    let (r, n) = (&best.result, best.result.num_inliers);
+    let promising = n >= CONFIDENT_INLIERS || (n >= ALIGN_MIN_INLIERS && clearly_beats(n, as_is));
+    if best.aligned || !promising {
+        return None;
+    }
+    let pairs = r.matches.iter().zip(&r.points1).zip(&r.inliers).filter(|(_, inlier)| **inlier);
+    let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
+    let (src, dst): (Vec<_>, Vec<_>) =
+        pairs.map(|((m, q), _)| (to64(best.a.keypoints[m[0] as usize]), to64(*q))).unzip();
+    let [a, b, c, d] = local_affine(&src, &dst, src[0], src.len())?;
+    let k = NetInput::scale_for(b_size[0], b_size[1], max_size)
+        / NetInput::scale_for(best.a.width, best.a.height, max_size);
+    let mean = |pts: &[[f64; 2]], i: usize| pts.iter().map(|p| p[i]).sum::<f64>() / pts.len() as f64;
+    let (ms, md) = ([mean(&src, 0), mean(&src, 1)], [mean(&dst, 0), mean(&dst, 1)]);
+    let to_b = Affine([a, b, md[0] - a * ms[0] - b * ms[1], c, d, md[1] - c * ms[0] - d * ms[1]]);
+    match (a * d - b * c).abs().sqrt() * k >= 1.0 {
+        true => Some((true, to_b)),
+        false => Some((false, to_b.inverse()?)),
     }
 }
 
@@ -522,6 +692,9 @@ struct Tried {
 /// `thorough`'s coarse pass runs at this size (or the network's input, if smaller): half the
 /// default input, a quarter of its pixels.
 const COARSE_SIZE: u32 = 512;
+/// RANSAC's iterations in the coarse pass: a fifth of the default (on sacre_coeur, whose views
+/// all fail, 1.1 s of the pass's 4.4 s went to RANSAC).
+const COARSE_RANSAC_ITERATIONS: usize = 1000;
 /// Views of the coarse pass that `thorough` tries again at full size, most inliers first.
 const FULL_SIZE_VIEWS: usize = 2;
 
@@ -531,7 +704,14 @@ fn coarse_size(max_size: u32) -> u32 {
 
 /// After the schedule's last turn, the zoomed turns of the best one (see [`zoomed_turns`])
 /// go next; `turns` holds each turn's inliers so far, B as it is first.
-fn grow_zoomed_turns(views: &mut Vec<View>, k: usize, view: &View, inliers: usize, turns: &mut Vec<(f64, usize)>) {
+fn grow_zoomed_turns(
+    views: &mut Vec<View>,
+    k: usize,
+    view: &View,
+    inliers: usize,
+    turns: &mut Vec<(f64, usize)>,
+    every_turn: bool,
+) {
     let View::Rotate { degrees } = *view else { return };
     turns.push((degrees, inliers));
     if views[k..].iter().any(|v| matches!(v, View::Rotate { .. })) {
@@ -539,7 +719,7 @@ fn grow_zoomed_turns(views: &mut Vec<View>, k: usize, view: &View, inliers: usiz
     }
     let (turn, n) = turns.iter().copied().max_by_key(|t| t.1).unwrap_or((0.0, 0));
     let best_turn = if clearly_beats(n, turns[0].1) { turn } else { 0.0 };
-    let new: Vec<View> = zoomed_turns(best_turn).into_iter().filter(|v| !views[..k].contains(v)).collect();
+    let new: Vec<View> = zoomed_turns(best_turn, every_turn).into_iter().filter(|v| !views[..k].contains(v)).collect();
     views.splice(k..k, new);
 }
 
@@ -555,7 +735,7 @@ fn clearly_beats(inliers: usize, as_is: usize) -> bool {
 }
 
 /// The match of a view that beat `best`, carried back to the photos' own pixels.
-fn carry_back(tried: Tried, view: View, a: &Features, b: &Features, best: ViewMatch) -> Result<ViewMatch> {
+fn carry_back(tried: Tried, view: Option<View>, a: &Features, b: &Features, best: ViewMatch) -> Result<ViewMatch> {
     let Tried { mut result, features, to_view, from_view, of_a } = tried;
     let back = |p: [f32; 2]| {
         let q = from_view.apply([p[0] as f64, p[1] as f64]);
@@ -579,7 +759,7 @@ fn carry_back(tried: Tried, view: View, a: &Features, b: &Features, best: ViewMa
         true => (sparse, b.sparse.clone()),
         false => (a.sparse.clone(), sparse),
     };
-    Ok(ViewMatch { result, a: a_kept, b: b_kept, view: Some(view), ..best })
+    Ok(ViewMatch { result, a: a_kept, b: b_kept, view, ..best })
 }
 
 /// Keeps the keypoints (with their scores and descriptors) at which `keep` holds.
@@ -642,7 +822,7 @@ mod tests {
         let config = Config::default();
         let source = ViewSource::new(&img, config.max_size);
         let synthesise = |view: &View, config: &Config| source.synthesise(view, config);
-        for view in schedule().into_iter().chain(zoomed_turns(45.0)) {
+        for view in schedule().into_iter().chain(zoomed_turns(45.0, true)) {
             let (out, map, view_config) = synthesise(&view, &config).unwrap();
             // The photo's centre lands inside the view, and the map inverts.
             let c = map.apply([47.5, 31.5]);
@@ -670,13 +850,13 @@ mod tests {
         let (big, small) = (RgbImage::new(1024, 768), RgbImage::new(200, 150));
         let (big, small) = (ViewSource::new(&big, 1024), ViewSource::new(&small, 1024));
         let tilt = View::Tilt { t: 4.0, degrees: 45.0 };
-        assert!(big.better_of_a(&tilt, 1024, false) && !small.better_of_a(&tilt, 1024, false));
-        for view in [View::Rotate { degrees: 45.0 }, View::Zoom { factor: 2.0, degrees: 0.0 }] {
-            assert!(!big.better_of_a(&view, 1024, false), "{view:?}");
+        assert!(big.better_of_a(&tilt, 1024) && !small.better_of_a(&tilt, 1024));
+        for view in [View::Rotate { degrees: 45.0 }, View::Zoom { factor: 0.5, degrees: 0.0 }] {
+            assert!(!big.better_of_a(&view, 1024), "{view:?}");
         }
-        // Where only the count of inliers matters, zoom-ins past the input are made of A too.
+        // Zoom-ins past the input are made of A too.
         let zoom = View::Zoom { factor: 2.0, degrees: 45.0 };
-        assert!(big.better_of_a(&zoom, 1024, true) && !small.better_of_a(&zoom, 1024, true));
+        assert!(big.better_of_a(&zoom, 1024) && !small.better_of_a(&zoom, 1024));
         // A compressed along the diagonal: a quarter of the pixels along it, and the map inverts.
         let a = RgbImage::from_fn(96, 64, |x, y| ::image::Rgb([(x * 2) as u8, (y * 3) as u8, 7]));
         let source = ViewSource::new(&a, 1024);

@@ -55,6 +55,8 @@ export interface Options {
   model?: "fundamental" | "homography";
   /** RANSAC inlier threshold in pixels (default 3). */
   threshold?: number;
+  /** RANSAC's most iterations (default 5000); fewer is faster on pairs that fail. */
+  ransacIterations?: number;
   /** Synthesised views of the second photo (rotations, zoom, tilts): "fast" (default: none), "auto" (when the first match has fewer than 50 inliers) or "thorough" (all). Needs the second photo as an image. */
   views?: "fast" | "auto" | "thorough";
   /** Seconds the views of one match may take (default 10); 0: no limit. */
@@ -95,7 +97,10 @@ export interface MatchOptions extends Options {
 }
 /** Where a match with views stands as it starts a view. */
 export interface ViewProgress {
-  view: View;
+  /** The view about to be tried; with `aligning`, the view whose match aligns the pair (`null`: the photo as it is). */
+  view: View | null;
+  /** The try is one photo warped onto the other by the best match so far. */
+  aligning: boolean;
   /** The view's place in the schedule, from 1. */
   index: number;
   /** The schedule's length as it stands: it may still grow, and "auto" stops at the first confident view. */
@@ -124,6 +129,8 @@ export interface MatchResult {
   timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number; viewsMs: number };
   /** The view of the second photo that won (`null`: the photo as it is); keypoints1, points1 and the model are in its own pixels either way. */
   view: View | null;
+  /** Whether one photo was then warped onto the other by that view's match, and the match made again. */
+  aligned: boolean;
   viewsTried: number;
 }
 export interface IndexOptions {
@@ -786,6 +793,7 @@ fn match_to_js(a: &Features, b: &Features, vm: &ViewMatch, extracted_a: bool, ex
     set(&o, "timings", timings);
     let view = vm.view.map_or(JsValue::NULL, |v| serde_wasm_bindgen::to_value(&v).unwrap_or(JsValue::NULL));
     set(&o, "view", view);
+    set(&o, "aligned", vm.aligned);
     set(&o, "viewsTried", vm.views_tried as u32);
     o
 }

@@ -7,7 +7,7 @@ mod common;
 use nalgebra::Matrix3;
 use ur2kid::config::{ViewMode, parse_value};
 use ur2kid::geometry::Affine;
-use ur2kid::image::warp::warp_affine;
+use ur2kid::image::warp::{resize, warp_affine};
 use ur2kid::metrics::corner_error;
 use ur2kid::views::{CONFIDENT_INLIERS, View, ViewMatch, ViewProgress};
 use ur2kid::{Config, Features, Ur2kid};
@@ -58,7 +58,10 @@ fn match_views(
         assert_eq!(reports.last().map(|p| p.planned), Some(vm.views_tried), "{reports:?}");
     }
     if let Some(won) = vm.view {
-        assert!(reports.iter().any(|p| p.view == won), "{won:?} won unannounced: {reports:?}");
+        assert!(reports.iter().any(|p| p.view == Some(won)), "{won:?} won unannounced: {reports:?}");
+    }
+    if vm.aligned {
+        assert!(reports.iter().any(|p| p.aligning && p.view == vm.view), "aligned unannounced: {reports:?}");
     }
     vm
 }
@@ -97,12 +100,15 @@ fn turned_copies_match_like_the_photo_itself() {
             fast.result.num_inliers, auto.view, auto.views_tried, auto.views_ms
         );
         assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "{degrees}°: fast found {}", fast.result.num_inliers);
-        assert_eq!(auto.view, Some(View::Rotate { degrees: 360.0 - degrees }));
-        // A schedule of one view: just that one.
+        // The turn that undoes it, or one that leaves B turned 180° but finds the pair, which is
+        // then aligned by its match.
+        assert!(auto.view == Some(View::Rotate { degrees: 360.0 - degrees }) || auto.aligned, "{:?}", auto.view);
+        assert!(2 * n >= upright, "{degrees}°: {n} inliers against {upright} upright");
+        // A schedule of one view: that one, then the alignment its confident match allows.
         let only = Config { views_schedule: Some(vec![View::Rotate { degrees: 360.0 - degrees }]), ..config.clone() };
         let one = match_views(&model, (&a, Some(&img)), &turned, &only, ViewMode::Thorough);
-        assert_eq!((one.views_tried, one.result.num_inliers), (1, n));
-        assert!(2 * n >= upright, "{degrees}°: {n} inliers against {upright} upright");
+        assert_eq!((one.views_tried, one.view), (2, Some(View::Rotate { degrees: 360.0 - degrees })));
+        assert!(2 * one.result.num_inliers >= upright, "{degrees}°: {} inliers", one.result.num_inliers);
         // The model is in the turned copy's pixels: the truth is the turn after H.
         let err = model_error(&auto, &(to_turned.matrix() * h), 800, 640);
         assert!(err < 10.0, "{degrees}°: corners {err:.1} px off");
@@ -118,8 +124,8 @@ fn turned_copies_match_like_the_photo_itself() {
 #[test]
 fn a_turned_copy_that_verifies_anyway_is_turned_back() {
     // The photo against itself turned 180°: enough inliers to be confident as it is, but
-    // imprecise ones; their affine fit says B is turned, so `auto` tries the one view that
-    // undoes it.
+    // imprecise ones; their affine fit says B is turned, so `auto` tries once more with the
+    // pair aligned by that fit.
     let (model, config) = setup();
     let img = common::open("homography/oxford-affine/graf/img1.png");
     let a = extract(&model, &img);
@@ -133,9 +139,40 @@ fn a_turned_copy_that_verifies_anyway_is_turned_back() {
         fast.result.num_inliers, auto.result.num_inliers, auto.view, auto.views_tried
     );
     assert!(fast.result.num_inliers >= CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
-    assert_eq!((auto.view, auto.views_tried), (Some(View::Rotate { degrees: 180.0 }), 1));
+    assert_eq!((auto.view, auto.aligned, auto.views_tried), (None, true, 1));
     assert!(auto.result.num_inliers >= 5 * fast.result.num_inliers, "auto found {}", auto.result.num_inliers);
     assert!(error < 1.0 && error < fast_error, "corners {error:.1} px off, fast {fast_error:.1}");
+}
+
+#[test]
+fn a_close_up_is_aligned_with_the_photo_it_enlarges() {
+    // The middle third of the photo enlarged 3x: B shrunk 2x finds it, but with corners 1-5 px
+    // off; A warped onto B by that match keeps B's detail and A's.
+    let (model, config) = setup();
+    let img = common::open("homography/oxford-affine/boat/img1.png");
+    let a = extract(&model, &img);
+    let (w, h) = img.dimensions();
+    let (x0, y0) = (w / 3, h / 3);
+    let crop = image::imageops::crop_imm(&img, x0, y0, w / 3, h / 3).to_image();
+    let (close_up, enlarge) = resize(&crop, [w, h]);
+    let truth = Affine::translation(-(x0 as f64), -(y0 as f64)).then(&enlarge).matrix();
+    let fast = match_views(&model, (&a, Some(&img)), &close_up, &config, ViewMode::Fast);
+    let auto = match_views(&model, (&a, Some(&img)), &close_up, &config, ViewMode::Auto);
+    let error = model_error(&auto, &truth, w, h);
+    eprintln!(
+        "boat 1, a third enlarged 3x: fast {} inliers; auto {} ({}, {} views), corners {error:.1} px",
+        fast.result.num_inliers,
+        auto.result.num_inliers,
+        ur2kid::views::try_name(auto.view.as_ref(), auto.aligned),
+        auto.views_tried
+    );
+    assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
+    assert!(
+        auto.aligned && auto.result.num_inliers >= 10 * CONFIDENT_INLIERS,
+        "auto found {}",
+        auto.result.num_inliers
+    );
+    assert!(error < 3.0, "corners {error:.1} px off");
 }
 
 #[test]
@@ -166,7 +203,8 @@ fn a_slanted_copy_needs_the_thorough_schedule() {
     eprintln!("corners: fast {fast_error:.1} px off, thorough {error:.1}");
     assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "fast found {}", fast.result.num_inliers);
     assert!(n >= CONFIDENT_INLIERS && n >= 3 * fast.result.num_inliers, "thorough found {n}");
-    assert_eq!(thorough.view, Some(View::Tilt { t: 4.0, degrees: 45.0 }));
+    // A tilt along the slant: t = 4, or t = 2 whose match then aligns the pair.
+    assert!(matches!(thorough.view, Some(View::Tilt { degrees: 45.0, .. })), "{:?}", thorough.view);
     assert!(error < 5.0, "corners {error:.1} px off");
 }
 
@@ -191,9 +229,10 @@ fn thorough_finds_a_full_size_slant_in_its_coarse_pass() {
     assert!(thorough.result.num_inliers >= 5 * CONFIDENT_INLIERS, "thorough found {}", thorough.result.num_inliers);
     assert!(matches!(thorough.view, Some(View::Tilt { t: 4.0, .. })), "{:?}", thorough.view);
     assert!(error < 3.0, "corners {error:.1} px off");
-    // The whole schedule at the coarse size, then at most two views (and one that undoes) again.
+    // The whole schedule at the coarse size with its zoomed turns (10 at most), then at most
+    // two views, one that undoes and the alignments of those that win.
     let schedule = ur2kid::views::schedule().len();
-    assert!((schedule..=schedule + 8).contains(&thorough.views_tried), "{} views", thorough.views_tried);
+    assert!((schedule..=schedule + 16).contains(&thorough.views_tried), "{} views", thorough.views_tried);
     // A's keypoints of a view made of A are in A's own pixels.
     assert!(
         thorough

@@ -117,6 +117,9 @@ async fn views_turn_the_second_photo_back() {
     assert_eq!(num(&last, "index"), num(&r, "viewsTried"));
     assert!(num(&last, "planned") >= num(&last, "index") && num(&last, "bestInliers") >= 0.0);
     assert_eq!(num(&field(&last, "view"), "degrees"), 90.0);
+    // A confident view is followed by the photos aligned by its match, announced as such.
+    let aligned = field(&r, "aligned").as_bool().expect("`aligned` is a boolean");
+    assert!(!aligned || field(&last, "aligning").as_bool() == Some(true), "aligned unannounced");
     // A callback that throws stops the match with its message.
     let stop = js_sys::Function::new_no_args("throw new Error('enough')");
     let stopping = options(&[("views", "auto".into()), ("onView", stop.into())]);

@@ -200,7 +200,8 @@ function currentState() {
     if (!match.views) return ["working", "Matching…"];
     const p = match.progress;
     if (!p) return ["working", `Matching photo B as it is, then turned, zoomed and tilted (up to ${VIEWS_BUDGET[match.views]} s)…`];
-    return ["working", `Trying ${viewName(p.view)} (view ${p.index} of ${p.planned} planned; best so far `
+    const trying = p.aligning ? "the photos aligned by the best match so far" : viewName(p.view);
+    return ["working", `Trying ${trying} (view ${p.index} of ${p.planned} planned; best so far `
       + `${p.bestInliers} inliers; ${(p.elapsedMs / 1000).toFixed(1)} s of at most ${VIEWS_BUDGET[match.views]} s)…`];
   }
   if (match?.result) return ["done", `Done in ${(match.ms / 1000).toFixed(1)} s`];
@@ -264,7 +265,8 @@ function render() {
     : "–";
   $("verdict").dataset.samePlace = r ? String(r.samePlace) : "";
   $("view").textContent = !r ? "–" : r.viewsTried === 0 ? "photo B as it is"
-    : `${r.view ? viewName(r.view) : "photo B as it is (no view did better)"}; ${r.viewsTried} ${r.viewsTried === 1 ? "view" : "views"} tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
+    : `${r.view ? viewName(r.view) : r.aligned ? "photo B as it is" : "photo B as it is (no view did better)"}`
+      + `${r.aligned ? ", then the photos aligned by its match" : ""}; ${r.viewsTried} ${r.viewsTried === 1 ? "view" : "views"} tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
   // Offered once per pair, when the match is weak and no view was tried yet.
   $("try-harder").hidden = !(r && !match.views && (r.numInliers < CONFIDENT_INLIERS || !r.samePlace));
 

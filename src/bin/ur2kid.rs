@@ -407,6 +407,8 @@ struct MatchJson<'a> {
     extract_ms: [f64; 2],
     /// The synthesised view of the second photo that won (`null`: the photo as it is).
     view: Option<ur2kid::views::View>,
+    /// Whether the first photo was then warped onto the second by that view's match.
+    aligned: bool,
     views_tried: usize,
     views_ms: f64,
 }
@@ -455,7 +457,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                             "view {}/{}: {} ({} inliers so far, {:.1} s)",
                             p.index,
                             p.planned,
-                            p.view.name(),
+                            ur2kid::views::try_name(p.view.as_ref(), p.aligning),
                             p.best_inliers,
                             p.elapsed_ms / 1e3
                         );
@@ -489,7 +491,10 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                 r.verify_ms
             );
             if vm.views_tried > 0 {
-                let won = vm.view.map_or("none better than the photo as it is".to_string(), |v| v.name());
+                let won = match (vm.view, vm.aligned) {
+                    (None, false) => "none better than the photo as it is".to_string(),
+                    (view, aligned) => ur2kid::views::try_name(view.as_ref(), aligned),
+                };
                 println!("views: {} tried in {:.0} ms; best: {won}", vm.views_tried, vm.views_ms);
             }
             if let Some(path) = json {
@@ -499,6 +504,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                     result: r,
                     extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
                     view: vm.view,
+                    aligned: vm.aligned,
                     views_tried: vm.views_tried,
                     views_ms: vm.views_ms,
                 };

@@ -15,10 +15,21 @@ pub fn warp_affine(img: &RgbImage, map: &Affine) -> Result<(RgbImage, Affine)> {
 /// averages bilinear samples spread over the photo's pixels it covers, so that detail finer
 /// than the canvas does not alias into it.
 pub fn warp_affine_averaged(img: &RgbImage, map: &Affine) -> Result<(RgbImage, Affine)> {
+    warp(img, map, footprint(map)?)
+}
+
+/// The photo under `map` (its pixels to the canvas's) on a `size` canvas, each canvas pixel
+/// averaging what it covers as in [`warp_affine_averaged`]: what falls outside is cut off.
+pub fn warp_onto(img: &RgbImage, map: &Affine, size: [u32; 2]) -> Result<RgbImage> {
+    sample(img, map, size, footprint(map)?)
+}
+
+/// The photo's pixels along each of the canvas's axes under `map`: the samples a canvas pixel
+/// averages.
+fn footprint(map: &Affine) -> Result<[usize; 2]> {
     let [a, b, _, c, d, _] = map.inverse().ok_or_else(singular)?.0;
-    // The photo's pixels along each of the canvas's axes.
     let along = |x: f64, y: f64| ((x.hypot(y) - 1e-9).ceil() as usize).clamp(1, 16);
-    warp(img, map, [along(a, c), along(b, d)])
+    Ok([along(a, c), along(b, d)])
 }
 
 /// The size of the smallest canvas that holds a `size` photo under `map`.
@@ -43,19 +54,25 @@ pub(crate) fn singular() -> Error {
 /// The warp with `samples[0] x samples[1]` bilinear samples a canvas pixel, spread evenly over
 /// the pixel's square mapped back into the photo.
 fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, Affine)> {
-    let (w, h) = (img.width() as f64, img.height() as f64);
     let ([min_x, min_y], [cw, ch]) = bounds([img.width(), img.height()], map);
-    if cw * ch > 100e6 {
+    let to_canvas = map.then(&Affine::translation(-0.5 - min_x, -0.5 - min_y));
+    Ok((sample(img, &to_canvas, [cw as u32, ch as u32], samples)?, to_canvas))
+}
+
+/// The canvas of `size` under `to_canvas` with `samples` bilinear samples a pixel.
+fn sample(img: &RgbImage, to_canvas: &Affine, size: [u32; 2], samples: [usize; 2]) -> Result<RgbImage> {
+    let [cw, ch] = size;
+    if cw as f64 * ch as f64 > 100e6 {
         return Err(Error::InvalidArgument(format!("a synthesised view of {cw}x{ch} pixels is too large")));
     }
-    let to_canvas = map.then(&Affine::translation(-0.5 - min_x, -0.5 - min_y));
+    let (w, h) = (img.width() as f64, img.height() as f64);
     let back = to_canvas.inverse().ok_or_else(singular)?;
     let [nx, ny] = samples;
     let offsets: Vec<[f64; 2]> = (0..ny)
         .flat_map(|j| (0..nx).map(move |i| [(i as f64 + 0.5) / nx as f64 - 0.5, (j as f64 + 0.5) / ny as f64 - 0.5]))
         .collect();
     let inside = |[sx, sy]: [f64; 2]| sx >= -0.5 && sy >= -0.5 && sx <= w - 0.5 && sy <= h - 0.5;
-    let mut out = RgbImage::new(cw as u32, ch as u32);
+    let mut out = RgbImage::new(cw, ch);
     for (x, y, px) in out.enumerate_pixels_mut() {
         let (x, y) = (x as f64, y as f64);
         let (mut sum, mut n) = ([0.0; 3], 0usize);
@@ -73,7 +90,7 @@ fn warp(img: &RgbImage, map: &Affine, samples: [usize; 2]) -> Result<(RgbImage, 
             *px = Rgb(sum.map(|v| (v / n as f64).round() as u8));
         }
     }
-    Ok((out, to_canvas))
+    Ok(out)
 }
 
 /// `img` resized to `size`, and the map from its pixels to the result's.
@@ -160,5 +177,28 @@ mod tests {
         // A map that does not shrink takes one sample a pixel: the plain warp, exactly.
         let turn = Affine::rotation(30.0);
         assert_eq!(warp_affine_averaged(&photo(), &turn).unwrap().0, warp_affine(&photo(), &turn).unwrap().0);
+    }
+
+    #[test]
+    fn a_fixed_canvas_cuts_off_what_falls_outside() {
+        // The photo enlarged 2x about its pixel (3, 2), which lands on the canvas's (1, 1).
+        let img = photo();
+        let map = Affine::translation(-3.0, -2.0).then(&Affine::scale(2.0, 2.0)).then(&Affine::translation(1.0, 1.0));
+        let out = warp_onto(&img, &map, [5, 3]).unwrap();
+        assert_eq!(out.dimensions(), (5, 3));
+        assert_eq!(out.get_pixel(1, 1), img.get_pixel(3, 2));
+        assert_eq!(out.get_pixel(3, 1), img.get_pixel(4, 2), "two canvas pixels a photo pixel");
+        // Halfway between two photo pixels: their mean.
+        let mid = out.get_pixel(2, 1);
+        assert!(
+            (0..3)
+                .all(|c| mid[c].abs_diff(((img.get_pixel(3, 2)[c] as u16 + img.get_pixel(4, 2)[c] as u16) / 2) as u8)
+                    <= 1)
+        );
+        // Left of the photo's first column: black.
+        let left = warp_onto(&img, &Affine::translation(3.0, 0.0), [7, 4]).unwrap();
+        assert_eq!(left.get_pixel(0, 0), &Rgb([0, 0, 0]));
+        assert_eq!(left.get_pixel(3, 0), img.get_pixel(0, 0));
+        assert!(warp_onto(&img, &Affine::scale(0.0, 1.0), [4, 4]).is_err());
     }
 }
