@@ -15,6 +15,7 @@
 //! verdict follows a view only when the view is confident.
 
 use std::borrow::Cow;
+use std::hash::{Hash, Hasher};
 
 use ::image::RgbImage;
 use serde::{Deserialize, Serialize};
@@ -446,7 +447,7 @@ impl Ur2kid {
             })?;
             let of_a = photo_a.source.is_some()
                 && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
-            let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config).await?;
+            let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config, None).await?;
             best.views_tried += 1;
             if adaptive {
                 grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns, zoom_ins_of_a);
@@ -529,7 +530,7 @@ impl Ur2kid {
         let canvas = size.map(|n| ((n as f64 * r).round() as u32).max(1));
         let to_view = to_other.then(&Affine::resize(size, canvas));
         let img = warp_onto(source.original, &to_view, canvas)?;
-        self.match_view(img, to_view, config.clone(), photo, other, of_a, config).await
+        self.match_view(img, to_view, config.clone(), photo, other, of_a, config, None).await
     }
 
     /// `thorough`'s first pass, as MODS does: the whole schedule with both photos at the
@@ -559,7 +560,7 @@ impl Ur2kid {
         let as_is = self.match_with(&a, &b, coarse).await?.num_inliers;
         let photo_a = Photo { features: &a, source: Some(ViewSource::new(a_image, coarse.max_size)) };
         let photo_b = Photo { features: &b, source: Some(ViewSource::new(b_image, coarse.max_size)) };
-        let (mut turns, mut counts) = (vec![(0.0, as_is)], Vec::new());
+        let (mut turns, mut counts, mut extracted) = (vec![(0.0, as_is)], Vec::new(), Extracted::new());
         let mut k = 0;
         while let Some(&view) = views.get(k) {
             k += 1;
@@ -578,8 +579,11 @@ impl Ur2kid {
                 View::Zoom { .. } => (full, &zoom_config, best.result.num_inliers),
                 _ => ([&photo_a, &photo_b], coarse, as_is),
             };
-            let of_a = pb.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
-            let n = self.try_view(&view, pa, pb, of_a, config).await?.result.num_inliers;
+            // Turns of A: a turn of A at the coarse size is also the zoom-in at that turn, made
+            // of A at half size, when A fills the network's input.
+            let of_a = matches!(view, View::Rotate { .. })
+                || pb.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
+            let n = self.try_view(&view, pa, pb, of_a, config, Some(&mut extracted)).await?.result.num_inliers;
             best.views_tried += 1;
             if adaptive {
                 // Both photos are larger than the coarse size here: zoom-ins are made of A.
@@ -594,7 +598,15 @@ impl Ur2kid {
 
     /// Makes `view` of B, or where `of_a` says of A by its inverse, extracts the view's
     /// features with `config` and matches them against the other photo's.
-    async fn try_view(&self, view: &View, a: &Photo<'_>, b: &Photo<'_>, of_a: bool, config: &Config) -> Result<Tried> {
+    async fn try_view(
+        &self,
+        view: &View,
+        a: &Photo<'_>,
+        b: &Photo<'_>,
+        of_a: bool,
+        config: &Config,
+        memo: Option<&mut Extracted>,
+    ) -> Result<Tried> {
         let photo = if of_a { a } else { b };
         let source = photo.source.as_ref().ok_or_else(|| Error::InvalidArgument("views need the photo".into()))?;
         let (img, to_view, view_config) = match (of_a, *view) {
@@ -609,11 +621,12 @@ impl Ur2kid {
             (false, _) => source.synthesise(view, config)?,
         };
         let other = if of_a { b.features } else { a.features };
-        self.match_view(img, to_view, view_config, photo, other, of_a, config).await
+        self.match_view(img, to_view, view_config, photo, other, of_a, config, memo).await
     }
 
     /// Extracts the features of `img`, a view of `photo` (`to_view`: the photo's pixels to the
-    /// view's) with `view_config`, and matches them against `other`'s with `config`.
+    /// view's) with `view_config` (or finds them in `memo`), and matches them against `other`'s
+    /// with `config`.
     #[allow(clippy::too_many_arguments)]
     async fn match_view(
         &self,
@@ -624,9 +637,25 @@ impl Ur2kid {
         other: &Features,
         of_a: bool,
         config: &Config,
+        memo: Option<&mut Extracted>,
     ) -> Result<Tried> {
         let from_view = to_view.inverse().ok_or_else(singular)?;
-        let mut features = self.extract_with(&img, &view_config).await?;
+        let key = memo.is_some().then(|| {
+            let mut hasher = std::collections::hash_map::DefaultHasher::new();
+            (img.dimensions(), img.as_raw(), view_config.max_size).hash(&mut hasher);
+            hasher.finish()
+        });
+        let known = memo.as_ref().and_then(|m| m.iter().find(|e| Some(e.0) == key)).map(|e| e.1.clone());
+        let mut features = match known {
+            Some(features) => features,
+            None => {
+                let features = self.extract_with(&img, &view_config).await?;
+                if let (Some(memo), Some(key)) = (memo, key) {
+                    memo.push((key, features.clone()));
+                }
+                features
+            }
+        };
         let (w, h) = (photo.features.sparse.width as f64, photo.features.sparse.height as f64);
         retain(&mut features.sparse, |p| {
             let [x, y] = from_view.apply(p);
@@ -672,6 +701,9 @@ fn alignment(best: &ViewMatch, as_is: usize, b_size: [u32; 2], max_size: u32) ->
         false => Some((false, to_b.inverse()?)),
     }
 }
+
+/// Features of the views extracted so far in a pass, by a hash of their pixels and input size.
+type Extracted = Vec<(u64, Features)>;
 
 /// A photo views are made of: its features, and its pixels where they are at hand.
 struct Photo<'a> {
