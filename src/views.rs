@@ -583,7 +583,8 @@ impl Ur2kid {
             // of A at half size, when A fills the network's input.
             let of_a = matches!(view, View::Rotate { .. })
                 || pb.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
-            let n = self.try_view(&view, pa, pb, of_a, config, Some(&mut extracted)).await?.result.num_inliers;
+            let memo = matches!(view, View::Rotate { .. } | View::Zoom { .. }).then_some(&mut extracted);
+            let n = self.try_view(&view, pa, pb, of_a, config, memo).await?.result.num_inliers;
             best.views_tried += 1;
             if adaptive {
                 // Both photos are larger than the coarse size here: zoom-ins are made of A.
@@ -650,8 +651,9 @@ impl Ur2kid {
             Some(features) => features,
             None => {
                 let features = self.extract_with(&img, &view_config).await?;
+                // Matched without refinement where a memo is kept: the dense maps are not.
                 if let (Some(memo), Some(key)) = (memo, key) {
-                    memo.push((key, features.clone()));
+                    memo.push((key, Features::from(features.sparse.clone())));
                 }
                 features
             }
@@ -702,7 +704,8 @@ fn alignment(best: &ViewMatch, as_is: usize, b_size: [u32; 2], max_size: u32) ->
     }
 }
 
-/// Features of the views extracted so far in a pass, by a hash of their pixels and input size.
+/// Sparse features of the views extracted so far in a pass, by a hash of their pixels and
+/// input size.
 type Extracted = Vec<(u64, Features)>;
 
 /// A photo views are made of: its features, and its pixels where they are at hand.
