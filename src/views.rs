@@ -155,12 +155,27 @@ fn view_undoing_match(
     if r.num_inliers < CONFIDENT_INLIERS {
         return None;
     }
+    let [a0, b0, _, c0, d0, _] = inlier_fit(r, a)?.0;
+    let k = net_scale_ratio(a, b_size, max_size);
+    undoing_view([a0, b0, c0, d0].map(|v| v * k), current)
+}
+
+/// The affine map that the inliers of `r` fit, from A's keypoints `a` to B's matched points
+/// (in B's own pixels).
+fn inlier_fit(r: &MatchResult, a: &SparseFeatures) -> Option<Affine> {
     let pairs = r.matches.iter().zip(&r.points1).zip(&r.inliers).filter(|(_, inlier)| **inlier);
     let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
     let (src, dst): (Vec<_>, Vec<_>) = pairs.map(|((m, q), _)| (to64(a.keypoints[m[0] as usize]), to64(*q))).unzip();
-    let k = NetInput::scale_for(b_size[0], b_size[1], max_size) / NetInput::scale_for(a.width, a.height, max_size);
     // A fit to all the inliers: the query point that picks the nearest ones does not matter.
-    undoing_view(local_affine(&src, &dst, src[0], src.len())?.map(|v| v * k), current)
+    let [a, b, c, d] = local_affine(&src, &dst, src[0], src.len())?;
+    let mean = |pts: &[[f64; 2]], i: usize| pts.iter().map(|p| p[i]).sum::<f64>() / pts.len() as f64;
+    let (ms, md) = ([mean(&src, 0), mean(&src, 1)], [mean(&dst, 0), mean(&dst, 1)]);
+    Some(Affine([a, b, md[0] - a * ms[0] - b * ms[1], c, d, md[1] - c * ms[0] - d * ms[1]]))
+}
+
+/// How much larger the network sees B's pixels than A's (each photo scaled to `max_size`).
+fn net_scale_ratio(a: &SparseFeatures, b_size: [u32; 2], max_size: u32) -> f64 {
+    NetInput::scale_for(b_size[0], b_size[1], max_size) / NetInput::scale_for(a.width, a.height, max_size)
 }
 
 /// Zoom, and zoom with a turn (Oxford's bark and boat: a quarter of the size, and turned),
@@ -327,6 +342,15 @@ pub struct ViewProgress {
     pub elapsed_ms: f64,
 }
 
+impl ViewProgress {
+    /// The report for the next try after `best` (its `views_tried`), `remaining` more planned.
+    fn next(view: Option<View>, aligning: bool, best: &ViewMatch, remaining: usize, t0: f64) -> Self {
+        let index = best.views_tried + 1;
+        let (planned, best_inliers, elapsed_ms) = (index + remaining, best.result.num_inliers, now_ms() - t0);
+        ViewProgress { view, aligning, index, planned, best_inliers, elapsed_ms }
+    }
+}
+
 impl Ur2kid {
     /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
     /// as `config.views` says, with synthesised views ([`schedule`]). A tilt that would stretch
@@ -397,7 +421,7 @@ impl Ur2kid {
         // scale between them).
         let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
         let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
-        if let (ViewMode::Thorough, Some(_), true) = (config.views, a_image.filter(|a| larger(a)), screened) {
+        if config.views == ViewMode::Thorough && a_image.is_some_and(larger) && screened {
             // Counting inliers needs no refinement of the matched points, and the views that
             // fail, most of them, spend RANSAC's iterations to the last.
             let coarse = Config {
@@ -437,14 +461,7 @@ impl Ur2kid {
             if out_of_time(config, t0) {
                 break;
             }
-            on_view(&ViewProgress {
-                view: Some(view),
-                aligning: false,
-                index: best.views_tried + 1,
-                planned: best.views_tried + 1 + views.len() - k,
-                best_inliers: best.result.num_inliers,
-                elapsed_ms: now_ms() - t0,
-            })?;
+            on_view(&ViewProgress::next(Some(view), false, &best, views.len() - k, t0))?;
             let of_a = photo_a.source.is_some()
                 && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
             let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config, None).await?;
@@ -493,14 +510,7 @@ impl Ur2kid {
         let b_size = [b.features.sparse.width, b.features.sparse.height];
         let align = alignment(&best, as_is, b_size, config.max_size).filter(|_| !out_of_time(config, t0));
         let Some((of_a, to_other)) = align.filter(|(of_a, _)| !of_a || a.source.is_some()) else { return Ok(best) };
-        on_view(&ViewProgress {
-            view: best.view,
-            aligning: true,
-            index: best.views_tried + 1,
-            planned: best.views_tried + 1 + planned,
-            best_inliers: best.result.num_inliers,
-            elapsed_ms: now_ms() - t0,
-        })?;
+        on_view(&ViewProgress::next(best.view, true, &best, planned, t0))?;
         let (photo, other) = if of_a { (a, b) } else { (b, a) };
         let tried = self.try_aligned(&to_other, photo, other.features, of_a, config).await?;
         best.views_tried += 1;
@@ -567,14 +577,7 @@ impl Ur2kid {
             if out_of_time(coarse, t0) {
                 break;
             }
-            on_view(&ViewProgress {
-                view: Some(view),
-                aligning: false,
-                index: best.views_tried + 1,
-                planned: best.views_tried + 1 + views.len() - k,
-                best_inliers: best.result.num_inliers,
-                elapsed_ms: now_ms() - t0,
-            })?;
+            on_view(&ViewProgress::next(Some(view), false, best, views.len() - k, t0))?;
             let ([pa, pb], config, baseline) = match view {
                 View::Zoom { .. } => (full, &zoom_config, best.result.num_inliers),
                 _ => ([&photo_a, &photo_b], coarse, as_is),
@@ -683,22 +686,14 @@ const ALIGN_MIN_INLIERS: usize = 25;
 /// shrinking B 2x for B zoomed 3x: 118-184 inliers, corners 1.4-5.1 px off, on the curves of
 /// `bench/views.rs`).
 fn alignment(best: &ViewMatch, as_is: usize, b_size: [u32; 2], max_size: u32) -> Option<(bool, Affine)> {
-    let (r, n) = (&best.result, best.result.num_inliers);
+    let n = best.result.num_inliers;
     let promising = n >= CONFIDENT_INLIERS || (n >= ALIGN_MIN_INLIERS && clearly_beats(n, as_is));
     if best.aligned || !promising {
         return None;
     }
-    let pairs = r.matches.iter().zip(&r.points1).zip(&r.inliers).filter(|(_, inlier)| **inlier);
-    let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
-    let (src, dst): (Vec<_>, Vec<_>) =
-        pairs.map(|((m, q), _)| (to64(best.a.keypoints[m[0] as usize]), to64(*q))).unzip();
-    let [a, b, c, d] = local_affine(&src, &dst, src[0], src.len())?;
-    let k = NetInput::scale_for(b_size[0], b_size[1], max_size)
-        / NetInput::scale_for(best.a.width, best.a.height, max_size);
-    let mean = |pts: &[[f64; 2]], i: usize| pts.iter().map(|p| p[i]).sum::<f64>() / pts.len() as f64;
-    let (ms, md) = ([mean(&src, 0), mean(&src, 1)], [mean(&dst, 0), mean(&dst, 1)]);
-    let to_b = Affine([a, b, md[0] - a * ms[0] - b * ms[1], c, d, md[1] - c * ms[0] - d * ms[1]]);
-    match (a * d - b * c).abs().sqrt() * k >= 1.0 {
+    let to_b = inlier_fit(&best.result, &best.a)?;
+    let [a, b, _, c, d, _] = to_b.0;
+    match (a * d - b * c).abs().sqrt() * net_scale_ratio(&best.a, b_size, max_size) >= 1.0 {
         true => Some((true, to_b)),
         false => Some((false, to_b.inverse()?)),
     }
