@@ -73,6 +73,9 @@ struct Tally {
     keypoints: usize,
     images: usize,
     matches: usize,
+    inliers: usize,
+    /// Inliers within 3 px of where the true homography puts them.
+    correct_inliers: usize,
     seconds: f64,
 }
 
@@ -82,6 +85,8 @@ impl Tally {
         self.keypoints += o.keypoints;
         self.images += o.images;
         self.matches += o.matches;
+        self.inliers += o.inliers;
+        self.correct_inliers += o.correct_inliers;
         self.seconds += o.seconds;
     }
 }
@@ -134,6 +139,8 @@ fn evaluate(
                 &h_gt,
                 r.matches.iter().zip(&r.points1).map(|(&[i, _], &q)| (vm.a.keypoints[i as usize], q)),
             );
+            t.inliers += r.num_inliers;
+            t.correct_inliers += errors.iter().zip(&r.inliers).filter(|&(&e, &inlier)| inlier && e <= 3.0).count();
             let e = r.model.map(|m| corner_error(&Matrix3::from_row_slice(&m), &h_gt, a.sparse.width, a.sparse.height));
             if per_pair {
                 let shown = e.map_or("no model".to_string(), |e| format!("{e:.2} px"));
@@ -190,9 +197,9 @@ fn main() {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
     println!(
-        "\n| row | dataset | MMA@1 | MMA@3 | MMA@5 | MMA@10 | HA@1 | HA@3 | HA@5 | keypoints | matches | s/image |"
+        "\n| row | dataset | MMA@1 | MMA@3 | MMA@5 | MMA@10 | HA@1 | HA@3 | HA@5 | keypoints | matches | inliers | inliers @3 | s/image |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let mut out = Vec::new();
     for (name, overrides) in rows {
         let mut config = base.clone();
@@ -205,7 +212,7 @@ fn main() {
             let row = |label: &str, set: &str, t: &Tally| {
                 let s = &t.scores;
                 format!(
-                    "| {label} | {set} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.3} |",
+                    "| {label} | {set} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.0} | {:.3} | {:.3} |",
                     s.mma(1),
                     s.mma(3),
                     s.mma(5),
@@ -215,6 +222,8 @@ fn main() {
                     s.ha(5),
                     t.keypoints as f64 / t.images.max(1) as f64,
                     t.matches as f64 / s.pairs.max(1) as f64,
+                    t.inliers as f64 / s.pairs.max(1) as f64,
+                    t.correct_inliers as f64 / t.inliers.max(1) as f64,
                     t.seconds / t.images.max(1) as f64
                 )
             };
@@ -231,6 +240,8 @@ fn main() {
                 "mma": (1..=10).map(|t| s.mma(t)).collect::<Vec<_>>(), "ha": [s.ha(1), s.ha(3), s.ha(5)],
                 "keypoints": total.keypoints as f64 / total.images.max(1) as f64,
                 "matches": total.matches as f64 / s.pairs.max(1) as f64,
+                "inliers": total.inliers as f64 / s.pairs.max(1) as f64,
+                "inlier_precision": total.correct_inliers as f64 / total.inliers.max(1) as f64,
                 "seconds_per_image": total.seconds / total.images.max(1) as f64}));
         }
     }

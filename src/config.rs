@@ -72,6 +72,9 @@ pub struct Config {
     pub threshold: f64,
     /// RANSAC's most iterations (it stops sooner once confident).
     pub ransac_iterations: usize,
+    /// After a match judged the same place: more matches, searched where its model puts them
+    /// (`crate::matching::guided`).
+    pub densify: bool,
     pub views: ViewMode,
     /// Seconds the views may take after the first attempt; 0: no limit.
     pub views_budget: f64,
@@ -108,6 +111,10 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("model", "geometry verified by RANSAC: fundamental or homography"),
     ("threshold", "RANSAC inlier threshold in pixels, (0, 100]"),
     ("ransacIterations", "RANSAC's most iterations, 1..=100000 (fewer: faster on pairs that fail)"),
+    (
+        "densify",
+        "after a match judged the same place, each keypoint still unmatched looks for its match where the verified model puts it (the verdict is made before)",
+    ),
     (
         "views",
         "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident, or finds B turned or zoomed) or thorough (all)",
@@ -149,6 +156,7 @@ impl Default for Config {
             model: GeometryModel::Fundamental,
             threshold: 3.0,
             ransac_iterations: 5000,
+            densify: true,
             views: ViewMode::Fast,
             views_budget: 10.0,
             views_schedule: None,

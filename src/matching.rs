@@ -11,6 +11,7 @@ use rayon::prelude::*;
 
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+pub mod guided;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct MatchConfig {

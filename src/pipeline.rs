@@ -125,6 +125,12 @@ pub struct Features {
     pub timings: ExtractTimings,
 }
 
+impl<'a> From<&'a SparseFeatures> for matching::guided::Keypoints<'a> {
+    fn from(f: &'a SparseFeatures) -> Self {
+        Self { points: &f.keypoints, descriptors: &f.descriptors, dim: f.descriptor_dim }
+    }
+}
+
 impl From<SparseFeatures> for Features {
     fn from(sparse: SparseFeatures) -> Self {
         Self { sparse, ..Default::default() }
@@ -164,6 +170,9 @@ pub struct MatchResult {
     pub similarity: Vec<f32>,
     pub inliers: Vec<bool>,
     pub num_inliers: usize,
+    /// Inliers among the mutual nearest neighbours alone, before [`Ur2kid::densify`]: the
+    /// evidence the verdict and the views judge by.
+    pub mutual_inliers: usize,
     pub model_kind: crate::geometry::GeometryModel,
     /// Row-major 3x3 homography (A -> B) or fundamental matrix (x_Bᵀ F x_A = 0).
     pub model: Option<[f64; 9]>,
@@ -182,6 +191,8 @@ const GUIDED_NEIGHBOURS: usize = 10;
 /// Matches this many thresholds off the first model also get the guided pass (Oxford MMA@3:
 /// inliers only 0.534, 2x 0.556, 3x 0.565, 5x 0.570).
 const GUIDED_REACH: f64 = 3.0;
+/// Rounds of [`Ur2kid::densify`]: the second searches with the first's matches as guides.
+const DENSIFY_ROUNDS: usize = 2;
 /// Levels of the first refinement when a guided pass follows (the teacher map, stride 4).
 const FIRST_PASS_LEVELS: usize = 2;
 /// Without a calibrated rule (no heads for this backbone): same place when this many matches
@@ -556,6 +567,7 @@ impl Ur2kid {
             matches: corr.pairs,
             points1,
             similarity: corr.similarity,
+            mutual_inliers: num_inliers,
             inliers,
             num_inliers,
             model_kind: verify.model,
@@ -565,6 +577,85 @@ impl Ur2kid {
             match_ms: t1 - t0,
             verify_ms: t2 - t1,
         })
+    }
+
+    /// More matches for `r`, a match of `a` and `b` judged the same place: each keypoint left
+    /// unmatched by its inliers looks for its match where their model puts it
+    /// ([`matching::guided`]), refined on the dense maps where both are given; then the model
+    /// is refitted on all. The verdict and `r.mutual_inliers` stay as they were.
+    pub fn densify(
+        &self,
+        (a, a_dense): (&SparseFeatures, &[FineMap]),
+        (b, b_dense): (&SparseFeatures, &[FineMap]),
+        r: &mut MatchResult,
+        config: &Config,
+    ) {
+        let verify = config.verify();
+        let matching = config.matching();
+        let refine = matching.refine.as_ref().filter(|_| !a_dense.is_empty() && !b_dense.is_empty());
+        let ransac = Ransac { max_iterations: verify.max_iterations, ..Ransac::new(verify.model, verify.threshold_px) };
+        let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
+        // Keypoints are in the photo's pixels, the search radius in the network input's.
+        let side = b.width.max(b.height).max(1) as f64;
+        let radius = matching::guided::SEARCH_RADIUS * side / side.min(config.max_size as f64);
+        for _ in 0..DENSIFY_ROUNDS {
+            let t0 = now_ms();
+            let Some(model) = r.model.filter(|_| r.num_inliers >= GUIDED_MIN_INLIERS) else { return };
+            let model = nalgebra::Matrix3::from_row_slice(&model);
+            let (mut taken_a, mut taken_b) = (vec![false; a.len()], vec![false; b.len()]);
+            let (mut in_src, mut in_dst) = (Vec::new(), Vec::new());
+            for (k, &[i, j]) in r.matches.iter().enumerate().filter(|(k, _)| r.inliers[*k]) {
+                taken_a[i as usize] = true;
+                taken_b[j as usize] = true;
+                in_src.push(to64(a.keypoints[i as usize]));
+                in_dst.push(to64(r.points1[k]));
+            }
+            let guide = matching::guided::Guide {
+                kind: verify.model,
+                model: &model,
+                threshold_px: verify.threshold_px,
+                src: &in_src,
+                dst: &in_dst,
+            };
+            let found = matching::guided::guided_matches(&a.into(), &b.into(), &taken_a, &taken_b, &guide, radius);
+            if found.is_empty() {
+                r.verify_ms += now_ms() - t0;
+                return;
+            }
+            // Guided matches replace the matches of their keypoints that the model rejected.
+            let (mut freed_a, mut freed_b) = (vec![false; a.len()], vec![false; b.len()]);
+            for m in &found {
+                freed_a[m.pair[0] as usize] = true;
+                freed_b[m.pair[1] as usize] = true;
+            }
+            let kept: Vec<usize> = (0..r.matches.len())
+                .filter(|&k| r.inliers[k] || !(freed_a[r.matches[k][0] as usize] || freed_b[r.matches[k][1] as usize]))
+                .collect();
+            r.matches = kept.iter().map(|&k| r.matches[k]).collect();
+            r.points1 = kept.iter().map(|&k| r.points1[k]).collect();
+            r.similarity = kept.iter().map(|&k| r.similarity[k]).collect();
+            let points: Vec<[f32; 2]> = found
+                .par_iter()
+                .map(|m| {
+                    let (p, q) = (a.keypoints[m.pair[0] as usize], b.keypoints[m.pair[1] as usize]);
+                    match refine {
+                        Some(cfg) => refine_point(a_dense, p, b_dense, q, cfg, Some(m.affine)),
+                        None => q,
+                    }
+                })
+                .collect();
+            for (m, q) in found.iter().zip(points) {
+                r.matches.push(m.pair);
+                r.similarity.push(m.similarity);
+                r.points1.push(q);
+            }
+            let src: Vec<_> = r.matches.iter().map(|&[i, _]| to64(a.keypoints[i as usize])).collect();
+            let dst: Vec<_> = r.points1.iter().map(|&q| to64(q)).collect();
+            let fit = ransac.polish(model, &src, &dst);
+            r.model = Some(std::array::from_fn(|k| fit.model[(k / 3, k % 3)]));
+            (r.inliers, r.num_inliers) = (fit.inliers, fit.num_inliers);
+            r.verify_ms += now_ms() - t0;
+        }
     }
 
     /// The same-place verdict for a retrieval score under `global` and a count of inliers.

@@ -376,6 +376,31 @@ impl Ur2kid {
         b: &Features,
         b_image: &RgbImage,
         config: &Config,
+        on_view: impl FnMut(&ViewProgress) -> Result<()>,
+    ) -> Result<ViewMatch> {
+        let mut vm = self.search_views(a, a_image, b, b_image, config, on_view).await?;
+        self.densify_view(&mut vm, a, b, config);
+        Ok(vm)
+    }
+
+    /// With `config.densify`, [`Ur2kid::densify`] for a match judged the same place, on the
+    /// dense maps of `a` and `b` where it is of the photos as they are (the views keep none).
+    pub fn densify_view(&self, vm: &mut ViewMatch, a: &Features, b: &Features, config: &Config) {
+        if !config.densify || !vm.result.same_place {
+            return;
+        }
+        let as_is = vm.view.is_none() && !vm.aligned;
+        let (da, db): (&[_], &[_]) = if as_is { (&a.dense, &b.dense) } else { (&[], &[]) };
+        self.densify((&vm.a, da), (&vm.b, db), &mut vm.result, config);
+    }
+
+    async fn search_views(
+        &self,
+        a: &Features,
+        a_image: Option<&RgbImage>,
+        b: &Features,
+        b_image: &RgbImage,
+        config: &Config,
         mut on_view: impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<ViewMatch> {
         let first = self.match_with(a, b, config).await?;

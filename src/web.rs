@@ -57,6 +57,7 @@ export interface Options {
   threshold?: number;
   /** RANSAC's most iterations (default 5000); fewer is faster on pairs that fail. */
   ransacIterations?: number;
+  densify?: boolean;
   /** Synthesised views of the second photo (rotations, zoom, tilts): "fast" (default: none), "auto" (when the first match has fewer than 50 inliers) or "thorough" (all). Needs the second photo as an image. */
   views?: "fast" | "auto" | "thorough";
   /** Seconds the views of one match may take (default 10); 0: no limit. */
@@ -121,6 +122,8 @@ export interface MatchResult {
   /** 1 for the matches the model accepts. */
   inliers: Uint8Array;
   numInliers: number;
+  /** Inliers among the mutual nearest neighbours alone: the verdict's evidence. `numInliers` also counts the matches that `densify` found where the model puts them. */
+  mutualInliers: number;
   model: { kind: "fundamental" | "homography"; matrix: Float64Array } | null;
   /** Cosine similarity of the global descriptors. */
   retrievalScore: number;
@@ -511,7 +514,8 @@ impl Inner {
             }
             let fb = features_from_js(b)?;
             let result = self.engine.match_with(&fa, &fb, &config).await?;
-            let vm = ViewMatch::as_is(result, fa.sparse.clone(), fb.sparse.clone());
+            let mut vm = ViewMatch::as_is(result, fa.sparse.clone(), fb.sparse.clone());
+            self.engine.densify_view(&mut vm, &fa, &fb, &config);
             (fb, vm)
         } else {
             let img = decode(b, config.max_pixels).await?;
@@ -769,6 +773,7 @@ fn match_to_js(a: &Features, b: &Features, vm: &ViewMatch, extracted_a: bool, ex
     let inliers: Vec<u8> = r.inliers.iter().map(|&b| b as u8).collect();
     set(&o, "inliers", Uint8Array::from(&inliers[..]));
     set(&o, "numInliers", r.num_inliers as u32);
+    set(&o, "mutualInliers", r.mutual_inliers as u32);
     let model: JsValue = match &r.model {
         Some(m) => {
             let mo = Object::new();

@@ -82,6 +82,7 @@ fn extract_many_into_a_folder_and_match_with_json_and_viz() {
     let matches = v["matches"].as_array().unwrap();
     assert_eq!(v["inliers"].as_array().unwrap().len(), matches.len());
     assert!(v["num_inliers"].as_u64().unwrap() > 100);
+    assert!(v["mutual_inliers"].as_u64().unwrap() <= v["num_inliers"].as_u64().unwrap());
     assert_eq!(v["model"].as_array().unwrap().len(), 9);
     assert!(v["retrieval_score"].as_f64().unwrap() > 0.0);
     assert_eq!(v["same_place"].as_bool(), Some(true), "graf 1 and 2 are one wall");

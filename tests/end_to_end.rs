@@ -108,3 +108,67 @@ fn guided_refinement_fixes_a_rotated_and_zoomed_pair() {
     assert!(e1 < 2.0 && e1 < e0 - 1.5, "corner error {e0} -> {e1}");
     assert!(2 * guided.num_inliers > 3 * unguided.num_inliers, "{} -> {}", unguided.num_inliers, guided.num_inliers);
 }
+
+/// Day against night (sacre_coeur): mutual nearest neighbours verify a few dozen matches, enough
+/// for the verdict; searched where that model puts them, the pair gets a hundred more. Two
+/// unrelated photos are not judged the same place, so nothing is searched for them.
+#[test]
+fn a_verified_pair_gains_the_matches_its_model_leads_to() {
+    let model = common::model();
+    let (ia, ib, ic) = (
+        common::open("pairs/sacre_coeur1.jpg"),
+        common::open("pairs/sacre_coeur2.jpg"),
+        common::open("pairs/dsc_0410.jpg"),
+    );
+    let [a, b, c] = [&ia, &ib, &ic].map(|img| pollster::block_on(model.extract(img)).unwrap());
+    let matched = |other: &Features, img, densify: &str| {
+        let config = with(&model, &[("densify", densify)]);
+        pollster::block_on(model.match_views(&a, Some(&ia), other, img, &config)).unwrap().result
+    };
+    let (plain, dense, unrelated) = (matched(&b, &ib, "false"), matched(&b, &ib, "true"), matched(&c, &ic, "true"));
+    eprintln!(
+        "sacre_coeur: {} inliers, densified {} ({} mutual); unrelated {}",
+        plain.num_inliers, dense.num_inliers, dense.mutual_inliers, unrelated.num_inliers
+    );
+    // Measured: 33 -> 127 inliers; unrelated 23.
+    assert_eq!(plain.num_inliers, plain.mutual_inliers);
+    assert_eq!(dense.mutual_inliers, plain.num_inliers, "the evidence is counted before");
+    assert!(plain.same_place && dense.same_place);
+    assert!(dense.num_inliers >= 100 && dense.num_inliers >= 3 * plain.num_inliers, "{} inliers", dense.num_inliers);
+    assert_eq!(dense.matches.len(), dense.points1.len());
+    assert_eq!(dense.matches.len(), dense.inliers.len());
+    assert_eq!(dense.inliers.iter().filter(|&&i| i).count(), dense.num_inliers);
+    assert!(!unrelated.same_place && unrelated.num_inliers == unrelated.mutual_inliers);
+}
+
+/// Where the truth is known (graf 1-3, planar, verified as a general scene by a fundamental
+/// matrix, whose lines leave the position along them to the search): most matches found by the
+/// search land within 3 px of the true homography's point.
+#[test]
+fn matches_searched_along_epipolar_lines_land_where_the_truth_puts_them() {
+    let mut model = common::model();
+    model.configure([("model", parse_value("fundamental"))]).unwrap();
+    let (ia, ib) = (
+        common::open("homography/oxford-affine/graf/img1.png"),
+        common::open("homography/oxford-affine/graf/img3.png"),
+    );
+    let [a, b] = [&ia, &ib].map(|img| pollster::block_on(model.extract(img)).unwrap());
+    let vm = pollster::block_on(model.match_views(&a, Some(&ia), &b, &ib, model.config())).unwrap();
+    let r = &vm.result;
+    let plain = pollster::block_on(model.match_features(&a, &b)).unwrap();
+    let h = homography("homography/oxford-affine/graf/H1to3p");
+    let e = errors(&a, r, &h);
+    // The matches after the mutual ones that the first model left are the searched ones.
+    let kept: std::collections::HashSet<[u32; 2]> = plain.matches.iter().copied().collect();
+    let searched: Vec<f64> =
+        (0..r.matches.len()).filter(|&k| r.inliers[k] && !kept.contains(&r.matches[k])).map(|k| e[k]).collect();
+    let right = share_within(&searched, 3.0);
+    eprintln!(
+        "graf 1-3: {} -> {} inliers, {} searched, {right:.2} of them within 3 px",
+        plain.num_inliers,
+        r.num_inliers,
+        searched.len()
+    );
+    assert!(searched.len() >= 50, "{} searched", searched.len());
+    assert!(right >= 0.6, "{right:.2} within 3 px");
+}

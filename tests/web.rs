@@ -87,6 +87,9 @@ async fn cpu_matcher_matches_the_pair() {
     assert_eq!(matches.length(), 2 * inlier_flags.length());
     assert_eq!(inlier_flags.to_vec().iter().map(|&f| f as u32).sum::<u32>(), inliers);
     assert_eq!(field(&field(&r, "model"), "kind").as_string().as_deref(), Some("fundamental"));
+    // The verdict's evidence, counted before the search where the model puts matches.
+    let mutual = num(&r, "mutualInliers") as u32;
+    assert!(mutual > 0 && mutual <= inliers, "{mutual} mutual of {inliers}");
 
     // An unrelated photo scores lower and verifies far fewer matches.
     let u = JsFuture::from(m.match_(fixture(fixtures::PHOTO_A), fixture(fixtures::UNRELATED), JsValue::UNDEFINED))
@@ -94,6 +97,7 @@ async fn cpu_matcher_matches_the_pair() {
         .expect("match unrelated");
     assert!(num(&u, "retrievalScore") < score);
     assert!((num(&u, "numInliers") as u32) < inliers / 3);
+    assert_eq!(num(&u, "numInliers"), num(&u, "mutualInliers"), "no search without the verdict");
     assert_eq!(field(&r, "samePlace").as_bool(), Some(true));
     assert_eq!(field(&u, "samePlace").as_bool(), Some(false));
 }

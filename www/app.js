@@ -257,7 +257,8 @@ function render() {
   $("keypoints-a").textContent = photos.a?.numKeypoints ?? "–";
   $("keypoints-b").textContent = photos.b?.numKeypoints ?? "–";
   $("matches").textContent = r ? r.matches.length / 2 : "–";
-  $("inliers").textContent = r ? r.numInliers : "–";
+  $("inliers").textContent = !r ? "–" : r.numInliers === r.mutualInliers ? r.numInliers
+    : `${r.numInliers} (${r.mutualInliers} of them mutual nearest neighbours, the rest searched where the geometry puts them)`;
   $("model").textContent = r ? (r.model ? `(${r.model.kind})` : "(no model)") : "";
   $("retrieval").textContent = r ? r.retrievalScore.toFixed(3) : "–";
   $("verdict").textContent = r
@@ -268,7 +269,7 @@ function render() {
     : `${r.view ? viewName(r.view) : r.aligned ? "photo B as it is" : "photo B as it is (no view did better)"}`
       + `${r.aligned ? ", then the photos aligned by its match" : ""}; ${r.viewsTried} ${r.viewsTried === 1 ? "view" : "views"} tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
   // Offered once per pair, when the match is weak and no view was tried yet.
-  $("try-harder").hidden = !(r && !match.views && (r.numInliers < CONFIDENT_INLIERS || !r.samePlace));
+  $("try-harder").hidden = !(r && !match.views && (r.mutualInliers < CONFIDENT_INLIERS || !r.samePlace));
 
   const [ta, tb] = [photos.a?.timings, photos.b?.timings];
   const rows = ["preprocess", "network", "detect", "describe", "total"]

@@ -470,19 +470,24 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
                         b.display()
                     )));
                 }
-                None => ur2kid::views::ViewMatch::as_is(
-                    pollster::block_on(model.match_features(&fa, &fb))?,
-                    fa.sparse.clone(),
-                    fb.sparse.clone(),
-                ),
+                None => {
+                    let r = pollster::block_on(model.match_features(&fa, &fb))?;
+                    let mut vm = ur2kid::views::ViewMatch::as_is(r, fa.sparse.clone(), fb.sparse.clone());
+                    model.densify_view(&mut vm, &fa, &fb, model.config());
+                    vm
+                }
             };
             let r = &vm.result;
             println!(
-                "keypoints {} / {}, matches {}, inliers {}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
+                "keypoints {} / {}, matches {}, inliers {}{}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
                 vm.a.len(),
                 vm.b.len(),
                 r.matches.len(),
                 r.num_inliers,
+                match r.num_inliers == r.mutual_inliers {
+                    true => String::new(),
+                    false => format!(" ({} mutual, the rest guided)", r.mutual_inliers),
+                },
                 r.retrieval_score,
                 if r.same_place { "same place" } else { "not the same place" },
                 fa.timings.total_ms,

@@ -6,6 +6,11 @@ pub type Linear2 = [f64; 4];
 /// The local affine map around `query`: a least-squares affine fit to the `k` correspondences
 /// nearest to it in A. `None` where they are too few or nearly collinear.
 pub fn local_affine(src: &[Point], dst: &[Point], query: Point, k: usize) -> Option<Linear2> {
+    local_affine_at(src, dst, query, k).map(|(linear, _)| linear)
+}
+
+/// [`local_affine`] and where its map takes `query` in B.
+pub fn local_affine_at(src: &[Point], dst: &[Point], query: Point, k: usize) -> Option<(Linear2, Point)> {
     if src.len() < 3 || src.len() != dst.len() {
         return None;
     }
@@ -41,7 +46,11 @@ pub fn local_affine(src: &[Point], dst: &[Point], query: Point, k: usize) -> Opt
     let solve = |bx: f64, by: f64| [(bx * syy - by * sxy) / det, (by * sxx - bx * sxy) / det];
     let [a, b] = solve(ux, uy);
     let [c, d] = solve(vx, vy);
-    [a, b, c, d].iter().all(|v| v.is_finite()).then_some([a, b, c, d])
+    let at = [
+        md[0] + a * (query[0] - ms[0]) + b * (query[1] - ms[1]),
+        md[1] + c * (query[0] - ms[0]) + d * (query[1] - ms[1]),
+    ];
+    [a, b, c, d, at[0], at[1]].iter().all(|v| v.is_finite()).then_some(([a, b, c, d], at))
 }
 
 #[cfg(test)]

@@ -114,7 +114,14 @@ impl Ransac {
                 needed = iterations_needed(count as f64 / n as f64, k, self.confidence);
             }
         }
-        let (mut model, _) = best?;
+        let (model, _) = best?;
+        Some(self.polish(model, src, dst))
+    }
+
+    /// `model` refitted on its inliers among `src[i] ↔ dst[i]`, then reweighted, as RANSAC
+    /// ends.
+    pub fn polish(&self, mut model: Matrix3<f64>, src: &[Point], dst: &[Point]) -> RansacResult {
+        let n = src.len().min(dst.len());
         // Refit on all inliers a few times: the minimal-sample model is noisy.
         for _ in 0..3 {
             let inl = self.inlier_mask(&model, src, dst);
@@ -144,7 +151,7 @@ impl Ransac {
         }
         let inliers = self.inlier_mask(&model, src, dst);
         let num_inliers = inliers.iter().filter(|&&b| b).count();
-        Some(RansacResult { model, inliers, num_inliers })
+        RansacResult { model, inliers, num_inliers }
     }
 
     fn inlier_mask(&self, m: &Matrix3<f64>, src: &[Point], dst: &[Point]) -> Vec<bool> {
