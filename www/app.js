@@ -257,8 +257,9 @@ function render() {
   $("keypoints-a").textContent = photos.a?.numKeypoints ?? "–";
   $("keypoints-b").textContent = photos.b?.numKeypoints ?? "–";
   $("matches").textContent = r ? r.matches.length / 2 : "–";
-  $("inliers").textContent = !r ? "–" : r.numInliers === r.mutualInliers ? r.numInliers
-    : `${r.numInliers} (${r.mutualInliers} of them mutual nearest neighbours, the rest searched where the geometry puts them)`;
+  $("inliers").textContent = r ? r.numInliers : "–";
+  $("guided").textContent = r && r.numInliers !== r.mutualInliers
+    ? `${r.mutualInliers} as mutual nearest neighbours, the rest found where the geometry puts them` : "";
   $("model").textContent = r ? (r.model ? `(${r.model.kind})` : "(no model)") : "";
   $("retrieval").textContent = r ? r.retrievalScore.toFixed(3) : "–";
   $("verdict").textContent = r
