@@ -6,8 +6,9 @@
 //! as A compressed instead (ASIFT compresses too): the same geometry at a fraction of the
 //! pixels. One code path for native and wasm.
 //!
-//! Confident: at least [`CONFIDENT_INLIERS`] inliers. `auto` tries views only when the first
-//! match is not confident and stops at the first view that is, or when it is confident but its
+//! Confident: at least [`CONFIDENT_INLIERS`] inliers (mutual nearest neighbours; for the first
+//! match, or after guided matching of a same-place match with [`ALIGN_MIN_INLIERS`]). `auto`
+//! tries views only when the first match is not confident and stops at the first view that is, or when it is confident but its
 //! inliers say B is turned or zoomed against A. A view that finds the pair is followed by the
 //! pair aligned by its match ([`alignment`]), which undoes what the views' coarse steps leave;
 //! failing that, by the view that undoes it ([`undoing_view`]). `thorough` tries them all;
@@ -386,7 +387,8 @@ impl Ur2kid {
     /// With `config.densify`, [`Ur2kid::densify`] for a match judged the same place, on the
     /// dense maps of `a` and `b` where it is of the photos as they are (the views keep none).
     pub fn densify_view(&self, vm: &mut ViewMatch, a: &Features, b: &Features, config: &Config) {
-        if !config.densify || !vm.result.same_place {
+        let densified = vm.result.num_inliers != vm.result.mutual_inliers;
+        if !config.densify || !vm.result.same_place || densified {
             return;
         }
         let as_is = vm.view.is_none() && !vm.aligned;
@@ -413,11 +415,22 @@ impl Ur2kid {
             ViewMode::Fast => None,
             _ => undoing(&first, &a.sparse, None),
         };
-        let wanted = match config.views {
+        let mut wanted = match config.views {
             ViewMode::Fast => false,
             ViewMode::Auto => !confident(&first) || undo.is_some(),
             ViewMode::Thorough => true,
         };
+        // A match judged the same place with a fair share of inliers that guided matching
+        // makes confident needs no views in `auto` (sacre_coeur, day and night: 33 inliers,
+        // then 127).
+        let mut first = first;
+        if wanted && config.views == ViewMode::Auto && undo.is_none() && first.num_inliers >= ALIGN_MIN_INLIERS {
+            let mut vm = ViewMatch::as_is(first.clone(), a.sparse.clone(), b.sparse.clone());
+            self.densify_view(&mut vm, a, b, config);
+            if confident(&vm.result) {
+                (first, wanted) = (vm.result, false);
+            }
+        }
         let (score, verdict) = (first.retrieval_score, first.same_place);
         let adopt = |mut vm: ViewMatch| {
             vm.result.retrieval_score = score;

@@ -139,6 +139,10 @@ fn a_verified_pair_gains_the_matches_its_model_leads_to() {
     assert_eq!(dense.matches.len(), dense.inliers.len());
     assert_eq!(dense.inliers.iter().filter(|&&i| i).count(), dense.num_inliers);
     assert!(!unrelated.same_place && unrelated.num_inliers == unrelated.mutual_inliers);
+    // Confident once densified, so `auto` tries no views (it tried 28 in 7 s before).
+    let auto = with(&model, &[("views", "auto")]);
+    let vm = pollster::block_on(model.match_views(&a, Some(&ia), &b, &ib, &auto)).unwrap();
+    assert_eq!((vm.views_tried, vm.result.num_inliers), (0, dense.num_inliers));
 }
 
 /// Where the truth is known (graf 1-3, planar, verified as a general scene by a fundamental
