@@ -1,5 +1,6 @@
 //! Matching speed of one pair of extracted photos: mutual nearest neighbours, refinement, the
-//! guided pass and RANSAC, median milliseconds of several runs.
+//! guided pass and RANSAC, median milliseconds of several runs; then the same followed by
+//! guided matching (`densify`, what `ur2kid match` and the JavaScript `match` run).
 //!
 //! cargo bench --bench matching -- [A B] [OPTIONS] [--runs N]
 //! OPTIONS: any option of `ur2kid::Config` as `--name value`. Default pair: graf img1 and img2
@@ -25,10 +26,19 @@ fn time(
     b: &Features,
     config: &ur2kid::Config,
     runs: usize,
+    densify: bool,
 ) -> (ur2kid::MatchResult, [f64; 3]) {
     let once = || {
         let t = std::time::Instant::now();
         let r = pollster::block_on(model.match_with(a, b, config)).unwrap_or_else(|e| panic!("{e}"));
+        let r = match densify {
+            true => {
+                let mut vm = ur2kid::views::ViewMatch::as_is(r, a.sparse.clone(), b.sparse.clone());
+                model.densify_view(&mut vm, a, b, config);
+                vm.result
+            }
+            false => r,
+        };
         let ms = t.elapsed().as_secs_f64() * 1e3;
         (r, ms)
     };
@@ -75,13 +85,20 @@ fn main() {
     let mut unrefined = unguided.clone();
     unrefined.refine = false;
     let mut full = [0.0; 3];
-    for (name, c) in [("full", &config), ("without the guided pass", &unguided), ("without refinement", &unrefined)] {
-        let (r, [m, v, total]) = time(&model, &a, &b, c, runs);
+    let rows = [
+        ("full", &config, false),
+        ("without the guided pass", &unguided, false),
+        ("without refinement", &unrefined, false),
+        ("full, then guided matching", &config, true),
+    ];
+    for (name, c, densify) in rows {
+        let (r, [m, v, total]) = time(&model, &a, &b, c, runs, densify);
         println!(
             "{name}: total {total:.1} ms = mutual nearest {m:.1} + refinement, guided pass and RANSAC {v:.1}; \
-             {} matches, {} inliers",
+             {} matches, {} inliers ({} mutual)",
             r.matches.len(),
-            r.num_inliers
+            r.num_inliers,
+            r.mutual_inliers
         );
         if name == "full" {
             full = [m, v, total];
