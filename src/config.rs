@@ -60,6 +60,9 @@ pub struct Config {
     pub edge_ratio: f32,
     pub detect_on: LocalHead,
     pub descriptor: LocalHead,
+    /// Weight of block B2 (stage 3) against B3 (stage 5) in the teacher descriptor; 0.5: the
+    /// paper's concatenation of the two, each unit length.
+    pub b2_weight: f32,
     pub global: GlobalHead,
     pub ratio: Option<f32>,
     pub refine: bool,
@@ -100,6 +103,10 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("edgeRatio", "Hessian edge ratio r of the detector, > 1"),
     ("detectOn", "map the keypoints are detected on: teacher or student"),
     ("descriptor", "local descriptor: teacher (backbone stages) or student (trained, smaller)"),
+    (
+        "b2Weight",
+        "weight of block B2 (stage 3) against B3 (stage 5) in the teacher descriptor, in [0, 1]; 0.5: the paper's concatenation",
+    ),
     ("global", "global descriptor: gem (backbone stages as they are) or fpn (trained)"),
     ("ratio", "Lowe's ratio test on top of mutual nearest neighbours, in (0, 1]; null for none"),
     ("refine", "match-time refinement of the matched points on the dense maps"),
@@ -145,6 +152,7 @@ impl Default for Config {
             detect_on: LocalHead::Teacher,
             // The student (128-d) matched 0.012 MMA@3 below the teacher on Oxford; README.
             descriptor: LocalHead::Teacher,
+            b2_weight: 0.5,
             global: GlobalHead::Fpn,
             ratio: None,
             refine: true,
@@ -266,6 +274,9 @@ impl Config {
         }
         if !(finite(self.response_threshold as f64) && self.response_threshold >= 0.0) {
             return bad("responseThreshold", "a number >= 0", self.response_threshold.to_string());
+        }
+        if !(finite(self.b2_weight as f64) && (0.0..=1.0).contains(&self.b2_weight)) {
+            return bad("b2Weight", "in [0, 1]", self.b2_weight.to_string());
         }
         if !(finite(self.edge_ratio as f64) && self.edge_ratio > 1.0) {
             return bad("edgeRatio", "a number > 1", self.edge_ratio.to_string());
@@ -414,6 +425,7 @@ mod tests {
             ("ratio", "2"),
             ("threshold", "0"),
             ("ransacIterations", "0"),
+            ("b2Weight", "1.5"),
             ("edgeRatio", "1"),
             ("groups", "0"),
             ("descriptor", "sift"),

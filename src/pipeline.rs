@@ -433,8 +433,19 @@ impl Ur2kid {
         let desc_map = unit_channels_last(vec![c2, c3]).await?;
         check_finite(&desc_map)?;
         let mut samples = vec![0f32; grid.len() * c];
+        // Each block is unit length at each cell, so that 0.5 weighs them as the paper does;
+        // other weights scale B2's samples against B3's.
+        let b2_scale = match config.b2_weight == 0.5 {
+            true => None,
+            false => Some([config.b2_weight.sqrt(), (1.0 - config.b2_weight).sqrt()]),
+        };
         for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
             local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
+            if let Some([s2, s3]) = b2_scale {
+                let (b2, b3) = row.split_at_mut(c2_channels);
+                b2.iter_mut().for_each(|v| *v *= s2);
+                b3.iter_mut().for_each(|v| *v *= s3);
+            }
             local::normalize(row);
         }
         let (descriptors, descriptor_dim) = match config.descriptor {

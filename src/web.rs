@@ -43,6 +43,7 @@ export interface Options {
   detectOn?: "teacher" | "student";
   /** "teacher" (default: the backbone's stages, 152-d) or "student" (trained, 128-d). */
   descriptor?: "teacher" | "student";
+  b2Weight?: number;
   /** "fpn" (default: trained) or "gem" (the backbone's stages as they are). */
   global?: "gem" | "fpn";
   ratio?: number | null;

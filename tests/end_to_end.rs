@@ -176,3 +176,21 @@ fn matches_searched_along_epipolar_lines_land_where_the_truth_puts_them() {
     assert!(searched.len() >= 50, "{} searched", searched.len());
     assert!(right >= 0.6, "{right:.2} within 3 px");
 }
+
+/// `b2Weight` 0 keeps only block B3 (stage 5) in the teacher descriptor: B2's entries are zero
+/// and each descriptor is still unit length; the default weighs both.
+#[test]
+fn the_b2_weight_scales_the_teacher_blocks() {
+    let model = common::model();
+    let img = common::open("homography/oxford-affine/graf/img1.png");
+    let only_b3 = pollster::block_on(model.extract_with(&img, &with(&model, &[("b2Weight", "0")]))).unwrap();
+    let both = pollster::block_on(model.extract(&img)).unwrap();
+    let b2 = only_b3.sparse.descriptor_dim - 112;
+    assert_eq!(only_b3.sparse.keypoints, both.sparse.keypoints, "detection is the same");
+    for i in 0..only_b3.sparse.len() {
+        let (d, e) = (only_b3.sparse.descriptor(i), both.sparse.descriptor(i));
+        assert!(d[..b2].iter().all(|&v| v == 0.0));
+        assert!((d.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-4);
+        assert!(e[..b2].iter().any(|&v| v != 0.0));
+    }
+}
