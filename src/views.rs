@@ -353,6 +353,18 @@ impl ViewProgress {
 }
 
 impl Ur2kid {
+    /// With `config.densify`, [`Ur2kid::densify`] for a match judged the same place, on the
+    /// dense maps of `a` and `b` where it is of the photos as they are (the views keep none).
+    pub fn densify_view(&self, vm: &mut ViewMatch, a: &Features, b: &Features, config: &Config) {
+        let densified = vm.result.num_inliers != vm.result.mutual_inliers;
+        if !config.densify || !vm.result.same_place || densified {
+            return;
+        }
+        let as_is = vm.view.is_none() && !vm.aligned;
+        let (da, db): (&[_], &[_]) = if as_is { (&a.dense, &b.dense) } else { (&[], &[]) };
+        self.densify((&vm.a, da), (&vm.b, db), &mut vm.result, config);
+    }
+
     /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
     /// as `config.views` says, with synthesised views ([`schedule`]). A tilt that would stretch
     /// B past the network's input is made of A instead, compressed, when `a_image` (the photo
@@ -377,34 +389,12 @@ impl Ur2kid {
         b: &Features,
         b_image: &RgbImage,
         config: &Config,
-        on_view: impl FnMut(&ViewProgress) -> Result<()>,
-    ) -> Result<ViewMatch> {
-        let mut vm = self.search_views(a, a_image, b, b_image, config, on_view).await?;
-        self.densify_view(&mut vm, a, b, config);
-        Ok(vm)
-    }
-
-    /// With `config.densify`, [`Ur2kid::densify`] for a match judged the same place, on the
-    /// dense maps of `a` and `b` where it is of the photos as they are (the views keep none).
-    pub fn densify_view(&self, vm: &mut ViewMatch, a: &Features, b: &Features, config: &Config) {
-        let densified = vm.result.num_inliers != vm.result.mutual_inliers;
-        if !config.densify || !vm.result.same_place || densified {
-            return;
-        }
-        let as_is = vm.view.is_none() && !vm.aligned;
-        let (da, db): (&[_], &[_]) = if as_is { (&a.dense, &b.dense) } else { (&[], &[]) };
-        self.densify((&vm.a, da), (&vm.b, db), &mut vm.result, config);
-    }
-
-    async fn search_views(
-        &self,
-        a: &Features,
-        a_image: Option<&RgbImage>,
-        b: &Features,
-        b_image: &RgbImage,
-        config: &Config,
         mut on_view: impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<ViewMatch> {
+        let done = |mut vm: ViewMatch| {
+            self.densify_view(&mut vm, a, b, config);
+            Ok(vm)
+        };
         let first = self.match_with(a, b, config).await?;
         let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
         let b_size = [b_image.width(), b_image.height()];
@@ -445,7 +435,7 @@ impl Ur2kid {
         let as_is = first.num_inliers;
         let mut best = ViewMatch::as_is(first, a.sparse.clone(), b.sparse.clone());
         if !wanted {
-            return Ok(best);
+            return done(best);
         }
         let t0 = now_ms();
         let photo_a = Photo { features: a, source: a_image.map(|img| ViewSource::new(img, config.max_size)) };
@@ -480,7 +470,7 @@ impl Ur2kid {
         }
         if best.aligned && config.views == ViewMode::Auto {
             best.views_ms = now_ms() - t0;
-            return Ok(best);
+            return done(best);
         }
         if let Some(view) = undo.filter(|_| !best.aligned) {
             // First; `auto` stops after it, the first match being confident already.
@@ -527,7 +517,7 @@ impl Ur2kid {
             }
         }
         best.views_ms = now_ms() - t0;
-        Ok(best)
+        done(best)
     }
 
     /// `best` aligned (see [`alignment`]) where it promises enough and time is left, if that
