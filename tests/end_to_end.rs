@@ -130,7 +130,7 @@ fn a_verified_pair_gains_the_matches_its_model_leads_to() {
         "sacre_coeur: {} inliers, densified {} ({} mutual); unrelated {}",
         plain.num_inliers, dense.num_inliers, dense.mutual_inliers, unrelated.num_inliers
     );
-    // Measured: 33 -> 127 inliers; unrelated 23.
+    // Measured: 44 -> 164 inliers (33 -> 127 with the paper's block weights); unrelated 23.
     assert_eq!(plain.num_inliers, plain.mutual_inliers);
     assert_eq!(dense.mutual_inliers, plain.num_inliers, "the evidence is counted before");
     assert!(plain.same_place && dense.same_place);

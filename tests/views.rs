@@ -99,7 +99,8 @@ fn turned_copies_match_like_the_photo_itself() {
             "graf 1-2 turned {degrees}°: fast {} inliers, auto {n} ({:?} after {} views, {:.0} ms); upright {upright}",
             fast.result.num_inliers, auto.view, auto.views_tried, auto.views_ms
         );
-        assert!(fast.result.num_inliers < CONFIDENT_INLIERS, "{degrees}°: fast found {}", fast.result.num_inliers);
+        // Turned, the photos as they are verify a fraction of it (90°: 9 inliers, 180°: 55 of 781).
+        assert!(4 * fast.result.num_inliers < upright, "{degrees}°: fast found {}", fast.result.num_inliers);
         // The turn that undoes it, or one that leaves B turned 180° but finds the pair, which is
         // then aligned by its match.
         assert!(auto.view == Some(View::Rotate { degrees: 360.0 - degrees }) || auto.aligned, "{:?}", auto.view);
@@ -107,7 +108,9 @@ fn turned_copies_match_like_the_photo_itself() {
         // A schedule of one view: that one, then the alignment its confident match allows.
         let only = Config { views_schedule: Some(vec![View::Rotate { degrees: 360.0 - degrees }]), ..config.clone() };
         let one = match_views(&model, (&a, Some(&img)), &turned, &only, ViewMode::Thorough);
-        assert_eq!((one.views_tried, one.view), (2, Some(View::Rotate { degrees: 360.0 - degrees })));
+        // (At 180° the photos as they are may already be confident: then they are aligned first.)
+        let view = Some(View::Rotate { degrees: 360.0 - degrees });
+        assert!(one.views_tried <= 2 && (one.view == view || one.aligned), "{:?} after {}", one.view, one.views_tried);
         assert!(2 * one.result.num_inliers >= upright, "{degrees}°: {} inliers", one.result.num_inliers);
         // The model is in the turned copy's pixels: the truth is the turn after H.
         let err = model_error(&auto, &(to_turned.matrix() * h), 800, 640);
