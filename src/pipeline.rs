@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::features::detect::{self, Detection, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, RefineConfig, refine_point};
 use crate::features::{global, l2_normalize, local, unit_channels_last};
-use crate::geometry::{Ransac, local_affine};
+use crate::geometry::{LOCAL_AFFINE_NEIGHBOURS, Ransac, local_affine};
 use crate::heads::{Heads, HeadsInfo};
 use crate::image::NetInput;
 use crate::matching;
@@ -153,6 +153,12 @@ pub struct VerifyConfig {
     pub max_iterations: usize,
 }
 
+impl VerifyConfig {
+    pub fn ransac(&self) -> Ransac {
+        Ransac { max_iterations: self.max_iterations, ..Ransac::new(self.model, self.threshold_px) }
+    }
+}
+
 impl Default for VerifyConfig {
     fn default() -> Self {
         Config::default().verify()
@@ -187,7 +193,6 @@ pub struct MatchResult {
 
 /// The guided pass needs enough inliers for their local affine maps to mean anything.
 const GUIDED_MIN_INLIERS: usize = 12;
-const GUIDED_NEIGHBOURS: usize = 10;
 /// Matches this many thresholds off the first model also get the guided pass (Oxford MMA@3:
 /// inliers only 0.534, 2x 0.556, 3x 0.565, 5x 0.570).
 const GUIDED_REACH: f64 = 3.0;
@@ -534,7 +539,7 @@ impl Ur2kid {
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(sa.keypoints[i as usize])).collect();
         let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
-        let ransac = Ransac { max_iterations: verify.max_iterations, ..Ransac::new(verify.model, verify.threshold_px) };
+        let ransac = verify.ransac();
         let mut fit = ransac.fit(&src, &dst);
         // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
         // by the local affine map of their inlier neighbours, which lines the patches up under
@@ -552,7 +557,7 @@ impl Ur2kid {
                     if verify.model.error(&first.model, src[k], dst[k]) > reach {
                         return None;
                     }
-                    let m = local_affine(&in_src, &in_dst, src[k], GUIDED_NEIGHBOURS)?;
+                    let m = local_affine(&in_src, &in_dst, src[k], LOCAL_AFFINE_NEIGHBOURS)?;
                     let i = corr.pairs[k][0] as usize;
                     Some(refine_point(&a.dense, sa.keypoints[i], &b.dense, points1[k], cfg, Some(m)))
                 })
@@ -604,7 +609,7 @@ impl Ur2kid {
         let verify = config.verify();
         let matching = config.matching();
         let refine = matching.refine.as_ref().filter(|_| !a_dense.is_empty() && !b_dense.is_empty());
-        let ransac = Ransac { max_iterations: verify.max_iterations, ..Ransac::new(verify.model, verify.threshold_px) };
+        let ransac = verify.ransac();
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         // Keypoints are in the photo's pixels, the search radius in the network input's.
         let side = b.width.max(b.height).max(1) as f64;

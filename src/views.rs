@@ -414,11 +414,12 @@ impl Ur2kid {
         // makes confident needs no views in `auto` (sacre_coeur, day and night: 33 inliers,
         // then 127).
         let mut first = first;
-        if wanted && config.views == ViewMode::Auto && undo.is_none() && first.num_inliers >= ALIGN_MIN_INLIERS {
-            let mut vm = ViewMatch::as_is(first.clone(), a.sparse.clone(), b.sparse.clone());
-            self.densify_view(&mut vm, a, b, config);
-            if confident(&vm.result) {
-                (first, wanted) = (vm.result, false);
+        let densifiable = config.densify && first.same_place && first.num_inliers >= ALIGN_MIN_INLIERS;
+        if wanted && config.views == ViewMode::Auto && undo.is_none() && densifiable {
+            let mut densified = first.clone();
+            self.densify((&a.sparse, &a.dense), (&b.sparse, &b.dense), &mut densified, config);
+            if confident(&densified) {
+                (first, wanted) = (densified, false);
             }
         }
         let (score, verdict) = (first.retrieval_score, first.same_place);

@@ -1,5 +1,9 @@
 use super::Point;
 
+/// Inliers a local affine map is fitted to: the guided pass's patches and guided matching's
+/// predictions along an epipolar line.
+pub const LOCAL_AFFINE_NEIGHBOURS: usize = 10;
+
 /// Row-major 2x2 linear part of a local affine map, in pixels of A to pixels of B.
 pub type Linear2 = [f64; 4];
 

@@ -6,7 +6,7 @@ mod homography;
 mod ransac;
 mod view;
 
-pub use affine::{Linear2, local_affine, local_affine_at};
+pub use affine::{LOCAL_AFFINE_NEIGHBOURS, Linear2, local_affine, local_affine_at};
 pub use fundamental::{fit_fundamental, fit_fundamental_weighted, sampson_distance};
 pub use homography::{fit_homography, fit_homography_weighted, project, transfer_error};
 pub use ransac::{GeometryModel, Ransac, RansacResult};

@@ -7,7 +7,7 @@
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 
-use crate::geometry::{GeometryModel, Linear2, Point, local_affine_at, project};
+use crate::geometry::{GeometryModel, LOCAL_AFFINE_NEIGHBOURS, Linear2, Point, local_affine_at, project};
 
 /// Where a verified model says matches lie.
 pub struct Guide<'a> {
@@ -41,8 +41,6 @@ pub struct GuidedMatch {
     pub affine: Linear2,
 }
 
-/// Inliers whose local affine map predicts a point along its epipolar line.
-const NEIGHBOURS: usize = 10;
 /// The best candidate's descriptor distance must be below this share of the second's.
 /// With the search radius, chosen on Oxford verified by a fundamental matrix (a planar scene:
 /// the true homography tells a right match from a wrong one along its line) and on
@@ -56,7 +54,7 @@ pub const SEARCH_RADIUS: f64 = 25.0;
 
 /// Guided matches of the keypoints of `a` and `b` that `taken_a` and `taken_b` leave free:
 /// candidates in B within `radius_px` of where the local affine map of the nearest inliers
-/// puts A's keypoint (for a homography, within the threshold of where it maps it) and within
+/// puts A's keypoint (the nearest [`LOCAL_AFFINE_NEIGHBOURS`]; for a homography, within the threshold of where it maps it) and within
 /// the model's threshold; the most similar of them kept when its descriptor distance is below
 /// [`RATIO`] times the second's (a lone candidate when its similarity reaches
 /// [`LONE_SIMILARITY`]), and only if no other keypoint of A takes the same one with a higher
@@ -85,7 +83,7 @@ pub fn guided_matches(
                 return None;
             }
             let p = [a.points[i][0] as f64, a.points[i][1] as f64];
-            let (affine, near) = local_affine_at(guide.src, guide.dst, p, NEIGHBOURS)?;
+            let (affine, near) = local_affine_at(guide.src, guide.dst, p, LOCAL_AFFINE_NEIGHBOURS)?;
             let at = match guide.kind {
                 GeometryModel::Homography => project(guide.model, p),
                 GeometryModel::Fundamental => near,
