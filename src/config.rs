@@ -60,8 +60,8 @@ pub struct Config {
     pub edge_ratio: f32,
     pub detect_on: LocalHead,
     pub descriptor: LocalHead,
-    /// Weight of block B2 (stage 3) against B3 (stage 5) in the teacher descriptor; 0.5: the
-    /// paper's concatenation of the two, each unit length.
+    /// Weight of block B2 (stage 3) against B3 (stage 5) in the local descriptor (teacher or
+    /// student); 0.5: the paper's concatenation of the two, each unit length.
     pub b2_weight: f32,
     pub global: GlobalHead,
     pub ratio: Option<f32>,
@@ -105,7 +105,7 @@ pub const OPTIONS: &[(&str, &str)] = &[
     ("descriptor", "local descriptor: teacher (backbone stages) or student (trained, smaller)"),
     (
         "b2Weight",
-        "weight of block B2 (stage 3) against B3 (stage 5) in the teacher descriptor, in [0, 1]; 0.5: the paper's concatenation",
+        "weight of block B2 (stage 3) against B3 (stage 5) in the local descriptor (teacher or student), in [0, 1]; 0.5: the paper's concatenation",
     ),
     ("global", "global descriptor: gem (backbone stages as they are) or fpn (trained)"),
     ("ratio", "Lowe's ratio test on top of mutual nearest neighbours, in (0, 1]; null for none"),
@@ -315,6 +315,11 @@ impl Config {
             })?;
         }
         Ok(())
+    }
+
+    /// The squared length of each block (B2, B3) in a local descriptor.
+    pub fn block_weights(&self) -> [f32; 2] {
+        [self.b2_weight, 1.0 - self.b2_weight]
     }
 
     pub fn detector(&self) -> DetectorConfig {

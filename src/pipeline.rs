@@ -442,7 +442,7 @@ impl Ur2kid {
         // other weights scale B2's samples against B3's.
         let b2_scale = match config.b2_weight == 0.5 {
             true => None,
-            false => Some([config.b2_weight.sqrt(), (1.0 - config.b2_weight).sqrt()]),
+            false => Some(config.block_weights().map(f32::sqrt)),
         };
         for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
             local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
@@ -461,7 +461,7 @@ impl Ur2kid {
                     0 => Vec::new(),
                     n => {
                         let rows = Tensor::<2>::from_data(TensorData::new(samples, [n, c]), &self.device);
-                        readback::floats(student.describe(rows)).await?
+                        readback::floats(student.describe(rows, config.block_weights())).await?
                     }
                 };
                 (out, student.dim())

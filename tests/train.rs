@@ -28,7 +28,7 @@ fn a_few_steps_lower_the_loss() {
     let model = common::model();
     let dir = std::env::temp_dir().join(format!("ur2kid-train-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let settings = CacheSettings { local_size: 320, keypoints: 256, global_size: 256, weights: 1 };
+    let settings = CacheSettings { local_size: 320, keypoints: 256, global_size: 256, b2_weight: 0.1, weights: 1 };
     let photos = [
         "south-building/000.jpg",
         "south-building/001.jpg",
@@ -48,6 +48,12 @@ fn a_few_steps_lower_the_loss() {
         cache::load_or_compute(&model, &dir, &common::data("train/places/lund-street/001.jpg"), &settings).unwrap();
     assert!(!again.1, "the second time comes from the cache");
     assert_eq!(again.0.teacher, cached[5].teacher);
+    // Another block weight makes another teacher: computed afresh, not read from these files.
+    let reweighed = CacheSettings { b2_weight: 0.5, ..settings };
+    let other =
+        cache::load_or_compute(&model, &dir, &common::data("train/places/lund-street/001.jpg"), &reweighed).unwrap();
+    assert!(other.1, "another block weight is not read from the cache");
+    assert_ne!(other.0.teacher.descriptors, cached[5].teacher.descriptors);
     assert!(cached.iter().all(|c| c.teacher.len() > 50 && c.soft.len() == c.teacher.len() && c.levels.len() == 4));
     let batch = vec![
         Tuple { query: 0, positive: 1, negatives: vec![2, 4] },
@@ -102,7 +108,7 @@ fn heads_files_round_trip_and_refuse_garbage() {
     let (back, back_info) = Heads::from_bytes(&bytes, &device).unwrap();
     assert_eq!(back_info, info);
     let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-    let (a, b) = (heads.student.describe(x.clone()), back.student.describe(x));
+    let (a, b) = (heads.student.describe(x.clone(), [0.1, 0.9]), back.student.describe(x, [0.1, 0.9]));
     let diff: f32 = (a - b).abs().max().into_scalar();
     assert!(diff < 1e-2, "fp16 storage keeps the student: {diff}");
     assert!(rule.judge(0.95, 0) && !rule.judge(0.5, 10) && rule.judge(0.8, 20));
@@ -146,7 +152,10 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
     assert!(back_info.training.ends_with("(ur2kid calibrate)"), "{}", back_info.training);
     assert_eq!(back_info.config, info.config);
     let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-    let diff: f32 = (heads.student.describe(x.clone()) - back.student.describe(x)).abs().max().into_scalar();
+    let diff: f32 = (heads.student.describe(x.clone(), [0.1, 0.9]) - back.student.describe(x, [0.1, 0.9]))
+        .abs()
+        .max()
+        .into_scalar();
     assert_eq!(diff, 0.0, "the heads themselves are not touched");
     let csv = std::fs::read_to_string(dir.join("logs/verdict-pairs.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();

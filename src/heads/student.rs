@@ -1,6 +1,6 @@
 //! The student descriptor: per teacher block, a learned linear map (the paper's
 //! `Conv(Dropout2d(F))` as a 1x1 convolution; dropout only while training) to fewer
-//! dimensions, each block L2-normalised, joined and normalised again as the teacher is.
+//! dimensions, each block L2-normalised and weighed as the teacher's blocks are, joined.
 //!
 //! A 1x1 convolution commutes with bilinear sampling, so extraction samples the teacher map
 //! at the keypoints and projects only those rows; the dense map is projected only when the
@@ -55,9 +55,11 @@ impl Student {
             .collect()
     }
 
-    /// Unit-length student descriptors `[N, D]` of teacher rows `[N, C_teacher]`.
-    pub fn describe(&self, teacher: Tensor<2>) -> Tensor<2> {
-        let blocks = self.project(teacher).into_iter().map(l2_normalize).collect();
+    /// Unit-length student descriptors `[N, D]` of teacher rows `[N, C_teacher]`, each block's
+    /// squared length its weight (`Config::block_weights`), as in the teacher.
+    pub fn describe(&self, teacher: Tensor<2>, block_weights: [f32; 2]) -> Tensor<2> {
+        let blocks =
+            self.project(teacher).into_iter().zip(block_weights).map(|(b, w)| l2_normalize(b) * w.sqrt()).collect();
         l2_normalize(Tensor::cat(blocks, 1))
     }
 
@@ -68,5 +70,27 @@ impl Student {
         let out = Tensor::cat(self.project(rows), 1);
         let d = out.dims()[1];
         out.transpose().reshape([1, d, h, w])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_block_weighs_what_it_is_told() {
+        let device = Device::flex();
+        let student = Student::random(&[4, 6], &[3, 5], &device);
+        let x = Tensor::<2>::random([7, 10], Distribution::Normal(0.0, 1.0), &device);
+        for w in [0.1f32, 0.5, 0.9] {
+            let d = student.describe(x.clone(), [w, 1.0 - w]);
+            let b2: Vec<f32> =
+                d.clone().narrow(1, 0, 3).powf_scalar(2.0).sum_dim(1).into_data().iter::<f32>().collect();
+            let all: Vec<f32> = d.powf_scalar(2.0).sum_dim(1).into_data().iter::<f32>().collect();
+            for (b2, all) in b2.iter().zip(&all) {
+                assert!((all - 1.0).abs() < 1e-4, "unit length: {all}");
+                assert!((b2 - w).abs() < 1e-4, "B2's squared length {b2} at weight {w}");
+            }
+        }
     }
 }

@@ -126,6 +126,7 @@ pub struct CacheSettings {
     pub local_size: u32,
     pub keypoints: usize,
     pub global_size: u32,
+    pub b2_weight: f32,
     /// A hash of the backbone weights.
     pub weights: u64,
 }
@@ -139,6 +140,7 @@ impl CacheSettings {
             descriptor: LocalHead::Teacher,
             detect_on: LocalHead::Teacher,
             global: GlobalHead::Gem,
+            b2_weight: self.b2_weight,
             ..Config::default()
         }
     }
@@ -154,6 +156,7 @@ impl CacheSettings {
             &self.local_size.to_le_bytes(),
             &self.keypoints.to_le_bytes(),
             &self.global_size.to_le_bytes(),
+            &self.b2_weight.to_le_bytes(),
             &self.weights.to_le_bytes(),
             variant,
         ]);

@@ -103,6 +103,11 @@ pub struct TrainConfig {
     /// 0 keeps the teacher's inner products and 1 whitens fully (each direction weighs alike).
     #[arg(long, default_value_t = 0.0)]
     pub student_whiten: f64,
+    /// Weight of block B2 against B3 in the teacher's and the student's descriptors
+    /// (`--b2-weight` of extraction).
+    #[arg(long, default_value_t = Config::default().b2_weight)]
+    #[serde(default = "default_b2_weight")]
+    pub b2_weight: f32,
     /// Longer side at which the teacher's keypoints and descriptors are extracted.
     #[arg(long, default_value_t = 640)]
     pub local_size: u32,
@@ -136,6 +141,16 @@ pub struct TrainConfig {
     /// Continue from the last checkpoint in the cache folder.
     #[arg(long)]
     pub resume: bool,
+}
+
+fn default_b2_weight() -> f32 {
+    Config::default().b2_weight
+}
+
+impl TrainConfig {
+    fn block_weights(&self) -> [f32; 2] {
+        Config { b2_weight: self.b2_weight, ..Config::default() }.block_weights()
+    }
 }
 
 /// Fisher-Yates with the crate's seeded generator.
@@ -269,16 +284,16 @@ impl Trainer {
     /// the losses before the step.
     pub fn step(&mut self, batch: &[Tuple], cache: &[Cached], lr: f64) -> Losses {
         let ad = self.device.clone().autodiff();
-        let (rate, heads) = (self.config.dropout, self.heads.clone());
+        let (rate, heads, weights) = (self.config.dropout, self.heads.clone(), self.config.block_weights());
         let mut rng = self.rng.clone();
         let mut student = |i: usize| -> Tensor<2> {
             let x = cache[i].teacher_on(&ad);
             if rate <= 0.0 {
-                return heads.student.describe(x);
+                return heads.student.describe(x, weights);
             }
             let dim = x.dims()[1];
             let keep: Vec<f32> = (0..dim).map(|_| if rng.unit() < rate { 0.0 } else { 1.0 / (1.0 - rate) }).collect();
-            heads.student.describe(x * Tensor::<2>::from_data(TensorData::new(keep, [1, dim]), &ad))
+            heads.student.describe(x * Tensor::<2>::from_data(TensorData::new(keep, [1, dim]), &ad), weights)
         };
         let mut globals = std::collections::HashMap::new();
         let mut global =
@@ -300,8 +315,10 @@ impl Trainer {
         let heads = self.snapshot();
         let device = &self.device;
         let mut descs = std::collections::HashMap::new();
-        let mut student =
-            |i: usize| descs.entry(i).or_insert_with(|| heads.student.describe(cache[i].teacher_on(device))).clone();
+        let weights = self.config.block_weights();
+        let mut student = |i: usize| {
+            descs.entry(i).or_insert_with(|| heads.student.describe(cache[i].teacher_on(device), weights)).clone()
+        };
         let mut globals = std::collections::HashMap::new();
         let mut global =
             |i: usize| globals.entry(i).or_insert_with(|| heads.fpn.global(&cache[i].levels_on(device))).clone();
@@ -386,12 +403,19 @@ struct WarpCheck {
 
 /// MMA@3 of mutual nearest neighbours between each photo's keypoints and its warped copy's,
 /// with the student's descriptors, or the teacher's when `student` is `None`.
-fn warp_mma(checks: &[WarpCheck], cache: &[Cached], device: &Device, student: Option<&Student>) -> Result<f64> {
+fn warp_mma(
+    checks: &[WarpCheck],
+    cache: &[Cached],
+    device: &Device,
+    student: Option<(&Student, [f32; 2])>,
+) -> Result<f64> {
     let mut scores = crate::metrics::HomographyScores::default();
     let describe = |c: &Cached| -> Result<(Vec<f32>, usize)> {
         match student {
             None => Ok((c.teacher.descriptors.clone(), c.teacher.descriptor_dim)),
-            Some(s) => Ok((pollster::block_on(crate::readback::floats(s.describe(c.teacher_on(device))))?, s.dim())),
+            Some((s, weights)) => {
+                Ok((pollster::block_on(crate::readback::floats(s.describe(c.teacher_on(device), weights)))?, s.dim()))
+            }
         }
     };
     let plain = crate::matching::MatchConfig { ratio: None, refine: None };
@@ -687,6 +711,7 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
         local_size: config.local_size,
         keypoints: config.keypoints,
         global_size: config.global_size,
+        b2_weight: config.b2_weight,
         weights: cache::fnv1a(&[&bytes]),
     };
     let t = Instant::now();
@@ -719,10 +744,11 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
     let t = Instant::now();
     let pools: Vec<u8> = split.train.iter().chain(&split.val).flat_map(|i| i.to_le_bytes()).collect();
     let key = format!(
-        "positives v1 candidates {} min inliers {} weights {:016x} local {} keypoints {} photos {} split {:016x}",
+        "positives v2 candidates {} min inliers {} weights {:016x} b2 {} local {} keypoints {} photos {} split {:016x}",
         config.candidates,
         config.min_inliers,
         settings.weights,
+        config.b2_weight,
         config.local_size,
         config.keypoints,
         photos.len(),
@@ -820,7 +846,13 @@ pub fn run(config: &TrainConfig, device: &Device, weights: PathBuf) -> Result<St
             val_map_places: places.map(),
             val_map_gps: gps.map(),
             val_recall1_places: places.recall(1),
-            val_warp_mma: warp_mma(&warps, &cached, &device, Some(&trainer.snapshot().student)).unwrap_or(f64::NAN),
+            val_warp_mma: warp_mma(
+                &warps,
+                &cached,
+                &device,
+                Some((&trainer.snapshot().student, config.block_weights())),
+            )
+            .unwrap_or(f64::NAN),
             seconds,
         };
         eprintln!(
