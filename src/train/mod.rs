@@ -49,7 +49,7 @@ pub struct TrainConfig {
     /// Loss curves and validation figures (CSV and PNG).
     #[arg(long, default_value = "docs/training")]
     pub log_dir: PathBuf,
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = 10)]
     pub epochs: usize,
     /// Tuples per epoch (queries drawn afresh each epoch).
     #[arg(long, default_value_t = 400)]
@@ -64,7 +64,7 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 500)]
     pub pool: usize,
     /// Student dimensions per teacher block (stage 3, stage 5).
-    #[arg(long, value_delimiter = ',', default_value = "40,88")]
+    #[arg(long, value_delimiter = ',', default_value = "16,112")]
     pub student_dims: Vec<usize>,
     /// Channels of each pyramid level (the global descriptor has 4x as many).
     #[arg(long, default_value_t = 64)]
