@@ -56,7 +56,7 @@ fn main() {
         for (k, (path, _)) in set.iter().enumerate() {
             let img = ur2kid::image::open(path).unwrap_or_else(|e| panic!("{e}"));
             let f = pollster::block_on(model.extract(&img)).expect("extract").sparse;
-            index.add(&k.to_string(), &f, 0, model.config()).expect("add");
+            index.add(&k.to_string(), &f, 0, model.config(), &model.features_id(model.config())).expect("add");
             queries.push(f);
         }
         let keypoints: usize = queries.iter().map(|f| f.len()).sum();

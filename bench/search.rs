@@ -27,7 +27,7 @@ fn main() {
         let mut index = Index::new();
         for i in 0..n {
             let f = SparseFeatures { descriptor_dim: 8, global: unit(), ..Default::default() };
-            index.add(&i.to_string(), &f, 0, &config).expect("add");
+            index.add(&i.to_string(), &f, 0, &config, "search bench").expect("add");
         }
         let mut ms: Vec<f64> = (0..21)
             .map(|_| {

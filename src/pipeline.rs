@@ -216,6 +216,9 @@ pub struct Ur2kid {
     backbone: Backbone,
     variant: Variant,
     heads: Option<(Heads, HeadsInfo)>,
+    /// The seals of the weights and heads files ([`weights::seal_hash`]), for [`Ur2kid::features_id`].
+    weights_seal: u64,
+    heads_seal: u64,
     device: Device,
     config: Config,
 }
@@ -226,9 +229,13 @@ impl Ur2kid {
     /// the teacher descriptor and GeM.
     pub fn from_bytes(bytes: &[u8], device: Device) -> Result<Self> {
         let (backbone, variant) = weights::load_backbone(bytes, &device)?;
-        let mut model = Self { backbone, variant, heads: None, device, config: Config::default() };
+        let weights_seal = weights::seal_hash(bytes).unwrap_or(0);
+        let mut model =
+            Self { backbone, variant, heads: None, weights_seal, heads_seal: 0, device, config: Config::default() };
         match crate::heads::shipped(variant) {
-            Some(heads) => model.install_heads(Heads::from_bytes(heads, &model.device)?)?,
+            Some(heads) => {
+                model.install_heads(Heads::from_bytes(heads, &model.device)?, weights::seal_hash(heads).unwrap_or(0))?
+            }
             None => {
                 model.config.descriptor = LocalHead::Teacher;
                 model.config.detect_on = LocalHead::Teacher;
@@ -241,10 +248,11 @@ impl Ur2kid {
     /// Replaces the heads with those of a heads file (from `ur2kid train`).
     pub fn set_heads(&mut self, bytes: &[u8]) -> Result<()> {
         let heads = Heads::from_bytes(bytes, &self.device)?;
-        self.install_heads(heads)
+        self.install_heads(heads, weights::seal_hash(bytes).unwrap_or(0))
     }
 
-    pub(crate) fn install_heads(&mut self, (heads, info): (Heads, HeadsInfo)) -> Result<()> {
+    /// `seal`: the heads file's [`weights::seal_hash`] (0 for heads that are no file).
+    pub(crate) fn install_heads(&mut self, (heads, info): (Heads, HeadsInfo), seal: u64) -> Result<()> {
         if info.config.variant != self.variant {
             return Err(Error::Weights(format!(
                 "heads file was trained on {}, the backbone is {}",
@@ -253,7 +261,27 @@ impl Ur2kid {
             )));
         }
         self.heads = Some((heads, info));
+        self.heads_seal = seal;
         Ok(())
+    }
+
+    /// What the descriptors extracted with `config` depend on beyond their sizes: the weights
+    /// and heads files and the settings that change the vectors. Features of two ids do not
+    /// compare, so an index refuses features of another id than its own.
+    pub fn features_id(&self, config: &Config) -> String {
+        let heads = match config.descriptor == LocalHead::Student || config.global == GlobalHead::Fpn {
+            true => format!("{:016x}", self.heads_seal),
+            false => "none".into(),
+        };
+        format!(
+            "{} weights {:016x}, heads {heads}, {:?} descriptor (b2 weight {}), {:?} global",
+            self.variant.name(),
+            self.weights_seal,
+            config.descriptor,
+            config.b2_weight,
+            config.global
+        )
+        .to_lowercase()
     }
 
     pub fn heads_info(&self) -> Option<&HeadsInfo> {

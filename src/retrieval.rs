@@ -32,6 +32,10 @@ pub struct IndexSettings {
     pub global_dim: usize,
     /// `Config::summary()` of the extraction, for the error when a query does not fit.
     pub extraction: String,
+    /// [`Ur2kid::features_id`] of the extraction: features of another id are refused (an
+    /// index written before there was one has none, and takes no new features).
+    #[serde(default)]
+    pub features: String,
 }
 
 /// The header: the settings, the bits a descriptor component is kept in, the photo count.
@@ -200,11 +204,20 @@ impl Index {
 
     /// Adds a photo, replacing one of the same id. Checked first: a failing add leaves the
     /// index as it was.
-    pub fn add(&mut self, id: &str, features: &SparseFeatures, stamp: u64, extraction: &Config) -> Result<()> {
+    /// `features_id`: [`Ur2kid::features_id`] of the extraction.
+    pub fn add(
+        &mut self,
+        id: &str,
+        features: &SparseFeatures,
+        stamp: u64,
+        extraction: &Config,
+        features_id: &str,
+    ) -> Result<()> {
         let settings = IndexSettings {
             descriptor_dim: features.descriptor_dim,
             global_dim: features.global.len(),
             extraction: extraction.summary(),
+            features: features_id.to_string(),
         };
         features.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
         self.check(&settings)?;
@@ -251,6 +264,19 @@ impl Index {
                     settings.descriptor_dim, settings.global_dim, s.descriptor_dim, s.global_dim, s.extraction
                 )))
             }
+            _ => self.expect_features(&settings.features),
+        }
+    }
+
+    /// Refuses to compare features of `features_id` ([`Ur2kid::features_id`]) with the index's
+    /// own, e.g. after the weights or the heads changed: their scores would mean nothing.
+    pub fn expect_features(&self, features_id: &str) -> Result<()> {
+        match &self.settings {
+            Some(s) if s.features != features_id => Err(Error::InvalidArgument(format!(
+                "the index holds features of another extraction ({}); these are {features_id}: build the index \
+                 again",
+                if s.features.is_empty() { "an earlier version's" } else { &s.features }
+            ))),
             _ => Ok(()),
         }
     }
@@ -328,6 +354,7 @@ impl Index {
         top: usize,
         rerank: usize,
     ) -> Result<Vec<Hit>> {
+        self.expect_features(&model.features_id(model.config()))?;
         self.shortlist(&query.global, top, rerank)?.rerank(model, query).await
     }
 
@@ -350,6 +377,7 @@ impl Index {
             descriptor_dim: 0,
             global_dim: 0,
             extraction: String::new(),
+            features: String::new(),
         });
         let header =
             serde_json::to_vec(&Header { settings, descriptor_bits: self.descriptor_bits, photos: self.len() })

@@ -339,7 +339,8 @@ pub struct Index {
 #[wasm_bindgen]
 impl Index {
     /// `Index.fromBytes(bytes, matcher)`: an index saved by `toBytes` (or the CLI's
-    /// `ur2kid index`), searched with `matcher`.
+    /// `ur2kid index`), searched with `matcher`; refused when its features are not the
+    /// matcher's (other weights, heads or descriptor settings: build it again).
     #[wasm_bindgen(js_name = "fromBytes")]
     pub fn from_bytes(
         #[wasm_bindgen(unchecked_param_type = "Uint8Array | ArrayBuffer")] bytes: JsValue,
@@ -348,6 +349,8 @@ impl Index {
         let bytes = bytes_of(&bytes)
             .ok_or_else(|| js_error(Error::InvalidArgument("expected a Uint8Array or an ArrayBuffer".into())))?;
         let index = retrieval::Index::from_bytes(&bytes).map_err(js_error)?;
+        let engine = &matcher.inner.engine;
+        index.expect_features(&engine.features_id(engine.config())).map_err(js_error)?;
         Ok(Index { index: Rc::new(RefCell::new(index)), matcher: matcher.inner.clone() })
     }
 
@@ -391,7 +394,7 @@ impl Index {
             let config = inner.engine.config();
             let (f, extracted) =
                 inner.features(&image, config).await.map(|(f, img)| (f, img.is_some())).map_err(js_error)?;
-            index.borrow_mut().add(&id, &f.sparse, 0, config).map_err(js_error)?;
+            index.borrow_mut().add(&id, &f.sparse, 0, config, &inner.engine.features_id(config)).map_err(js_error)?;
             let o = Object::new();
             set(&o, "id", id);
             set(&o, "width", f.sparse.width);
@@ -414,6 +417,7 @@ impl Index {
         let (index, inner) = (self.index.clone(), self.matcher.clone());
         future_to_promise(async move {
             let (top, rerank) = search_options(&options).map_err(js_error)?;
+            index.borrow().expect_features(&inner.engine.features_id(inner.engine.config())).map_err(js_error)?;
             let (q, _) = inner.features(&query, inner.engine.config()).await.map_err(js_error)?;
             let shortlist = index.borrow().shortlist(&q.sparse.global, top, rerank).map_err(js_error)?;
             let hits = shortlist.rerank(&inner.engine, &q.sparse).await.map_err(js_error)?;

@@ -40,6 +40,11 @@ pub fn is_sealed(bytes: &[u8]) -> bool {
     bytes.len() >= 16 && &bytes[bytes.len() - 16..bytes.len() - 8] == SEAL
 }
 
+/// The hash a sealed file carries: what names one weights or heads file among others.
+pub fn seal_hash(bytes: &[u8]) -> Option<u64> {
+    is_sealed(bytes).then(|| u64::from_le_bytes(bytes[bytes.len() - 8..].try_into().expect("8 bytes")))
+}
+
 /// The bytes of a sealed file without its seal, once the hash is checked.
 pub fn unseal(bytes: &[u8]) -> Result<&[u8]> {
     let n = bytes.len();

@@ -198,6 +198,17 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     assert!(results[0]["path"].as_str().unwrap().ends_with("sacre_coeur2.jpg"), "{v}");
     assert!(results.iter().all(|r| r["reranked"] == true && r["inliers"].is_u64()), "{v}");
 
+    // Another block weight makes other features: the index is built again, and a search with
+    // the settings it was built with before is refused.
+    let reweighed = ur2kid(&[&args[..], &["--b2-weight", "0.5"]].concat());
+    let stderr = String::from_utf8_lossy(&reweighed.stderr);
+    assert!(reweighed.status.success(), "{stderr}");
+    assert!(stderr.contains("another extraction") && stderr.contains("indexing every photo again"), "{stderr}");
+    assert!(String::from_utf8_lossy(&reweighed.stdout).contains("3 photos (3 added, 0 bad, 1 not photos)"));
+    let stale = ur2kid(&["search", index.to_str().unwrap(), query.to_str().unwrap(), "--max-size", "640"]);
+    assert_clean_failure(&stale, "search with other features");
+    assert!(String::from_utf8_lossy(&stale.stderr).contains("another extraction"));
+
     // A damaged index is one clear line, not a panic.
     let bytes = std::fs::read(&index).unwrap();
     std::fs::write(&index, &bytes[..bytes.len() / 3]).unwrap();

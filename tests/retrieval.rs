@@ -33,7 +33,7 @@ fn add_search_remove_save_load() {
     let config = Config::default();
     let mut index = Index::new();
     for axis in 0..6 {
-        index.add(&format!("photo{axis}.jpg"), &features(axis, 3 + axis), axis as u64, &config).unwrap();
+        index.add(&format!("photo{axis}.jpg"), &features(axis, 3 + axis), axis as u64, &config, "test").unwrap();
     }
     assert_eq!(index.len(), 6);
     let hits = index.search(&features(2, 1).global, 3).unwrap();
@@ -42,7 +42,7 @@ fn add_search_remove_save_load() {
     assert!((hits[0].score - 1.0).abs() < 1e-5 && hits[0].score >= hits[1].score && hits[1].score >= hits[2].score);
 
     // Replacing keeps one entry per id; removing takes it out of the search.
-    index.add("photo2.jpg", &features(2, 4), 99, &config).unwrap();
+    index.add("photo2.jpg", &features(2, 4), 99, &config, "test").unwrap();
     assert_eq!((index.len(), index.stamp("photo2.jpg")), (6, Some(99)));
     assert!(index.remove("photo2.jpg") && !index.remove("photo2.jpg"));
     assert!(index.search(&features(2, 1).global, 6).unwrap().iter().all(|h| h.id != "photo2.jpg"));
@@ -72,8 +72,8 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     let mut odd = features(1, 40);
     odd.descriptor_dim = 5;
     odd.descriptors = (0..40).flat_map(|k| unit((0..5).map(|j| ((k + 2 * j) % 6) as f32 - 2.5).collect())).collect();
-    eight.add("a", &odd, 1, &config).unwrap();
-    four.add("a", &odd, 1, &config).unwrap();
+    eight.add("a", &odd, 1, &config, "test").unwrap();
+    four.add("a", &odd, 1, &config, "test").unwrap();
     let (b8, b4) = (eight.to_bytes(), four.to_bytes());
     assert_eq!(b8.len() - b4.len(), 40 * 2, "5 bytes a keypoint against 3");
     let loaded = Index::from_bytes(&b4).unwrap();
@@ -89,19 +89,19 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
 fn a_failing_add_leaves_the_index_unchanged() {
     let config = Config::default();
     let mut index = Index::new();
-    index.add("a", &features(0, 5), 1, &config).unwrap();
-    index.add("b", &features(1, 5), 2, &config).unwrap();
+    index.add("a", &features(0, 5), 1, &config, "test").unwrap();
+    index.add("b", &features(1, 5), 2, &config, "test").unwrap();
     let before = index.to_bytes();
     let mut other_dims = features(2, 5);
     other_dims.global.truncate(8);
-    let e = index.add("c", &other_dims, 3, &config).unwrap_err().to_string();
+    let e = index.add("c", &other_dims, 3, &config, "test").unwrap_err().to_string();
     assert!(e.contains("do not fit"), "{e}");
     let mut broken = features(0, 5);
     broken.descriptors.pop();
-    assert!(index.add("a", &broken, 4, &config).is_err(), "a bad replacement");
+    assert!(index.add("a", &broken, 4, &config, "test").is_err(), "a bad replacement");
     let mut nan = features(0, 5);
     nan.global[0] = f32::NAN;
-    assert!(index.add("d", &nan, 5, &config).is_err());
+    assert!(index.add("d", &nan, 5, &config, "test").is_err());
     assert_eq!(index.to_bytes(), before);
     assert!(index.search(&[1.0; 3], 2).is_err(), "a query of the wrong size");
 }
@@ -109,7 +109,7 @@ fn a_failing_add_leaves_the_index_unchanged() {
 #[test]
 fn other_versions_and_cut_files_are_clear_errors() {
     let mut index = Index::new();
-    index.add("a", &features(0, 50), 1, &Config::default()).unwrap();
+    index.add("a", &features(0, 50), 1, &Config::default(), "test").unwrap();
     let bytes = index.to_bytes();
     let mut newer = bytes.clone();
     newer[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
@@ -138,8 +138,9 @@ fn the_same_place_comes_first_after_reranking() {
         pollster::block_on(model.extract(&common::open(&format!("pairs/{name}")))).expect("extract").sparse
     };
     let mut index = Index::new();
+    let id = model.features_id(model.config());
     for name in ["dsc_0410.jpg", "sacre_coeur2.jpg", "dsc_0411.jpg"] {
-        index.add(name, &extract(name), 0, model.config()).unwrap();
+        index.add(name, &extract(name), 0, model.config(), &id).unwrap();
     }
     let query = extract("sacre_coeur1.jpg");
     let global = index.search(&query.global, 3).unwrap();
@@ -150,4 +151,29 @@ fn the_same_place_comes_first_after_reranking() {
     assert!(reranked.iter().all(|h| h.inliers.is_some()));
     assert_eq!(reranked[0].same_place, Some(true));
     assert!(reranked[1..].iter().all(|h| h.same_place == Some(false)), "{reranked:?}");
+
+    // Features of other heads, or of another block weight, have the same sizes but do not
+    // compare: refused when added and when searched with, and the index kept as it was.
+    let before = index.to_bytes();
+    let shipped = ur2kid::heads::shipped(model.variant()).expect("shipped heads");
+    let (heads, info) = ur2kid::heads::Heads::from_bytes(shipped, model.device()).unwrap();
+    let retrained = ur2kid::heads::HeadsInfo { training: "another run".into(), ..info };
+    let mut other = common::model();
+    other.set_heads(&heads.to_bytes(&retrained).unwrap()).unwrap();
+    let reweighed = ur2kid::Config { b2_weight: 0.5, ..model.config().clone() };
+    for (what, other_id) in
+        [("other heads", other.features_id(other.config())), ("another block weight", model.features_id(&reweighed))]
+    {
+        assert_ne!(other_id, id, "{what}");
+        let e = index.add("x.jpg", &query, 0, model.config(), &other_id).unwrap_err().to_string();
+        assert!(e.contains("another extraction") && e.contains("again"), "{what}: {e}");
+        assert!(index.expect_features(&other_id).is_err(), "{what}");
+    }
+    assert!(pollster::block_on(index.search_and_rerank(&other, &query, 3, 3)).is_err(), "searched with other heads");
+    assert_eq!(index.to_bytes(), before);
+    let loaded = Index::from_bytes(&before).unwrap();
+    assert!(loaded.expect_features(&id).is_ok(), "the id survives the file");
+    // The teacher with GeM reads no heads: other heads do not change its features.
+    let plain = ur2kid::Config { global: ur2kid::config::GlobalHead::Gem, ..model.config().clone() };
+    assert_eq!(model.features_id(&plain), other.features_id(&plain));
 }

@@ -360,6 +360,12 @@ async fn index_adds_searches_reranks_and_round_trips() {
     let truncated = Uint8Array::from(&bytes[..bytes.len() - 9]).into();
     let e = error_message(Index::from_bytes(truncated, &m).err().expect("truncated"));
     assert!(e.contains("truncated"), "{e}");
+    // A matcher whose features do not compare (another block weight) refuses the index.
+    let reweighed =
+        options(&[("weights", fixture(fixtures::WEIGHTS)), ("backend", "cpu".into()), ("b2Weight", 0.5.into())]);
+    let other = Matcher::create(reweighed).await.expect("create");
+    let e = error_message(Index::from_bytes(index.to_bytes().into(), &other).err().expect("other features"));
+    assert!(e.contains("another extraction"), "{e}");
     let mut newer = bytes.clone();
     newer[8] = 99;
     let e = error_message(Index::from_bytes(Uint8Array::from(&newer[..]).into(), &m).err().expect("version"));

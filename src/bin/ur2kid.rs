@@ -346,6 +346,11 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
         true => Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?,
         false => Index::with_descriptor_bits(bits.unwrap_or(8))?,
     };
+    // Features of other weights or heads would not compare with new ones: start afresh.
+    if let Err(e) = index.expect_features(&model.features_id(model.config())) {
+        eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
+        index = Index::with_descriptor_bits(index.descriptor_bits())?;
+    }
     if let Some(bits) = bits.filter(|&b| b != index.descriptor_bits()) {
         return Err(Error::InvalidArgument(format!(
             "{} keeps {}-bit descriptors, not {bits}: write a new index to change them",
@@ -372,7 +377,13 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
     for (k, (path, s)) in todo.iter().enumerate() {
         match extract(model, path) {
             Ok((f, _)) => {
-                index.add(&path.display().to_string(), &f.sparse, *s, model.config())?;
+                index.add(
+                    &path.display().to_string(),
+                    &f.sparse,
+                    *s,
+                    model.config(),
+                    &model.features_id(model.config()),
+                )?;
                 added += 1;
             }
             Err(e) if is_per_input(&e) && !looks_like_photo(path) => {

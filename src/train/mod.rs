@@ -1151,7 +1151,7 @@ pub fn recalibrate(
     }
     let backbone = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
     let mut model = Ur2kid::from_bytes(&backbone, device.clone())?;
-    model.install_heads((heads.clone(), info.clone()))?;
+    model.install_heads((heads.clone(), info.clone()), 0)?;
     // The seed the heads were trained with draws the same pairs as their training did.
     let settings = VerdictSettings { data, log_dir, pairs, seed: v.seed };
     let photos = data::scan(data)?;
