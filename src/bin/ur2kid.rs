@@ -582,8 +582,12 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             }
         }
         Command::Train(config) => {
+            let mut extraction = ur2kid::Config::default();
+            extraction.apply(pairs.iter().cloned())?;
+            extraction.validate()?;
+            let config = ur2kid::train::TrainConfig { b2_weight: extraction.b2_weight, ..(**config).clone() };
             let report = ur2kid::train::run(
-                config,
+                &config,
                 &device(&cli)?,
                 weights_path(&cli, &weights::backbone_file(Variant::Lite0)),
             )?;

@@ -103,9 +103,9 @@ pub struct TrainConfig {
     /// 0 keeps the teacher's inner products and 1 whitens fully (each direction weighs alike).
     #[arg(long, default_value_t = 0.0)]
     pub student_whiten: f64,
-    /// Weight of block B2 against B3 in the teacher's and the student's descriptors
-    /// (`--b2-weight` of extraction).
-    #[arg(long, default_value_t = Config::default().b2_weight)]
+    /// Weight of block B2 against B3 in the teacher's and the student's descriptors: the
+    /// extraction option `--b2-weight`, which the CLI copies here.
+    #[arg(skip = Config::default().b2_weight)]
     #[serde(default = "default_b2_weight")]
     pub b2_weight: f32,
     /// Longer side at which the teacher's keypoints and descriptors are extracted.
