@@ -233,9 +233,7 @@ impl Ur2kid {
         let mut model =
             Self { backbone, variant, heads: None, weights_seal, heads_seal: 0, device, config: Config::default() };
         match crate::heads::shipped(variant) {
-            Some(heads) => {
-                model.install_heads(Heads::from_bytes(heads, &model.device)?, weights::seal_hash(heads).unwrap_or(0))?
-            }
+            Some(heads) => model.set_heads(heads)?,
             None => {
                 model.config.descriptor = LocalHead::Teacher;
                 model.config.detect_on = LocalHead::Teacher;

@@ -347,7 +347,8 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
         false => Index::with_descriptor_bits(bits.unwrap_or(8))?,
     };
     // Features of other weights or heads would not compare with new ones: start afresh.
-    if let Err(e) = index.expect_features(&model.features_id(model.config())) {
+    let features_id = model.features_id(model.config());
+    if let Err(e) = index.expect_features(&features_id) {
         eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
         index = Index::with_descriptor_bits(index.descriptor_bits())?;
     }
@@ -377,13 +378,7 @@ fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Resu
     for (k, (path, s)) in todo.iter().enumerate() {
         match extract(model, path) {
             Ok((f, _)) => {
-                index.add(
-                    &path.display().to_string(),
-                    &f.sparse,
-                    *s,
-                    model.config(),
-                    &model.features_id(model.config()),
-                )?;
+                index.add(&path.display().to_string(), &f.sparse, *s, model.config(), &features_id)?;
                 added += 1;
             }
             Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
