@@ -11,6 +11,12 @@ use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 
 use crate::features::global::global_descriptor;
 use crate::model::{Ops, dense_conv2d};
+#[cfg(feature = "native")]
+use crate::{backend::float_slice, model::pointwise};
+#[cfg(feature = "native")]
+use burn::tensor::TensorData;
+#[cfg(feature = "native")]
+use rayon::prelude::*;
 
 #[derive(Module, Debug)]
 pub struct Fpn {
@@ -42,11 +48,20 @@ impl Fpn {
     /// The pyramid levels, finest first. `stages` are the backbone stages finest first, each
     /// twice the resolution of the next (or the same).
     pub fn levels(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
-        let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
         let ops = match stages.first() {
             Some(c) => Ops::for_device(&c.device()),
             None => return Vec::new(),
         };
+        #[cfg(feature = "native")]
+        if ops.rust_kernels() && stages.iter().all(|c| c.dims()[0] == 1) {
+            return self.levels_on_buffers(stages);
+        }
+        self.levels_as_tensors(stages, ops)
+    }
+
+    /// [`Self::levels`] as tensor ops: what autodiff, ndarray and wgpu run.
+    fn levels_as_tensors(&self, stages: &[Tensor<4>], ops: Ops) -> Vec<Tensor<4>> {
+        let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
         let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
             // A stage narrower than the pool (a strip of a photo) stays as it is.
@@ -69,10 +84,79 @@ impl Fpn {
         out
     }
 
+    /// [`Self::levels`] of one image on flex, over the maps' buffers: burn-flex took 16-19 ms
+    /// at 800x640 for the pooling, the 3x3 convolutions (21 MMAC in all) and the upsampled sums.
+    /// Here each level is a pooling pass, nine GEMM calls ([`pointwise::conv3x3`]) and one pass
+    /// for the coarser level's sum and the ReLU.
+    #[cfg(feature = "native")]
+    fn levels_on_buffers(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
+        let device = stages[0].device();
+        let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
+        let mut coarser: Option<(Vec<f32>, [usize; 2])> = None;
+        for (i, c) in stages.iter().enumerate().rev() {
+            let [_, cin, h, w] = c.dims();
+            let data = c.clone().into_data();
+            let x = float_slice(&data);
+            let (x, [h, w]) = match self.pool {
+                p if p > 1 && h >= p && w >= p => (average_pool(&x, [cin, h, w], p), [h / p, w / p]),
+                _ => (x.into_owned(), [h, w]),
+            };
+            let floats = |t: TensorData| t.try_into_vec::<f32>().expect("float weights");
+            let (weight, bias) = (floats(self.weights[i].val().into_data()), floats(self.biases[i].val().into_data()));
+            let dim = bias.len();
+            let mut f = pointwise::conv3x3(&x, &weight, &bias, [cin, dim, h, w]);
+            add_upsampled_relu(&mut f, coarser.as_ref(), [dim, h, w]);
+            out.push(Tensor::from_data(TensorData::new(f.clone(), [1, dim, h, w]), &device));
+            coarser = Some((f, [h, w]));
+        }
+        out.reverse();
+        out
+    }
+
     /// The global descriptor `[1, 4 dim]`.
     pub fn global(&self, stages: &[Tensor<4>]) -> Tensor<2> {
         global_descriptor(&self.levels(stages))
     }
+}
+
+/// Each `p x p` cell's mean, per channel plane of `x` (`[c, h, w]`), the remainder dropped (as
+/// burn's `avg_pool2d` with a stride of `p`).
+#[cfg(feature = "native")]
+fn average_pool(x: &[f32], [c, h, w]: [usize; 3], p: usize) -> Vec<f32> {
+    let (oh, ow) = (h / p, w / p);
+    let mut out = vec![0f32; c * oh * ow];
+    let scale = 1.0 / (p * p) as f32;
+    out.par_chunks_mut(oh * ow).zip(x.par_chunks(h * w)).for_each(|(out, plane)| {
+        for (oy, row) in out.chunks_exact_mut(ow).enumerate() {
+            for ky in 0..p {
+                let src = &plane[(oy * p + ky) * w..][..ow * p];
+                for (o, cell) in row.iter_mut().zip(src.chunks_exact(p)) {
+                    *o += cell.iter().sum::<f32>();
+                }
+            }
+            row.iter_mut().for_each(|o| *o *= scale);
+        }
+    });
+    out
+}
+
+/// `f = relu(f + upsample_nearest(coarser))`, `f` as `[dim, h, w]`, `coarser` (values and side)
+/// with as many channels; without one, `relu(f)`.
+#[cfg(feature = "native")]
+fn add_upsampled_relu(f: &mut [f32], coarser: Option<&(Vec<f32>, [usize; 2])>, [dim, h, w]: [usize; 3]) {
+    let Some(&(ref coarse, [hc, wc])) = coarser else {
+        f.iter_mut().for_each(|v| *v = v.max(0.0));
+        return;
+    };
+    let (fy, fx) = (h.div_ceil(hc), w.div_ceil(wc));
+    f.par_chunks_mut(h * w).zip(coarse.par_chunks(hc * wc)).take(dim).for_each(|(plane, coarse)| {
+        for (y, row) in plane.chunks_exact_mut(w).enumerate() {
+            let coarse = &coarse[(y / fy) * wc..][..wc];
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = (*v + coarse[x / fx]).max(0.0);
+            }
+        }
+    });
 }
 
 /// Nearest-neighbour upsampling by whole factors (the pyramid's levels halve exactly); a
@@ -86,4 +170,47 @@ pub fn upsample_nearest(x: Tensor<4>, h: usize, w: usize) -> Tensor<4> {
     let up: Tensor<6> = x.reshape([n, c, hx, 1, wx, 1]).expand([n, c, hx, fy, wx, fx]);
     let up = up.reshape([n, c, hx * fy, wx * fx]);
     if (hx * fy, wx * fx) == (h, w) { up } else { up.narrow(2, 0, h).narrow(3, 0, w) }
+}
+
+#[cfg(all(test, feature = "native"))]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pyramid_on_buffers_matches_its_tensor_ops() {
+        let device = Device::flex();
+        let mut rng = crate::rng::Rng(5);
+        // Odd sides (pooling drops the remainder, upsampling narrows), and a stage narrower than
+        // the pool that stays unpooled.
+        for (sides, pool) in [
+            ([(33, 41), (17, 21), (9, 11), (5, 6)], 2),
+            ([(12, 8), (6, 4), (3, 2), (1, 1)], 2),
+            ([(8, 8), (4, 4), (2, 2), (1, 1)], 1),
+        ] {
+            let channels = [3, 5, 7, 9];
+            let mut fpn = Fpn::random(&channels, 6, pool, &device);
+            fpn.biases = channels
+                .iter()
+                .map(|_| Param::from_tensor(Tensor::random([6], Distribution::Normal(0.0, 0.5), &device)))
+                .collect();
+            let stages: Vec<Tensor<4>> = channels
+                .iter()
+                .zip(sides)
+                .map(|(&c, (h, w))| {
+                    let values: Vec<f32> = (0..c * h * w).map(|_| rng.unit() * 4.0 - 1.0).collect();
+                    Tensor::from_data(TensorData::new(values, [1, c, h, w]), &device)
+                })
+                .collect();
+            let ops = Ops::for_device(&device);
+            assert!(ops.rust_kernels());
+            let want = fpn.levels_as_tensors(&stages, ops);
+            let got = fpn.levels(&stages);
+            assert_eq!(got.len(), want.len());
+            for (level, (got, want)) in got.into_iter().zip(want).enumerate() {
+                assert_eq!(got.dims(), want.dims(), "level {level}");
+                let diff = (got - want).abs().max().into_scalar::<f32>();
+                assert!(diff < 1e-4, "pool {pool} level {level}: {diff}");
+            }
+        }
+    }
 }

@@ -239,7 +239,7 @@ impl Ops {
     /// Where ReLU6 runs in place (flex outside autodiff), the stem and the depthwise layers run
     /// in Rust with the bias and ReLU6 on either side fused in ([`Window`]), and the 1x1 layers
     /// as gemm calls on the maps' buffers (`pointwise`).
-    fn rust_kernels(self) -> bool {
+    pub fn rust_kernels(self) -> bool {
         self.relu6 == Relu6::InPlace
     }
 

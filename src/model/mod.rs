@@ -4,7 +4,7 @@ mod classifier;
 mod depthwise;
 mod efficientnet;
 #[cfg(feature = "native")]
-mod pointwise;
+pub(crate) mod pointwise;
 mod stem;
 
 pub use classifier::Classifier;

@@ -18,11 +18,7 @@ pub fn product(x: &[f32], weight: &[f32], [n, cin, cout, hw]: [usize; 4], mut ou
         true => unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast(), len) },
         false => &mut out.spare_capacity_mut()[..len],
     };
-    // burn-flex's own threshold for threading a GEMM.
-    let parallelism = match cout * cin * hw >= 192 * 192 * 192 {
-        true => gemm::Parallelism::Rayon(0),
-        false => gemm::Parallelism::None,
-    };
+    let parallelism = parallelism(cout * cin * hw);
     for (x, dst) in x.chunks_exact(cin * hw).zip(dst.chunks_exact_mut(cout * hw)) {
         // SAFETY: the three matrices lie in these slices with the strides given (row-major
         // [cout, hw], [cout, cin], [cin, hw]); without `read` gemm writes every value of dst.
@@ -68,6 +64,68 @@ pub fn add_bias(mut out: Vec<f32>, bias: &[f32], [n, cout, hw]: [usize; 3]) -> V
     }
     for (plane, &b) in out.chunks_exact_mut(hw).zip(bias.iter().cycle()) {
         plane.iter_mut().for_each(|v| *v += b);
+    }
+    out
+}
+
+/// burn-flex's own threshold for threading a GEMM of `macs` multiply-accumulates.
+fn parallelism(macs: usize) -> gemm::Parallelism {
+    match macs >= 192 * 192 * 192 {
+        true => gemm::Parallelism::Rayon(0),
+        false => gemm::Parallelism::None,
+    }
+}
+
+/// `bias + conv3x3(x)` at stride 1 with one zero of padding, `x` one image `[cin, h, w]`,
+/// `weight` as burn's `[cout, cin, 3, 3]`: nine GEMM calls, one per tap, each reading a shifted
+/// view of one zero-padded copy of `x` (no patch matrix) into rows of `w + 2` values, whose last
+/// two are dropped at the end.
+pub fn conv3x3(x: &[f32], weight: &[f32], bias: &[f32], [cin, cout, h, w]: [usize; 4]) -> Vec<f32> {
+    assert!(x.len() == cin * h * w && weight.len() == cout * cin * 9 && bias.len() == cout);
+    let (ph, pw) = (h + 2, w + 2);
+    let mut padded = vec![0f32; cin * ph * pw];
+    for (plane, src) in padded.chunks_exact_mut(ph * pw).zip(x.chunks_exact(h * w)) {
+        for (row, src) in plane.chunks_exact_mut(pw).skip(1).zip(src.chunks_exact(w)) {
+            row[1..=w].copy_from_slice(src);
+        }
+    }
+    let span = h * pw;
+    let mut wide: Vec<f32> = bias.iter().flat_map(|&b| std::iter::repeat_n(b, span)).collect();
+    // The last row's two extra values would read past the padded copy; they are dropped anyway.
+    let n = span - 2;
+    let parallelism = parallelism(9 * cout * cin * n);
+    for tap in 0..9 {
+        let (ky, kx) = (tap / 3, tap % 3);
+        // SAFETY: dst is [cout, span] row-major; tap's weights are element (o, c) at
+        // (o * cin + c) * 9 + tap; the view of `padded` is [cin, n] with rows a plane apart, and
+        // its last value, (cin - 1) * ph * pw + 2 * pw + 2 + n - 1, is the copy's last one.
+        unsafe {
+            gemm::gemm(
+                cout,
+                n,
+                cin,
+                wide.as_mut_ptr(),
+                1,
+                span as isize,
+                true,
+                weight.as_ptr().add(tap),
+                9,
+                (cin * 9) as isize,
+                padded.as_ptr().add(ky * pw + kx),
+                1,
+                (ph * pw) as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            )
+        };
+    }
+    let mut out = Vec::with_capacity(cout * h * w);
+    for row in wide.chunks_exact(pw) {
+        out.extend_from_slice(&row[..w]);
     }
     out
 }
