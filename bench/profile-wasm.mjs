@@ -3,7 +3,9 @@
 // profiler; prints the functions with the most self time and their share.
 // Run after scripts/build-web (it re-runs wasm-bindgen on that build, keeping the function
 // names the page's wasm drops):
-//   node bench/profile-wasm.mjs [--runs N] [--top N] [--max-size PX] [--options '{"localStride":8}'] [--wasm FILE]
+//   node bench/profile-wasm.mjs [--runs N] [--top N] [--max-size PX] [--options '{"localStride":8}'] [--wasm FILE] [--layers]
+// --layers prints the backbone's layer table instead (Matcher.profileLayers on photo a, median
+// of --runs; the same table as `cargo bench --bench extract -- --layers`).
 // --wasm profiles another build of the one-thread wasm (e.g. a copy kept from before a change).
 // The photos are decoded in wasm at their size (1024x682) and scaled to --max-size (default 640,
 // as the browser benchmark's 640x480 pair).
@@ -35,6 +37,12 @@ const read = (p) => new Uint8Array(fs.readFileSync(p));
 const weights = read(path.join(root, "www/weights/ur2kid-lite0.bpk"));
 const [a, b] = ["a.jpg", "b.jpg"].map((f) => read(path.join(root, "www/samples", f)));
 const matcher = await Matcher.create({ ...options, weights, backend: "cpu" });
+if (process.argv.includes("--layers")) {
+  console.log(`one-thread wasm in Node ${process.version}, photo a at max size ${options.maxSize}, median of ${runs} runs:`);
+  console.log(await matcher.profileLayers(a, runs));
+  fs.rmSync(out, { recursive: true, force: true });
+  process.exit(0);
+}
 await matcher.match(a, b);
 
 const session = new Session();

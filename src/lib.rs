@@ -13,6 +13,7 @@ pub mod matching;
 pub mod metrics;
 pub mod model;
 pub mod pipeline;
+pub mod profile;
 mod readback;
 pub mod retrieval;
 pub mod rng;

@@ -295,6 +295,27 @@ impl Matcher {
         let inner = self.inner.clone();
         future_to_promise(async move { inner.match_pair(&a, &b, &options).await.map_err(js_error) })
     }
+
+    /// A benchmark aid: the backbone's layer table on an image (`node bench/profile-wasm.mjs
+    /// --layers`), each convolution timed as this build runs it, the median of `runs` (default 3),
+    /// as Markdown. The CPU backend only (it times each layer by reading the device back).
+    #[wasm_bindgen(js_name = "profileLayers", unchecked_return_type = "Promise<string>")]
+    pub fn profile_layers(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput")] image: JsValue,
+        runs: Option<u32>,
+    ) -> Promise {
+        let inner = self.inner.clone();
+        future_to_promise(async move {
+            if inner.backend.kind != "cpu" {
+                return Err(js_error(Error::InvalidArgument("profileLayers runs on the CPU backend".into())));
+            }
+            let img = decode(&image, inner.engine.config().max_pixels).await.map_err(js_error)?;
+            let runs = runs.unwrap_or(3) as usize;
+            let table = crate::profile::layer_table(&inner.engine, &img, runs).map_err(js_error)?;
+            Ok(table.markdown().into())
+        })
+    }
 }
 
 #[wasm_bindgen]

@@ -371,3 +371,21 @@ async fn index_adds_searches_reranks_and_round_trips() {
     let e = error_message(Index::from_bytes(Uint8Array::from(&newer[..]).into(), &m).err().expect("version"));
     assert!(e.contains("version 99"), "{e}");
 }
+
+#[wasm_bindgen_test]
+async fn the_layer_table_times_every_convolution() {
+    let m = matcher("cpu").await.expect("create");
+    let table = JsFuture::from(m.profile_layers(fixture(fixtures::PHOTO_A), Some(1))).await.expect("profile");
+    let table = table.as_string().expect("a Markdown string");
+    // The stem, then 15 blocks of depthwise and projecting layers, all but the first expanding.
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| stem") || l.starts_with("| block")).collect();
+    assert_eq!(rows.len(), 1 + 2 + 14 * 3, "{table}");
+    assert!(rows.last().unwrap().starts_with("| block 14 project 1x1 + residual |"), "{table}");
+    for row in &rows {
+        // MMAC and milliseconds: the stem at 640 px is 3 * 9 * 32 MACs for each of 320 x ~213 cells.
+        let cells: Vec<f64> = row.split('|').skip(2).take(2).map(|c| c.trim().parse().expect("a number")).collect();
+        assert!(cells[0] > 0.1 && cells[1] >= 0.0, "{row}");
+    }
+    assert!(table.contains("input 640x"), "{table}");
+    assert!(table.contains("convolutions "), "{table}");
+}
