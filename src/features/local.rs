@@ -60,6 +60,12 @@ pub fn dot(u: &[f32], v: &[f32]) -> f32 {
         }
     }
     let tail: f32 = (n / 8 * 8..n).map(|k| u[k] * v[k]).sum();
+    finish_dot(acc, tail)
+}
+
+/// A [`dot`]'s eight partial sums and its tail, summed in its order.
+#[inline(always)]
+pub fn finish_dot(acc: [f32; 8], tail: f32) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 

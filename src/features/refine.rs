@@ -7,7 +7,7 @@ use std::cell::RefCell;
 
 use serde::{Deserialize, Serialize};
 
-use super::local::{dot, normalize, sample_bilinear};
+use super::local::{dot, finish_dot, normalize, sample_bilinear};
 use crate::geometry::Linear2;
 
 /// Unit-length features of one photo at one stride (HWC, channels last) and how its cells map
@@ -139,11 +139,16 @@ pub fn refine_point(
     }
     SCRATCH.with_borrow_mut(|scratch| {
         #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") {
+            // SAFETY: this CPU has AVX-512F and DQ.
+            return unsafe { refine_point_avx512(a, p, b, q, config, affine, scratch) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: this CPU has AVX2.
             return unsafe { refine_point_avx2(a, p, b, q, config, affine, scratch) };
         }
-        refine_point_portable(a, p, b, q, config, affine, scratch)
+        refine_point_portable::<false>(a, p, b, q, config, affine, scratch)
     })
 }
 
@@ -166,11 +171,28 @@ fn refine_point_avx2(
     affine: Option<Linear2>,
     scratch: &mut Scratch,
 ) -> [f32; 2] {
-    refine_point_portable(a, p, b, q, config, affine, scratch)
+    refine_point_portable::<false>(a, p, b, q, config, affine, scratch)
 }
 
+/// The same with 16-wide vectors: two candidates' dots in one register ([`add_dots_avx512`]),
+/// the same sums in the same order, so the same points to the bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+fn refine_point_avx512(
+    a: &[FineMap],
+    p: [f32; 2],
+    b: &[FineMap],
+    q: [f32; 2],
+    config: &RefineConfig,
+    affine: Option<Linear2>,
+    scratch: &mut Scratch,
+) -> [f32; 2] {
+    refine_point_portable::<true>(a, p, b, q, config, affine, scratch)
+}
+
+/// `WIDE`: in the AVX-512 build only.
 #[inline(always)]
-fn refine_point_portable(
+fn refine_point_portable<const WIDE: bool>(
     a: &[FineMap],
     p: [f32; 2],
     b: &[FineMap],
@@ -185,7 +207,7 @@ fn refine_point_portable(
     for (i, (la, lb)) in a.iter().zip(b).take(config.levels).enumerate() {
         let temperature = if i == 0 { config.coarse_temperature } else { config.temperature };
         let warp = affine.and_then(|m| inverse_cell_warp(la, lb, m));
-        q = refine_level(la, p, lb, q, config, temperature, warp, scratch);
+        q = refine_level::<WIDE>(la, p, lb, q, config, temperature, warp, scratch);
     }
     q
 }
@@ -211,7 +233,7 @@ fn inverse_cell_warp(a: &FineMap, b: &FineMap, m: Linear2) -> Option<[f32; 4]> {
 /// is off the map.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)] // a level's inputs, and the scratch buffers
-fn refine_level(
+fn refine_level<const WIDE: bool>(
     a: &FineMap,
     p: [f32; 2],
     b: &FineMap,
@@ -248,7 +270,14 @@ fn refine_level(
             for (iy, out) in sums.chunks_exact_mut(row).enumerate() {
                 let y = (iy as isize - n + oy * per_cell + m) as usize;
                 let first = (y * side + x0) * cb;
-                add_dots(d, &lattice[first..first + row * cb], out);
+                let vectors = &lattice[first..first + row * cb];
+                #[cfg(target_arch = "x86_64")]
+                if WIDE {
+                    // SAFETY: `WIDE` is only set in the AVX-512 build.
+                    unsafe { add_dots_avx512(d, vectors, out) };
+                    continue;
+                }
+                add_dots(d, vectors, out);
             }
             cell += 1;
         }
@@ -283,6 +312,49 @@ fn add_dots(d: &[f32], vectors: &[f32], out: &mut [f32]) {
     }
 }
 
+/// [`add_dots`] two vectors at a time, each one's eight partial sums in one half of a 16-wide
+/// register: the products and sums of [`dot`] in its order.
+///
+/// # Safety
+/// The CPU has AVX-512F and DQ.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+#[inline]
+unsafe fn add_dots_avx512(d: &[f32], vectors: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = d.len();
+    if !n.is_multiple_of(8) || n == 0 {
+        return add_dots(d, vectors, out);
+    }
+    let mut pairs = out.chunks_exact_mut(2);
+    for (o, v) in (&mut pairs).zip(vectors.chunks_exact(2 * n)) {
+        let mut acc = _mm512_setzero_ps();
+        for j in (0..n).step_by(8) {
+            // SAFETY: lanes j..j + 8 lie in `d` and in both vectors of `v` (n is a multiple of 8).
+            let (dj, first, second) = unsafe {
+                (
+                    _mm256_loadu_ps(d.as_ptr().add(j)),
+                    _mm256_loadu_ps(v.as_ptr().add(j)),
+                    _mm256_loadu_ps(v.as_ptr().add(n + j)),
+                )
+            };
+            let both = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(first), second);
+            let dd = _mm512_insertf32x8::<1>(_mm512_castps256_ps512(dj), dj);
+            acc = _mm512_add_ps(acc, _mm512_mul_ps(dd, both));
+        }
+        let mut lanes = [0f32; 16];
+        // SAFETY: `lanes` holds 16 floats.
+        unsafe { _mm512_storeu_ps(lanes.as_mut_ptr(), acc) };
+        let (low, high) = lanes.split_at(8);
+        // `dot`'s tail when n is a multiple of 8: an empty sum.
+        let tail: f32 = std::iter::empty::<f32>().sum();
+        o[0] += finish_dot(low.try_into().expect("8 lanes"), tail);
+        o[1] += finish_dot(high.try_into().expect("8 lanes"), tail);
+    }
+    let done = out.len() / 2 * 2;
+    add_dots(d, &vectors[done * n..], &mut out[done..]);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -310,13 +382,35 @@ mod tests {
     }
 
     #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_wide_dots_are_the_dots_to_the_bit() {
+        if !(std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq")) {
+            eprintln!("this CPU has no AVX-512: nothing to compare");
+            return;
+        }
+        let mut rng = crate::rng::Rng(3);
+        // Channels of the three levels and one that is no multiple of 8; odd and even counts.
+        for (n, count) in [(152, 9), (24, 10), (16, 1), (12, 5)] {
+            let d: Vec<f32> = (0..n).map(|_| rng.unit() - 0.5).collect();
+            let vectors: Vec<f32> = (0..n * count).map(|_| rng.unit() - 0.5).collect();
+            let start: Vec<f32> = (0..count).map(|_| rng.unit()).collect();
+            let (mut want, mut got) = (start.clone(), start);
+            add_dots(&d, &vectors, &mut want);
+            // SAFETY: checked above.
+            unsafe { add_dots_avx512(&d, &vectors, &mut got) };
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "{n} channels, {count} vectors");
+        }
+    }
+
+    #[test]
     fn moves_the_point_onto_the_matching_cell() {
         let (a, b) = (map(0), map(1));
         // A's feature at cell 4 is B's at cell 5: B's guess at cell 6 moves back to about 5.
         let p = a.to_original([4.0, 1.0]);
         let q = b.to_original([6.0, 1.0]);
         let config = RefineConfig { radius: 2, step: 1.0, patch: 0, levels: 1, ..Default::default() };
-        let r = refine_level(&a, p, &b, q, &config, 0.01, None, &mut Scratch::default());
+        let r = refine_level::<false>(&a, p, &b, q, &config, 0.01, None, &mut Scratch::default());
         let cell = b.to_cell(r);
         assert!((cell[0] - 5.0).abs() < 0.1 && (cell[1] - 1.0).abs() < 0.1, "{cell:?}");
         // Cells map to network pixels 4g + 3.
@@ -354,8 +448,16 @@ mod tests {
         let guess = b.to_original([truth[0] + 0.8, truth[1] - 0.7]);
         for patch in [0, 2] {
             let config = RefineConfig { patch, temperature: 0.002, ..Default::default() };
-            let cell =
-                b.to_cell(refine_level(&a, p, &b, guess, &config, config.temperature, None, &mut Scratch::default()));
+            let cell = b.to_cell(refine_level::<false>(
+                &a,
+                p,
+                &b,
+                guess,
+                &config,
+                config.temperature,
+                None,
+                &mut Scratch::default(),
+            ));
             let err = ((cell[0] - truth[0]).powi(2) + (cell[1] - truth[1]).powi(2)).sqrt();
             assert!(err < 0.3, "patch {patch}: {cell:?} vs {truth:?}");
         }
