@@ -7,7 +7,7 @@ use std::cell::RefCell;
 
 use serde::{Deserialize, Serialize};
 
-use super::local::{dot, finish_dot, normalize, sample_bilinear};
+use super::local::{dot, normalize, sample_bilinear};
 use crate::geometry::Linear2;
 
 /// Unit-length features of one photo at one stride (HWC, channels last) and how its cells map
@@ -321,6 +321,7 @@ fn add_dots(d: &[f32], vectors: &[f32], out: &mut [f32]) {
 #[target_feature(enable = "avx512f,avx512dq")]
 #[inline]
 unsafe fn add_dots_avx512(d: &[f32], vectors: &[f32], out: &mut [f32]) {
+    use super::local::finish_dot;
     use std::arch::x86_64::*;
     let n = d.len();
     if !n.is_multiple_of(8) || n == 0 {
