@@ -16,7 +16,7 @@ use crate::timing::now_ms;
 
 /// One convolution: its name, multiply-accumulates, the bytes it must move (input, output and
 /// weights once each) and its median milliseconds.
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug)]
 pub struct LayerRow {
     pub name: String,
     pub macs: f64,
@@ -24,7 +24,7 @@ pub struct LayerRow {
     pub ms: f64,
 }
 
-#[derive(Clone, Debug, serde::Serialize)]
+#[derive(Clone, Debug)]
 pub struct LayerTable {
     /// GMAC/s of a 1024³ matmul and of the same MACs as a 1x1 convolution; the peak is the faster.
     pub matmul_gmacs: f64,
