@@ -16,10 +16,7 @@ use ur2kid::pipeline::ExtractTimings;
 #[path = "common.rs"]
 mod common;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+use ur2kid::timing::median;
 
 fn report(model: &ur2kid::Ur2kid, timings: &[ExtractTimings]) -> f64 {
     let col = |f: fn(&ExtractTimings) -> f64| median(timings.iter().map(f).collect());

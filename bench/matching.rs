@@ -14,10 +14,7 @@ use ur2kid::Features;
 #[path = "common.rs"]
 mod common;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+use ur2kid::timing::median;
 
 /// Median (match_ms, verify_ms, total) of `runs` runs after one warm-up, and the last result.
 fn time(

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::image::NetInput;
 use crate::model::{ConvBn, Ops};
 use crate::pipeline::Ur2kid;
-use crate::timing::now_ms;
+use crate::timing::{median, now_ms};
 
 /// One convolution: its name, multiply-accumulates, the bytes it must move (input, output and
 /// weights once each) and its median milliseconds.
@@ -155,9 +155,4 @@ impl LayerTable {
         );
         s
     }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }

@@ -20,3 +20,9 @@ pub fn now_ms() -> f64 {
         _ => js_sys::Date::now(),
     }
 }
+
+/// The median of timings (the upper one of an even count); `v` must not be empty.
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}

@@ -12,7 +12,7 @@ use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 use crate::features::global::global_descriptor;
 use crate::model::{Ops, dense_conv2d};
 #[cfg(feature = "native")]
-use crate::{backend::float_slice, model::pointwise};
+use crate::{backend::float_slice, model::floats, model::pointwise};
 #[cfg(feature = "native")]
 use burn::tensor::TensorData;
 #[cfg(feature = "native")]
@@ -91,8 +91,8 @@ impl Fpn {
     #[cfg(feature = "native")]
     fn levels_on_buffers(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
         let device = stages[0].device();
-        let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
-        let mut coarser: Option<(Vec<f32>, [usize; 2])> = None;
+        // Coarsest first: each level adds the one before it.
+        let mut levels: Vec<(Vec<f32>, [usize; 3])> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
             let [_, cin, h, w] = c.dims();
             let data = c.clone().into_data();
@@ -101,16 +101,17 @@ impl Fpn {
                 p if p > 1 && h >= p && w >= p => (average_pool(&x, [cin, h, w], p), [h / p, w / p]),
                 _ => (x.into_owned(), [h, w]),
             };
-            let floats = |t: TensorData| t.try_into_vec::<f32>().expect("float weights");
-            let (weight, bias) = (floats(self.weights[i].val().into_data()), floats(self.biases[i].val().into_data()));
+            let (weight, bias) = (floats(self.weights[i].val()), floats(self.biases[i].val()));
             let dim = bias.len();
             let mut f = pointwise::conv3x3(&x, &weight, &bias, [cin, dim, h, w]);
-            add_upsampled_relu(&mut f, coarser.as_ref(), [dim, h, w]);
-            out.push(Tensor::from_data(TensorData::new(f.clone(), [1, dim, h, w]), &device));
-            coarser = Some((f, [h, w]));
+            add_upsampled_relu(&mut f, levels.last(), [dim, h, w]);
+            levels.push((f, [dim, h, w]));
         }
-        out.reverse();
-        out
+        levels
+            .into_iter()
+            .rev()
+            .map(|(f, [dim, h, w])| Tensor::from_data(TensorData::new(f, [1, dim, h, w]), &device))
+            .collect()
     }
 
     /// The global descriptor `[1, 4 dim]`.
@@ -140,11 +141,11 @@ fn average_pool(x: &[f32], [c, h, w]: [usize; 3], p: usize) -> Vec<f32> {
     out
 }
 
-/// `f = relu(f + upsample_nearest(coarser))`, `f` as `[dim, h, w]`, `coarser` (values and side)
-/// with as many channels; without one, `relu(f)`.
+/// `f = relu(f + upsample_nearest(coarser))`, `f` as `[dim, h, w]`, `coarser` (values and
+/// `[dim, h, w]`) with as many channels; without one, `relu(f)`.
 #[cfg(feature = "native")]
-fn add_upsampled_relu(f: &mut [f32], coarser: Option<&(Vec<f32>, [usize; 2])>, [dim, h, w]: [usize; 3]) {
-    let Some(&(ref coarse, [hc, wc])) = coarser else {
+fn add_upsampled_relu(f: &mut [f32], coarser: Option<&(Vec<f32>, [usize; 3])>, [dim, h, w]: [usize; 3]) {
+    let Some(&(ref coarse, [_, hc, wc])) = coarser else {
         f.iter_mut().for_each(|v| *v = v.max(0.0));
         return;
     };

@@ -271,6 +271,6 @@ pub fn relu6(v: &mut [f32]) {
     v.iter_mut().for_each(|x| *x = relu6_of(*x));
 }
 
-pub(super) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("float weights")
 }

@@ -2,6 +2,8 @@
 
 mod classifier;
 mod depthwise;
+#[cfg(feature = "native")]
+pub(crate) use depthwise::floats;
 mod efficientnet;
 #[cfg(feature = "native")]
 pub(crate) mod pointwise;
