@@ -37,8 +37,9 @@ pub struct LayerTable {
 }
 
 /// Times each convolution of `model`'s backbone (undilated) on `img` at the model's max size,
-/// the median of `runs` runs after a warm-up, each on a copy of its input made before the
-/// clock starts (a kernel that takes over its input's buffer pays no copy for it), with what
+/// the median of `runs` runs after a warm-up, each on a copy of its input (and of the residual)
+/// made before the clock starts (a kernel that takes over its input's buffer pays no copy for
+/// it), with what
 /// the backend fuses into it: on flex the expanding layer's bias and ReLU6 and the depthwise
 /// layer's ReLU6 are all in the depthwise row, and the residual in the projecting row.
 pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerTable> {
@@ -46,15 +47,16 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
     let device = model.device();
     let sync = || device.sync().map_err(|e| Error::Backend(format!("{e:?}")));
     let own = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
-    // `run` on its own copy of `x` each time, made before the clock starts.
-    let time = |x: &Tensor<4>, run: &dyn Fn(Tensor<4>) -> Tensor<4>| -> Result<(Tensor<4>, f64)> {
-        let mut out = run(own(x));
+    // `run` on its own copies of `x` and `skip` each time, made before the clock starts.
+    type Run<'a> = &'a dyn Fn(Tensor<4>, Option<Tensor<4>>) -> Tensor<4>;
+    let time = |x: &Tensor<4>, skip: Option<&Tensor<4>>, run: Run| -> Result<(Tensor<4>, f64)> {
+        let mut out = run(own(x), skip.map(own));
         let mut ms = Vec::with_capacity(runs);
         for _ in 0..runs {
-            let input = own(x);
+            let (input, skip) = (own(x), skip.map(own));
             sync()?;
             let t = now_ms();
-            out = run(input);
+            out = run(input, skip);
             sync()?;
             ms.push(now_ms() - t);
         }
@@ -64,9 +66,17 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
     let n = 1024;
     let (a, b) = (Tensor::<2>::ones([n, n], device), Tensor::<2>::ones([n, n], device));
     let (_, matmul_ms) =
-        time(&Tensor::zeros([1, 1, 1, 1], device), &|_| a.clone().matmul(b.clone()).reshape([1, 1, n, n]))?;
+        time(&Tensor::zeros([1, 1, 1, 1], device), None, &|_, _| a.clone().matmul(b.clone()).reshape([1, 1, n, n]))?;
     let pointwise = ConvBn::zeros(n, n, 1, 1, device);
-    let (_, conv_ms) = time(&Tensor::ones([1, n, 32, 32], device), &|x| pointwise.forward(x, 1, 1, ops))?;
+    // The same MACs as a 1x1 layer, in the form the network runs it.
+    let as_layer = |x: Tensor<4>, _| match ops.rust_kernels() {
+        true => {
+            let dims = x.dims();
+            pointwise.product_on(&x.into_data(), dims, device)
+        }
+        false => pointwise.forward(x, 1, 1, ops),
+    };
+    let (_, conv_ms) = time(&Tensor::ones([1, n, 32, 32], device), None, &as_layer)?;
     let giga = |ms: f64| (n * n * n) as f64 / ms / 1e6;
     let floats = 1 << 24;
     let (from, mut to) = (vec![1f32; floats], vec![0f32; floats]);
@@ -84,9 +94,9 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
     let mut rows = Vec::new();
     let elems = |t: &Tensor<4>| t.dims().iter().product::<usize>() as f64;
     let mut conv =
-        |name: String, layer: &ConvBn, x: Tensor<4>, run: &dyn Fn(Tensor<4>) -> Tensor<4>| -> Result<Tensor<4>> {
+        |name: String, layer: &ConvBn, x: Tensor<4>, skip: Option<&Tensor<4>>, run: Run| -> Result<Tensor<4>> {
             let w = layer.weight.dims();
-            let (y, ms) = time(&x, run)?;
+            let (y, ms) = time(&x, skip, run)?;
             let [_, _, h, wd] = y.dims();
             let weights = (w[0] * w[1] * w[2] * w[3]) as f64;
             rows.push(LayerRow {
@@ -99,19 +109,19 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
         };
     let x = model.input_tensor(&input);
     let [_, _, height, width] = x.dims();
-    let mut h = conv("stem 3x3/2".into(), &net.stem, x, &|x| net.stem_stage(x, ops))?;
+    let mut h = conv("stem 3x3/2".into(), &net.stem, x, None, &|x, _| net.stem_stage(x, ops))?;
     for (i, block) in net.blocks.iter().enumerate() {
         let x = h.clone();
         if let Some(expand) = &block.expand {
-            h = conv(format!("block {i} expand 1x1"), expand, h, &|x| block.expand_stage(x, ops))?;
+            h = conv(format!("block {i} expand 1x1"), expand, h, None, &|x, _| block.expand_stage(x, ops))?;
         }
         let k = block.depthwise.weight.dims()[2];
         let name = format!("block {i} depthwise {k}x{k}/{}", block.stride);
-        h = conv(name, &block.depthwise, h, &|x| block.depthwise_stage(x, block.stride, 1, ops))?;
+        h = conv(name, &block.depthwise, h, None, &|x, _| block.depthwise_stage(x, block.stride, 1, ops))?;
         // The residual, where there is one, is added by the projecting layer (on flex in its GEMM).
         let skip = block.residual.then_some(x);
         let name = format!("block {i} project 1x1{}", if block.residual { " + residual" } else { "" });
-        h = conv(name, &block.project, h, &|h| block.project_stage(h, skip.as_ref().map(own), ops))?;
+        h = conv(name, &block.project, h, skip.as_ref(), &|h, skip| block.project_stage(h, skip, ops))?;
     }
     Ok(LayerTable { matmul_gmacs: giga(matmul_ms), conv_gmacs: giga(conv_ms), copy_gbs, input: [width, height], rows })
 }

@@ -389,3 +389,77 @@ async fn the_layer_table_times_every_convolution() {
     assert!(table.contains("input 640x"), "{table}");
     assert!(table.contains("convolutions "), "{table}");
 }
+
+/// The network's Rust kernels as wasm runs them (simd128, burn-ndarray's buffers) against burn's
+/// own convolutions: MBConv blocks of both kernel sizes and strides with TensorFlow's "same"
+/// padding, with and without a residual, and the stem.
+#[wasm_bindgen_test]
+#[allow(deprecated)] // Device::ndarray: the wasm CPU backend
+fn the_cpu_kernels_match_burns_convolutions() {
+    use burn::tensor::module::conv2d;
+    use burn::tensor::ops::ConvOptions;
+    use burn::tensor::{Device, Distribution, Tensor};
+    use ur2kid::model::{Backbone, ConvBn, MbConv, Ops, Variant};
+
+    let device = Device::ndarray();
+    let ops = Ops::for_device(&device);
+    assert!(ops.rust_kernels());
+    let random = |shape: [usize; 4], scale: f64| Tensor::<4>::random(shape, Distribution::Normal(0.0, scale), &device);
+    let conv = |cin: usize, cout: usize, k: usize, groups: usize| {
+        let w = random([cout, cin / groups, k, k], (1.0 / (cin / groups * k * k) as f64).sqrt());
+        let b = Tensor::<1>::random([cout], Distribution::Normal(0.0, 0.5), &device);
+        ConvBn::from_folded(
+            w.into_data().to_vec().unwrap(),
+            [cout, cin / groups, k, k],
+            b.into_data().to_vec().unwrap(),
+            groups,
+            &device,
+        )
+    };
+    // TensorFlow's "same": the extra zero after the map.
+    let same = |n: usize, k: usize, s: usize| {
+        let total = ((n.div_ceil(s) - 1) * s + k).saturating_sub(n);
+        (total / 2, total - total / 2)
+    };
+    let burn_conv = |x: Tensor<4>, layer: &ConvBn, stride: usize| {
+        let [_, _, h, w] = x.dims();
+        let k = layer.weight.dims()[2];
+        let options = ConvOptions {
+            stride: [stride, stride],
+            padding: [same(h, k, stride), same(w, k, stride)],
+            dilation: [1, 1],
+            groups: layer.groups,
+        };
+        conv2d(x, layer.weight.val(), Some(layer.bias.val()), options)
+    };
+    let max_diff = |a: Tensor<4>, b: Tensor<4>| -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b).abs().max().into_scalar()
+    };
+    for (k, stride, cin, cout, h, w) in
+        [(3, 1, 8, 8, 9, 37), (3, 2, 8, 12, 16, 70), (5, 2, 6, 8, 13, 11), (5, 1, 12, 12, 7, 40)]
+    {
+        let mid = 6 * cin;
+        let block = MbConv {
+            expand: Some(conv(cin, mid, 1, 1)),
+            depthwise: conv(mid, mid, k, mid),
+            project: conv(mid, cout, 1, 1),
+            stride,
+            residual: stride == 1 && cin == cout,
+        };
+        let x = random([1, cin, h, w], 2.0);
+        let e = burn_conv(x.clone(), block.expand.as_ref().unwrap(), 1).clamp(0.0, 6.0);
+        let d = burn_conv(e, &block.depthwise, stride).clamp(0.0, 6.0);
+        let p = burn_conv(d, &block.project, 1);
+        let want = if block.residual { p + x.clone() } else { p };
+        let got = block.forward(x, 1, false, ops);
+        let diff = max_diff(got, want);
+        assert!(diff < 1e-4, "k {k}, stride {stride}, {h}x{w}: {diff}");
+    }
+    let mut net = Backbone::zeros(Variant::Lite0, &device);
+    net.stem = conv(3, 32, 3, 1);
+    let x = random([1, 3, 21, 70], 1.0);
+    let want = burn_conv(x.clone(), &net.stem, 2).clamp(0.0, 6.0);
+    let diff = max_diff(net.stem_stage(x, ops), want);
+    assert!(diff < 1e-4, "stem: {diff}");
+}

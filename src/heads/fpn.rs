@@ -5,17 +5,14 @@
 //! full resolution the stride-4 level alone cost a fifth of the extraction.
 
 use burn::module::{Module, Param};
-use burn::tensor::module::avg_pool2d;
+use burn::tensor::module::{avg_pool2d, conv2d};
 use burn::tensor::ops::{AvgPoolOptions, ConvOptions};
 use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 
 use crate::features::global::global_descriptor;
-use crate::model::{Ops, dense_conv2d};
-#[cfg(feature = "native")]
-use crate::{backend::float_slice, model::floats, model::pointwise};
-#[cfg(feature = "native")]
+use crate::model::Ops;
+use crate::{model::floats, model::pointwise};
 use burn::tensor::TensorData;
-#[cfg(feature = "native")]
 use rayon::prelude::*;
 
 #[derive(Module, Debug)]
@@ -52,15 +49,14 @@ impl Fpn {
             Some(c) => Ops::for_device(&c.device()),
             None => return Vec::new(),
         };
-        #[cfg(feature = "native")]
         if ops.rust_kernels() && stages.iter().all(|c| c.dims()[0] == 1) {
             return self.levels_on_buffers(stages);
         }
-        self.levels_as_tensors(stages, ops)
+        self.levels_as_tensors(stages)
     }
 
-    /// [`Self::levels`] as tensor ops: what autodiff, ndarray and wgpu run.
-    fn levels_as_tensors(&self, stages: &[Tensor<4>], ops: Ops) -> Vec<Tensor<4>> {
+    /// [`Self::levels`] as tensor ops: what autodiff and wgpu run.
+    fn levels_as_tensors(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
         let options = ConvOptions { stride: [1, 1], padding: [(1, 1), (1, 1)], dilation: [1, 1], groups: 1 };
         let mut out: Vec<Tensor<4>> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
@@ -70,7 +66,7 @@ impl Fpn {
                 p if p > 1 && h >= p && w >= p => avg_pool2d(c.clone(), AvgPoolOptions::new([p, p])),
                 _ => c.clone(),
             };
-            let lateral = dense_conv2d(c, self.weights[i].val(), self.biases[i].val(), options.clone(), ops);
+            let lateral = conv2d(c, self.weights[i].val(), Some(self.biases[i].val()), options.clone());
             let f = match out.last() {
                 Some(coarser) => {
                     let [_, _, h, w] = lateral.dims();
@@ -84,22 +80,21 @@ impl Fpn {
         out
     }
 
-    /// [`Self::levels`] of one image on flex, over the maps' buffers: burn-flex took 16-19 ms
+    /// [`Self::levels`] of one image on the CPU, over the maps' buffers: burn-flex took 16-19 ms
     /// at 800x640 for the pooling, the 3x3 convolutions (21 MMAC in all) and the upsampled sums.
     /// Here each level is a pooling pass, nine GEMM calls ([`pointwise::conv3x3`]) and one pass
     /// for the coarser level's sum and the ReLU.
-    #[cfg(feature = "native")]
     fn levels_on_buffers(&self, stages: &[Tensor<4>]) -> Vec<Tensor<4>> {
         let device = stages[0].device();
         // Coarsest first: each level adds the one before it.
         let mut levels: Vec<(Vec<f32>, [usize; 3])> = Vec::with_capacity(stages.len());
         for (i, c) in stages.iter().enumerate().rev() {
             let [_, cin, h, w] = c.dims();
-            let data = c.clone().into_data();
-            let x = float_slice(&data);
+            // The stages are shared (the local features read them too).
+            let x = floats(c.clone());
             let (x, [h, w]) = match self.pool {
                 p if p > 1 && h >= p && w >= p => (average_pool(&x, [cin, h, w], p), [h / p, w / p]),
-                _ => (x.into_owned(), [h, w]),
+                _ => (x, [h, w]),
             };
             let (weight, bias) = (floats(self.weights[i].val()), floats(self.biases[i].val()));
             let dim = bias.len();
@@ -122,7 +117,6 @@ impl Fpn {
 
 /// Each `p x p` cell's mean, per channel plane of `x` (`[c, h, w]`), the remainder dropped (as
 /// burn's `avg_pool2d` with a stride of `p`).
-#[cfg(feature = "native")]
 fn average_pool(x: &[f32], [c, h, w]: [usize; 3], p: usize) -> Vec<f32> {
     let (oh, ow) = (h / p, w / p);
     let mut out = vec![0f32; c * oh * ow];
@@ -143,7 +137,6 @@ fn average_pool(x: &[f32], [c, h, w]: [usize; 3], p: usize) -> Vec<f32> {
 
 /// `f = relu(f + upsample_nearest(coarser))`, `f` as `[dim, h, w]`, `coarser` (values and
 /// `[dim, h, w]`) with as many channels; without one, `relu(f)`.
-#[cfg(feature = "native")]
 fn add_upsampled_relu(f: &mut [f32], coarser: Option<&(Vec<f32>, [usize; 3])>, [dim, h, w]: [usize; 3]) {
     let Some(&(ref coarse, [_, hc, wc])) = coarser else {
         f.iter_mut().for_each(|v| *v = v.max(0.0));
@@ -178,8 +171,15 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
     fn the_pyramid_on_buffers_matches_its_tensor_ops() {
-        let device = Device::flex();
+        for device in [Device::flex(), Device::ndarray()] {
+            pyramid_on_buffers_matches_its_tensor_ops(&device);
+        }
+    }
+
+    fn pyramid_on_buffers_matches_its_tensor_ops(device: &Device) {
+        let device = device.clone();
         let mut rng = crate::rng::Rng(5);
         // Odd sides (pooling drops the remainder, upsampling narrows), and a stage narrower than
         // the pool that stays unpooled.
@@ -204,7 +204,7 @@ mod tests {
                 .collect();
             let ops = Ops::for_device(&device);
             assert!(ops.rust_kernels());
-            let want = fpn.levels_as_tensors(&stages, ops);
+            let want = fpn.levels_as_tensors(&stages);
             let got = fpn.levels(&stages);
             assert_eq!(got.len(), want.len());
             for (level, (got, want)) in got.into_iter().zip(want).enumerate() {

@@ -1,11 +1,11 @@
-//! The depthwise convolution for flex, in Rust over the maps' own buffers: burn-flex runs it
-//! at 1-14 GMAC/s, below its memory roofline, and each ReLU6 around it is another pass over
-//! the largest maps of the network. Here the input's ReLU6 (the expanding layer's), the bias
+//! The depthwise convolution for the CPU backends, in Rust over the maps' own buffers: burn-flex
+//! runs it at 1-14 GMAC/s, below its memory roofline, burn-ndarray as a direct loop, and each
+//! ReLU6 around it is another pass over the largest maps of the network. Here the input's ReLU6 (the expanding layer's), the bias
 //! and the output's ReLU6 are fused in: the expanded map is read once and written never.
 
 use std::mem::MaybeUninit;
 
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::backend::float_slice;
 use rayon::prelude::*;
@@ -185,6 +185,7 @@ impl Window {
 
 /// `relu6(bias + sum of weight * lines[offset + at..][..LANES])` over `taps` of (weight, offset),
 /// the block's sums held in registers.
+#[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
 #[inline(always)]
 pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f32) -> [f32; LANES] {
     let mut acc = [bias; LANES];
@@ -196,6 +197,32 @@ pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f
     }
     relu6(&mut acc);
     acc
+}
+
+/// [`sum_block`] in eight simd128 registers. LLVM's own vectorisation of the portable loop
+/// ran the depthwise layers at half the speed of burn-ndarray's direct loop in wasm.
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+#[inline(always)]
+pub(super) fn sum_block(lines: &[f32], taps: &[(f32, usize)], at: usize, bias: f32) -> [f32; LANES] {
+    use std::arch::wasm32::*;
+    const REGISTERS: usize = LANES / 4;
+    let mut acc = [f32x4_splat(bias); REGISTERS];
+    for &(weight, offset) in taps {
+        let values: &[f32; LANES] = lines[offset + at..][..LANES].try_into().expect("a full block");
+        let weight = f32x4_splat(weight);
+        for (i, a) in acc.iter_mut().enumerate() {
+            // SAFETY: lanes 4i..4i + 4 lie in `values`; v128_load reads unaligned.
+            *a = f32x4_add(*a, f32x4_mul(weight, unsafe { v128_load(values.as_ptr().add(4 * i).cast()) }));
+        }
+    }
+    let (zero, six) = (f32x4_splat(0.0), f32x4_splat(6.0));
+    let mut out = [0f32; LANES];
+    for (i, a) in acc.iter().enumerate() {
+        // `pmax`/`pmin` are the one-instruction forms; the sums hold no NaN.
+        // SAFETY: lanes 4i..4i + 4 lie in `out`.
+        unsafe { v128_store(out.as_mut_ptr().add(4 * i).cast(), f32x4_pmin(f32x4_pmax(*a, zero), six)) };
+    }
+    out
 }
 
 /// [`sum_block`] into `out` (at most `LANES` long) in four AVX registers, with FMA. The
@@ -261,6 +288,14 @@ fn deinterleave(row: &[f32], even: &mut [f32], odd: &mut [f32], f: impl Fn(f32) 
 #[inline(always)]
 #[allow(clippy::manual_clamp)]
 fn relu6_of(v: f32) -> f32 {
+    // wasm's `f32.max` and `f32.min` order NaNs and signed zeros, several instructions each in
+    // V8; these compares and selects are one each (`pmax`, `pmin` once vectorised).
+    #[cfg(target_arch = "wasm32")]
+    {
+        let v = if v < 0.0 { 0.0 } else { v };
+        if 6.0 < v { 6.0 } else { v }
+    }
+    #[cfg(not(target_arch = "wasm32"))]
     v.max(0.0).min(6.0)
 }
 
@@ -271,6 +306,12 @@ pub fn relu6(v: &mut [f32]) {
     v.iter_mut().for_each(|x| *x = relu6_of(*x));
 }
 
+/// A tensor's floats, for the weights the kernels read. burn-ndarray reads a tensor that
+/// something else holds (every parameter) through its n-dimensional iterator, a value at a
+/// time (about 15 ns a value in wasm, 3 million values a photo); a product by one first gives
+/// the copy a buffer of its own in one vectorised pass.
+#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
 pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    let t = if t.device() == Device::ndarray() { t * 1.0 } else { t };
     t.into_data().try_into_vec::<f32>().expect("float weights")
 }

@@ -12,11 +12,8 @@ use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
 use super::depthwise::Window;
-#[cfg(feature = "native")]
 use super::{depthwise::floats, pointwise};
-#[cfg(feature = "native")]
 use crate::backend::float_slice;
-use crate::backend::{matmul_parts, split_matmul};
 
 /// Which pretrained EfficientNet-Lite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -155,6 +152,14 @@ impl ConvBn {
         Window { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] }
     }
 
+    /// This 1x1 layer on the CPU without its bias (an expanding layer's goes into the depthwise
+    /// pass): `weight · x` for `x` of `[n, cin, h, w]`.
+    pub(crate) fn product_on(&self, x: &TensorData, [n, cin, h, w]: [usize; 4], device: &Device) -> Tensor<4> {
+        let cout = self.weight.dims()[0];
+        let values = pointwise::product(&float_slice(x), &floats(self.weight.val()), [n, cin, cout, h * w], Vec::new());
+        Tensor::from_data(TensorData::new(values, [n, cout, h, w]), device)
+    }
+
     /// `relu6` of this depthwise layer on `relu6(x + expand_bias)` (or on `x`), in one pass
     /// ([`Window::depthwise_relu6`]).
     fn depthwise_relu6(
@@ -193,27 +198,21 @@ impl ConvBn {
             let weight = self.weight.val().pad([(grow(ph), 0), (grow(pw), 0)], PadMode::Constant(0.0));
             return conv2d(x, weight, Some(self.bias.val()), options([(half, half), (half, half)]));
         }
-        dense_conv2d(x, self.weight.val(), self.bias.val(), options([ph, pw]), ops)
+        conv2d(x, self.weight.val(), Some(self.bias.val()), options([ph, pw]))
     }
 }
 
 /// The forms of a few ops that each backend runs fastest, decided once per forward pass (comparing
-/// devices is not free). `relu6`: flex runs the two-sided `clamp` as a scalar loop and each
-/// one-sided clamp as a pass over memory, so there it is one vectorised pass in Rust over the
-/// map's own buffer (two one-sided clamps on an autodiff device, whose graph that would cut);
-/// wgpu has one `clamp` kernel but builds each one-sided clamp from a mask and a fill. `on_ndarray`: burn-ndarray's convolution is a direct loop outside
-/// its SIMD path and it fills zeros element by element, so there the 1x1 convolutions run as a
-/// `matmul` (3x faster in wasm: the browser's CPU pair 4.1 -> 1.7 s), the dense kxk ones as
-/// patches times weights, and padding is a zeroed buffer with the map copied in
-/// ([`dense_conv2d`]); flex's convolution is faster than its matmul. `symmetric_stride2`: flex
-/// runs a stride-2 "same" convolution faster with a zero-extended kernel than with the
-/// asymmetric padding burn would materialise (`ConvBn::forward`). `matmul_parts`: those
-/// matmuls' row blocks ([`matmul_parts`]). An autodiff device decides as the backend under it.
+/// devices is not free). `relu6`: on the CPU backends (flex, ndarray) outside autodiff the
+/// network runs as Rust kernels over the maps' own buffers ([`Ops::rust_kernels`]), and a ReLU6
+/// left over is one pass in place; on an autodiff flex device two one-sided clamps (flex runs
+/// the two-sided `clamp` as a scalar loop); wgpu has one `clamp` kernel but builds each one-sided
+/// clamp from a mask and a fill. `symmetric_stride2`: flex runs a stride-2 "same" convolution
+/// faster with a zero-extended kernel than with the asymmetric padding burn would materialise
+/// (`ConvBn::forward`). An autodiff device decides as the backend under it.
 #[derive(Clone, Copy, Debug)]
 pub struct Ops {
     relu6: Relu6,
-    on_ndarray: bool,
-    matmul_parts: usize,
     symmetric_stride2: bool,
 }
 
@@ -226,19 +225,20 @@ impl Ops {
         let on_flex = *device == Device::flex();
         #[cfg(not(feature = "native"))]
         let on_flex = false;
-        let relu6 = match (on_flex, autodiff) {
+        let on_cpu = on_flex || *device == Device::ndarray();
+        let relu6 = match (on_cpu, autodiff) {
             (true, false) => Relu6::InPlace,
             // The in-place pass would cut the graph.
             (true, true) => Relu6::OneSided,
             (false, _) => Relu6::Clamp,
         };
-        let on_ndarray = *device == Device::ndarray();
-        Self { relu6, on_ndarray, matmul_parts: matmul_parts(device), symmetric_stride2: on_flex }
+        Self { relu6, symmetric_stride2: on_flex }
     }
 
-    /// Where ReLU6 runs in place (flex outside autodiff), the stem and the depthwise layers run
-    /// in Rust with the bias and ReLU6 on either side fused in ([`Window`]), and the 1x1 layers
-    /// as gemm calls on the maps' buffers (`pointwise`).
+    /// Where ReLU6 runs in place (the CPU backends outside autodiff), the stem and the depthwise
+    /// layers run in Rust with the bias and ReLU6 on either side fused in ([`Window`]), and the
+    /// 1x1 layers as gemm calls on the maps' buffers (`pointwise`): natively on flex, and in
+    /// wasm on burn-ndarray, whose own convolutions ran the network 1.3-1.5x slower.
     pub fn rust_kernels(self) -> bool {
         self.relu6 == Relu6::InPlace
     }
@@ -257,8 +257,8 @@ impl Ops {
 pub enum Relu6 {
     Clamp,
     OneSided,
-    /// One vectorised pass over the map's own buffer: flex hands a tensor that nothing else
-    /// holds over as its bytes and takes them back, without copies.
+    /// One vectorised pass over the map's own buffer: flex and ndarray hand a tensor that
+    /// nothing else holds over as its bytes and take them back, without copies.
     InPlace,
 }
 
@@ -270,66 +270,6 @@ fn relu6_in_place(x: Tensor<4>) -> Tensor<4> {
         Err(_) => return Tensor::from_data(data, &device).clamp(0.0, 6.0),
     }
     Tensor::from_data(data, &device)
-}
-
-/// `conv2d` with a bias. Where `ops.on_ndarray`, a dense (one group) convolution runs as its
-/// patches times the weight matrix (burn-ndarray's direct loop ran the 1x1 convolutions 3x
-/// slower in wasm, the stem and the pyramid's 3x3 convolutions at about 1 GMAC/s, where
-/// matrixmultiply's SIMD kernel is several times faster), and an asymmetric padding is done here (burn's fills its zeros one by one:
-/// 57 ms a pair for the stride-2 depthwise layers in wasm).
-pub fn dense_conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Tensor<1>, options: ConvOptions<2>, ops: Ops) -> Tensor<4> {
-    let [cout, cin, kh, kw] = weight.dims();
-    let [n, _, h, w] = x.dims();
-    let [(pt, pb), (pl, pr)] = options.padding;
-    if !ops.on_ndarray {
-        return conv2d(x, weight, Some(bias), options);
-    }
-    if options.groups != 1 || n != 1 {
-        if pt == pb && pl == pr {
-            return conv2d(x, weight, Some(bias), options);
-        }
-        let unpadded = ConvOptions { padding: [(0, 0), (0, 0)], ..options };
-        return conv2d(pad_zeros(x, options.padding), weight, Some(bias), unpadded);
-    }
-    let ([sh, sw], [dh, dw]) = (options.stride, options.dilation);
-    let x = if pt + pb + pl + pr > 0 { pad_zeros(x, options.padding) } else { x };
-    let ho = (h + pt + pb - dh * (kh - 1) - 1) / sh + 1;
-    let wo = (w + pl + pr - dw * (kw - 1) - 1) / sw + 1;
-    let rows = kh * kw * cin;
-    let patches = if kh * kw == 1 && sh * sw == 1 {
-        x.reshape([cin, h * w])
-    } else {
-        // Patch rows ordered tap-major, [ky][kx][c], as the permuted weight.
-        let mut taps = Vec::with_capacity(kh * kw);
-        for ky in 0..kh {
-            for kx in 0..kw {
-                let (y0, x0) = (ky * dh, kx * dw);
-                taps.push(
-                    x.clone().slice(s![.., .., y0..(y0 + (ho - 1) * sh + 1);sh, x0..(x0 + (wo - 1) * sw + 1);sw]),
-                );
-            }
-        }
-        Tensor::cat(taps, 1).reshape([rows, ho * wo])
-    };
-    let weight = weight.permute([0, 2, 3, 1]).reshape([cout, rows]);
-    let bias = bias.reshape([cout, 1]);
-    // With fewer patch rows than outputs the bias is one more row of ones: copying the patches
-    // costs less than burn-ndarray's one-thread add over the larger output.
-    let y = if rows < cout {
-        let ones = Tensor::ones([1, ho * wo], &patches.device());
-        split_matmul(Tensor::cat(vec![weight, bias], 1), Tensor::cat(vec![patches, ones], 0), ops.matmul_parts)
-    } else {
-        split_matmul(weight, patches, ops.matmul_parts) + bias
-    };
-    y.reshape([1, cout, ho, wo])
-}
-
-/// `x` with `padding` zeros around its last two dims, from a zeroed buffer (one allocation).
-fn pad_zeros(x: Tensor<4>, [(pt, pb), (pl, pr)]: [(usize, usize); 2]) -> Tensor<4> {
-    let [n, c, h, w] = x.dims();
-    let shape = [n, c, h + pt + pb, w + pl + pr];
-    let zeros = Tensor::from_data(TensorData::new(vec![0f32; shape.iter().product()], shape), &x.device());
-    zeros.slice_assign(s![.., .., pt..pt + h, pl..pl + w], x)
 }
 
 /// Inverted residual block: 1x1 expand, depthwise kxk, 1x1 project.
@@ -357,7 +297,6 @@ impl MbConv {
     /// `dilated` runs a stride-2 block at stride 1; `dilation` applies to the depthwise conv.
     pub fn forward(&self, x: Tensor<4>, dilation: usize, dilated: bool, ops: Ops) -> Tensor<4> {
         let stride = if dilated { 1 } else { self.stride };
-        #[cfg(feature = "native")]
         if ops.rust_kernels() {
             return self.forward_on_buffers(x, stride, dilation).0;
         }
@@ -366,9 +305,9 @@ impl MbConv {
         self.project_stage(self.depthwise_stage(h, stride, dilation, ops), skip, ops)
     }
 
-    /// [`Self::forward`], and its input back. On flex a tensor that something else holds is
-    /// copied twice to be read (burn-flex's `into_data` copies it, then aligns the copy), so a
-    /// stage's output goes into the next block alone and comes back from it.
+    /// [`Self::forward`], and its input back. A tensor that something else holds is copied to
+    /// be read (burn-flex copies it twice, burn-ndarray a value at a time), so a stage's output
+    /// goes into the next block alone and comes back from it.
     pub fn forward_keeping_input(
         &self,
         x: Tensor<4>,
@@ -376,7 +315,6 @@ impl MbConv {
         dilated: bool,
         ops: Ops,
     ) -> (Tensor<4>, Tensor<4>) {
-        #[cfg(feature = "native")]
         if ops.rust_kernels() && self.expand.is_some() && !self.residual {
             let device = x.device();
             let stride = if dilated { 1 } else { self.stride };
@@ -387,16 +325,15 @@ impl MbConv {
     }
 
     /// The block as [`Self::expand_stage`], [`Self::depthwise_stage`] and
-    /// [`Self::project_stage`] run it on flex, over the maps' own buffers: the input is read
+    /// [`Self::project_stage`] run it on the CPU, over the maps' own buffers: the input is read
     /// once for the expanding layer, and where there is a residual it becomes the output. The
     /// input comes back where it was only read.
-    #[cfg(feature = "native")]
     fn forward_on_buffers(&self, x: Tensor<4>, stride: usize, dilation: usize) -> (Tensor<4>, Option<TensorData>) {
         let (dims, device) = (x.dims(), x.device());
         let input = x.into_data();
         let (expanded, skip, unused) = match &self.expand {
             Some(expand) => {
-                let expanded = self.expand_on(expand, &input, dims, &device);
+                let expanded = expand.product_on(&input, dims, &device);
                 match self.residual {
                     true => (expanded, Some(input), None),
                     false => (expanded, None, Some(input)),
@@ -411,18 +348,8 @@ impl MbConv {
         (self.project_on(h, skip), unused)
     }
 
-    /// The expanding layer on flex, without its bias: `weight · x` for `x` of `[n, cin, h, w]`.
-    #[cfg(feature = "native")]
-    fn expand_on(&self, expand: &ConvBn, x: &TensorData, [n, cin, h, w]: [usize; 4], device: &Device) -> Tensor<4> {
-        let mid = expand.weight.dims()[0];
-        let values =
-            pointwise::product(&float_slice(x), &floats(expand.weight.val()), [n, cin, mid, h * w], Vec::new());
-        Tensor::from_data(TensorData::new(values, [n, mid, h, w]), device)
-    }
-
-    /// The projecting layer on flex: `skip + bias + weight · h` (no `skip`: zeros), in `skip`'s
+    /// The projecting layer on the CPU: `skip + bias + weight · h` (no `skip`: zeros), in `skip`'s
     /// own buffer.
-    #[cfg(feature = "native")]
     fn project_on(&self, h: Tensor<4>, skip: Option<TensorData>) -> Tensor<4> {
         let [n, mid, oh, ow] = h.dims();
         let cout = self.project.weight.dims()[0];
@@ -435,23 +362,21 @@ impl MbConv {
         Tensor::from_data(TensorData::new(out, [n, cout, oh, ow]), &device)
     }
 
-    /// The expanding 1x1 layer and its ReLU6; flex leaves the bias and the ReLU6 to
+    /// The expanding 1x1 layer and its ReLU6; the CPU kernels leave the bias and the ReLU6 to
     /// [`Self::depthwise_stage`].
     pub fn expand_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match &self.expand {
-            #[cfg(feature = "native")]
             Some(expand) if ops.rust_kernels() => {
                 let (dims, device) = (x.dims(), x.device());
-                self.expand_on(expand, &x.into_data(), dims, &device)
+                expand.product_on(&x.into_data(), dims, &device)
             }
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,
         }
     }
 
-    /// The projecting 1x1 layer and the residual; on flex one GEMM onto the bias and `skip`.
+    /// The projecting 1x1 layer and the residual; on the CPU one GEMM onto the bias and `skip`.
     pub fn project_stage(&self, h: Tensor<4>, skip: Option<Tensor<4>>, ops: Ops) -> Tensor<4> {
-        #[cfg(feature = "native")]
         if ops.rust_kernels() {
             return self.project_on(h, skip.map(Tensor::into_data));
         }
@@ -462,7 +387,7 @@ impl MbConv {
         }
     }
 
-    /// The depthwise layer and its ReLU6; on flex one pass that also applies the expanding
+    /// The depthwise layer and its ReLU6; on the CPU one pass that also applies the expanding
     /// layer's bias and ReLU6 ([`Window::depthwise_relu6`]).
     pub fn depthwise_stage(&self, h: Tensor<4>, stride: usize, dilation: usize, ops: Ops) -> Tensor<4> {
         match ops.rust_kernels() {
@@ -511,7 +436,7 @@ impl Backbone {
         Self { stem: ConvBn::zeros(3, 32, 3, 1, device), blocks, stage_ends: ends }
     }
 
-    /// The stem and its ReLU6, fused on flex ([`Window::dense_relu6`]).
+    /// The stem and its ReLU6, fused on the CPU ([`Window::dense_relu6`]).
     pub fn stem_stage(&self, x: Tensor<4>, ops: Ops) -> Tensor<4> {
         match ops.rust_kernels() {
             true => self.stem.dense_relu6(x, 2),
@@ -577,7 +502,7 @@ mod tests {
     use super::*;
 
     /// burn's own forms of every op, the reference the others are checked against.
-    const BURN_FORMS: Ops = Ops { relu6: Relu6::Clamp, on_ndarray: false, matmul_parts: 1, symmetric_stride2: false };
+    const BURN_FORMS: Ops = Ops { relu6: Relu6::Clamp, symmetric_stride2: false };
 
     #[test]
     #[cfg(feature = "native")]
@@ -688,35 +613,6 @@ mod tests {
     }
 
     #[test]
-    #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
-    fn ndarray_forms_of_a_convolution_match_conv2d() {
-        let device = Device::ndarray();
-        let direct = BURN_FORMS;
-        // Dense layers (1x1 too) as matmuls, split in 1-3 parts; depthwise ones padded here when asymmetric.
-        for (parts, (k, stride, dilation, padding, groups, cin, cout, h, w)) in [
-            (1, (3, 2, 1, [(0, 1), (0, 1)], 1, 3, 8, 16, 15)),
-            (3, (3, 1, 1, [(1, 1), (1, 1)], 1, 5, 7, 9, 11)),
-            (2, (3, 1, 2, [(2, 2), (2, 2)], 1, 4, 6, 10, 8)),
-            (1, (5, 2, 1, [(1, 2), (2, 1)], 1, 2, 3, 13, 12)),
-            (1, (5, 2, 1, [(1, 2), (1, 2)], 6, 6, 6, 14, 12)),
-            (1, (3, 1, 2, [(2, 2), (2, 2)], 4, 4, 4, 9, 10)),
-            (2, (1, 1, 1, [(0, 0), (0, 0)], 1, 4, 9, 7, 6)),
-            (1, (1, 1, 1, [(0, 0), (0, 0)], 1, 9, 4, 5, 5)),
-        ] {
-            let normal =
-                |shape: [usize; 4]| Tensor::<4>::random(shape, burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-            let weight = normal([cout, cin / groups, k, k]);
-            let bias = Tensor::random([cout], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-            let x = normal([1, cin, h, w]);
-            let options = ConvOptions { stride: [stride, stride], padding, dilation: [dilation, dilation], groups };
-            let ndarray = Ops { on_ndarray: true, matmul_parts: parts, ..direct };
-            let want = dense_conv2d(x.clone(), weight.clone(), bias.clone(), options.clone(), direct);
-            let got = dense_conv2d(x, weight, bias, options, ndarray);
-            assert!(max_diff(got, want) < 1e-4, "k {k}, stride {stride}, dilation {dilation}, groups {groups}");
-        }
-    }
-
-    #[test]
     fn a_zero_extended_kernel_gives_same_padding_at_stride_2() {
         let device = Device::flex();
         let asymmetric = Ops { relu6: Relu6::OneSided, ..BURN_FORMS };
@@ -736,23 +632,28 @@ mod tests {
     }
 
     #[test]
-    fn the_network_on_flex_kernels_matches_burns_forms() {
-        let device = Device::flex();
-        let net = random_backbone(&device);
-        let x = Tensor::<4>::random([1, 3, 70, 90], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-        let flex = Ops::for_device(&device);
-        assert!(flex.rust_kernels());
-        for local_stride in [8, 16] {
-            let (got, want) = (
-                net.forward_with(x.clone(), local_stride, flex),
-                net.forward_with(x.clone(), local_stride, BURN_FORMS),
-            );
-            for (got, want) in
-                [(got.c0, want.c0), (got.c1, want.c1), (got.c2, want.c2), (got.c3, want.c3), (got.c4, want.c4)]
-            {
-                let scale: f32 = want.clone().abs().max().into_scalar();
-                let diff = max_diff(got, want);
-                assert!(diff <= 1e-4 * scale.max(1.0), "local stride {local_stride}: {diff} of {scale}");
+    #[allow(deprecated)] // Device::ndarray: the wasm CPU backend
+    fn the_network_on_cpu_kernels_matches_burns_forms() {
+        for device in [Device::flex(), Device::ndarray()] {
+            let net = random_backbone(&device);
+            let x = Tensor::<4>::random([1, 3, 70, 90], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+            let cpu = Ops::for_device(&device);
+            assert!(cpu.rust_kernels(), "{device:?}");
+            for local_stride in [8, 16] {
+                let (got, want) = (
+                    net.forward_with(x.clone(), local_stride, cpu),
+                    net.forward_with(x.clone(), local_stride, BURN_FORMS),
+                );
+                for (got, want) in
+                    [(got.c0, want.c0), (got.c1, want.c1), (got.c2, want.c2), (got.c3, want.c3), (got.c4, want.c4)]
+                {
+                    let scale: f32 = want.clone().abs().max().into_scalar();
+                    let diff = max_diff(got, want);
+                    assert!(
+                        diff <= 1e-4 * scale.max(1.0),
+                        "{device:?}, local stride {local_stride}: {diff} of {scale}"
+                    );
+                }
             }
         }
     }

@@ -2,12 +2,10 @@
 
 mod classifier;
 mod depthwise;
-#[cfg(feature = "native")]
 pub(crate) use depthwise::floats;
 mod efficientnet;
-#[cfg(feature = "native")]
 pub(crate) mod pointwise;
 mod stem;
 
 pub use classifier::Classifier;
-pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Ops, Stages, Variant, dense_conv2d};
+pub use efficientnet::{Backbone, BlockSpec, ConvBn, MbConv, Ops, Stages, Variant};

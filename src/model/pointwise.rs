@@ -1,6 +1,6 @@
-//! The 1x1 layers for flex, as calls of burn-flex's own GEMM on the maps' buffers. burn-flex
-//! zeroes each output, multiplies, and adds the bias in a second pass; a block's residual is a
-//! third. Here the expanding layer's output is written once, unbiased (its bias joins the
+//! The 1x1 layers for the CPU backends, as calls of burn-flex's own GEMM on the maps' buffers
+//! (natively its AVX-512 or AVX2 kernels, in wasm its simd128 one). burn-flex zeroes each
+//! output, multiplies, and adds the bias in a second pass; a block's residual is a third. Here the expanding layer's output is written once, unbiased (its bias joins the
 //! depthwise pass), and the projecting layer accumulates onto its bias, or onto the block's
 //! input itself when there is a residual.
 

@@ -1,4 +1,4 @@
-//! The stem for flex: a dense convolution on few input channels (the photo's three), in Rust.
+//! The stem for the CPU backends: a dense convolution on few input channels (the photo's three), in Rust.
 //! burn-flex runs it as a layout change, patches and a gemm with K = 27, which took 17-33 ms
 //! at 3-7 GMAC/s, mostly a scalar strided copy. Here each output row gathers its taps once
 //! into contiguous lines and every output channel sums them in registers, with the bias and
