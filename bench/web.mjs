@@ -7,6 +7,8 @@
 // --pkgs pkg,pkg-old runs every row with each build folder under www/ (an A/B of two builds:
 // copy the older www/pkg to www/pkg-old first).
 // TIMINGS=1 also prints one more run's timings per stage.
+// --layers prints each row's layer table instead (Matcher.profileLayers on photo a, median of
+// --runs; CPU backend): how each layer scales with the threads.
 import os from "node:os";
 import fs from "node:fs";
 import path from "node:path";
@@ -23,6 +25,7 @@ const rows = Array.from({ length: rounds }, () => pkgs.flatMap((pkg) =>
   [...backends.map((b) => [b, 0, pkg]), ...threadCounts.map((n) => ["cpu", n, pkg])])).flat();
 const [width, height] = arg("--size", "640x480").split("x").map(Number);
 const options = JSON.parse(arg("--options", "{}"));
+const layers = process.argv.includes("--layers");
 for (const pkg of pkgs) if (!fs.existsSync(path.join(root, "www", pkg, "ur2kid.js"))) throw new Error(`www/${pkg}/ur2kid.js is missing: run scripts/build-web first`);
 
 const server = await startServer(path.join(root, "www"));
@@ -44,11 +47,11 @@ try {
   console.log("| build | backend | adapter | end to end (ms) | network A + B (ms) | matching (ms) | refinement + RANSAC (ms) | inliers | retrieval |");
   console.log("|---|---|---|---:|---:|---:|---:|---:|---:|");
   for (const [backend, threads, pkg] of rows) {
-    const r = await page.evaluate(async ({ backend, threads, pkg, runs, width, height, options, timings }) => {
+    const r = await page.evaluate(async ({ backend, threads, pkg, runs, width, height, options, timings, layers }) => {
       const source = `
         import * as ur2kid from "${location.origin}/${pkg}/${threads ? "threads/" : ""}ur2kid.js";
         const { default: init, Matcher } = ur2kid;
-        onmessage = async ({ data: { backend, runs, width, height, options, timings } }) => {
+        onmessage = async ({ data: { backend, runs, width, height, options, timings, layers } }) => {
           try {
             await init();
             if (${threads}) await ur2kid.initThreadPool(${threads});
@@ -57,6 +60,7 @@ try {
             const photo = async (name) => createImageBitmap(await (await fetch("${location.origin}/samples/" + name)).blob(),
               { resizeWidth: width, resizeHeight: height, resizeQuality: "high" });
             const [a, b] = [await photo("a.jpg"), await photo("b.jpg")];
+            if (layers) return postMessage({ adapter: matcher.adapter, table: await matcher.profileLayers(a, runs) });
             const out = [];
             for (let i = 0; i <= runs; i++) {
               const t0 = performance.now();
@@ -70,12 +74,13 @@ try {
           } catch (e) { postMessage({ error: String(e.message || e) }); }
         };`;
       const worker = new Worker(URL.createObjectURL(new Blob([source], { type: "text/javascript" })), { type: "module" });
-      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options, timings }); });
+      const reply = await new Promise((resolve) => { worker.onmessage = (e) => resolve(e.data); worker.postMessage({ backend, runs, width, height, options, timings, layers }); });
       worker.terminate();
       return reply;
-    }, { backend, threads, pkg, runs, width, height, options, timings: Boolean(process.env.TIMINGS) });
+    }, { backend, threads, pkg, runs, width, height, options, timings: Boolean(process.env.TIMINGS), layers });
     const build = `${pkgs.length > 1 ? `${pkg}: ` : ""}${threads ? "threads" : "one thread"}`;
     if (r.error) { console.log(`| ${build} | ${backend} | ${r.error} | | | | | | |`); continue; }
+    if (r.table) { console.log(`\n${build}, ${r.adapter}:\n${r.table}`); continue; }
     if (r.last) console.log(JSON.stringify(r.last));
     const median = (k) => r.out.map((o) => o[k]).sort((x, y) => x - y)[Math.floor(r.out.length / 2)];
     console.log(`| ${build} | ${backend} | ${r.adapter} | ${median("ms").toFixed(0)} | ${median("network").toFixed(0)} | ${median("match").toFixed(0)} | ${median("verify").toFixed(0)} | ${median("inliers")} | ${median("retrieval").toFixed(3)} |`);

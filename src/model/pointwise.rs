@@ -1,10 +1,13 @@
 //! The 1x1 layers for the CPU backends, as calls of burn-flex's own GEMM on the maps' buffers
 //! (natively its AVX-512 or AVX2 kernels, in wasm its simd128 one). burn-flex zeroes each
-//! output, multiplies, and adds the bias in a second pass; a block's residual is a third. Here the expanding layer's output is written once, unbiased (its bias joins the
-//! depthwise pass), and the projecting layer accumulates onto its bias, or onto the block's
-//! input itself when there is a residual.
+//! output, multiplies, and adds the bias in a second pass; a block's residual is a third. Here
+//! the expanding layer's output is written once, unbiased (its bias joins the depthwise pass),
+//! and the projecting layer accumulates onto its bias, or onto the block's input itself when
+//! there is a residual.
 
 use std::mem::MaybeUninit;
+
+use rayon::prelude::*;
 
 /// `out + weight · x` for each image, `x` as `[n, cin, hw]`, `weight` as `[cout, cin]`; an
 /// empty `out` stands for zeros (its values are then written once, never read).
@@ -18,37 +21,65 @@ pub fn product(x: &[f32], weight: &[f32], [n, cin, cout, hw]: [usize; 4], mut ou
         true => unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast(), len) },
         false => &mut out.spare_capacity_mut()[..len],
     };
-    let parallelism = parallelism(cout * cin * hw);
+    // Column blocks, one per thread, each a single-threaded gemm: one fork and join a layer.
+    // (gemm's own threads fork and join for every block it packs, which in wasm, where a
+    // waiting worker sleeps in `Atomics.wait`, scaled the 1x1 layers by 0.85 on two threads.)
+    let parts = match cout * cin * hw >= 192 * 192 * 192 {
+        true => rayon::current_num_threads().min(hw.div_ceil(COLUMNS)),
+        false => 1,
+    };
+    let width = hw.div_ceil(parts).next_multiple_of(COLUMNS).min(hw);
     for (x, dst) in x.chunks_exact(cin * hw).zip(dst.chunks_exact_mut(cout * hw)) {
-        // SAFETY: the three matrices lie in these slices with the strides given (row-major
-        // [cout, hw], [cout, cin], [cin, hw]); without `read` gemm writes every value of dst.
-        unsafe {
-            gemm::gemm(
-                cout,
-                hw,
-                cin,
-                dst.as_mut_ptr().cast::<f32>(),
-                1,
-                hw as isize,
-                read,
-                weight.as_ptr(),
-                1,
-                cin as isize,
-                x.as_ptr(),
-                1,
-                hw as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            )
-        };
+        let dst = Columns(dst.as_mut_ptr().cast::<f32>());
+        (0..hw.div_ceil(width)).into_par_iter().for_each(|block| {
+            let (first, cols) = (block * width, width.min(hw - block * width));
+            // SAFETY: the three matrices lie in these slices with the strides given (row-major
+            // [cout, hw], [cout, cin], [cin, hw]), here columns first..first + cols of dst and x;
+            // blocks write disjoint columns; without `read` gemm writes every value of them.
+            unsafe {
+                gemm::gemm(
+                    cout,
+                    cols,
+                    cin,
+                    dst.at(first),
+                    1,
+                    hw as isize,
+                    read,
+                    weight.as_ptr(),
+                    1,
+                    cin as isize,
+                    x.as_ptr().add(first),
+                    1,
+                    hw as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                )
+            };
+        });
     }
     // SAFETY: all `len` values are initialised (read, or written by gemm).
     unsafe { out.set_len(len) };
     out
+}
+
+/// Column blocks are whole multiples of this (gemm's widest register tile, 16 on AVX-512).
+const COLUMNS: usize = 16;
+
+/// A matrix's first value, shared by the tasks that write its disjoint column blocks.
+#[derive(Clone, Copy)]
+struct Columns(*mut f32);
+// SAFETY: the tasks of `product` write disjoint columns.
+unsafe impl Send for Columns {}
+unsafe impl Sync for Columns {}
+
+impl Columns {
+    fn at(self, column: usize) -> *mut f32 {
+        self.0.wrapping_add(column)
+    }
 }
 
 /// `out` (or zeros, where empty) plus `bias` along each image's `[cout, hw]` planes.
@@ -128,4 +159,47 @@ pub fn conv3x3(x: &[f32], weight: &[f32], bias: &[f32], [cin, cout, h, w]: [usiz
         out.extend_from_slice(&row[..w]);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Large enough to be split into column blocks (on more than one thread), with a ragged
+    /// last block, two images, and onto an existing `out`.
+    #[test]
+    fn the_product_in_column_blocks_is_the_product() {
+        let mut rng = crate::rng::Rng(3);
+        let ([n, cin, cout, hw], threads) = ([2, 40, 200, 1003], 3);
+        let x: Vec<f32> = (0..n * cin * hw).map(|_| rng.unit() - 0.5).collect();
+        let weight: Vec<f32> = (0..cout * cin).map(|_| rng.unit() - 0.5).collect();
+        let start: Vec<f32> = (0..n * cout * hw).map(|_| rng.unit()).collect();
+        let mut want = start.clone();
+        for image in 0..n {
+            for o in 0..cout {
+                for c in 0..cin {
+                    let w = weight[o * cin + c];
+                    for p in 0..hw {
+                        want[(image * cout + o) * hw + p] += w * x[(image * cin + c) * hw + p];
+                    }
+                }
+            }
+        }
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let (onto, fresh) = pool.install(|| {
+            (
+                product(&x, &weight, [n, cin, cout, hw], start.clone()),
+                product(&x, &weight, [n, cin, cout, hw], Vec::new()),
+            )
+        });
+        for (i, (&got, &want)) in onto.iter().zip(&want).enumerate() {
+            assert!((got - want).abs() < 1e-4, "value {i}: {got} against {want}");
+        }
+        for ((&got, &want), &start) in fresh.iter().zip(&want).zip(&start) {
+            assert!((got - (want - start)).abs() < 1e-4, "{got} against {}", want - start);
+        }
+        // One block or three: the same sums, to the bit.
+        let single = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(single.install(|| product(&x, &weight, [n, cin, cout, hw], Vec::new())), fresh);
+    }
 }
