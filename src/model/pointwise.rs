@@ -21,18 +21,9 @@ pub fn product(x: &[f32], weight: &[f32], [n, cin, cout, hw]: [usize; 4], mut ou
         true => unsafe { std::slice::from_raw_parts_mut(out.as_mut_ptr().cast(), len) },
         false => &mut out.spare_capacity_mut()[..len],
     };
-    // Column blocks, one per thread, each a single-threaded gemm: one fork and join a layer.
-    // (gemm's own threads fork and join for every block it packs, which in wasm, where a
-    // waiting worker sleeps in `Atomics.wait`, scaled the 1x1 layers by 0.85 on two threads.)
-    let parts = match cout * cin * hw >= 192 * 192 * 192 {
-        true => rayon::current_num_threads().min(hw.div_ceil(COLUMNS)),
-        false => 1,
-    };
-    let width = hw.div_ceil(parts).next_multiple_of(COLUMNS).min(hw);
     for (x, dst) in x.chunks_exact(cin * hw).zip(dst.chunks_exact_mut(cout * hw)) {
         let dst = Columns(dst.as_mut_ptr().cast::<f32>());
-        (0..hw.div_ceil(width)).into_par_iter().for_each(|block| {
-            let (first, cols) = (block * width, width.min(hw - block * width));
+        in_column_blocks(cout * cin * hw, hw, |first, cols| {
             // SAFETY: the three matrices lie in these slices with the strides given (row-major
             // [cout, hw], [cout, cin], [cin, hw]), here columns first..first + cols of dst and x;
             // blocks write disjoint columns; without `read` gemm writes every value of them.
@@ -99,12 +90,21 @@ pub fn add_bias(mut out: Vec<f32>, bias: &[f32], [n, cout, hw]: [usize; 3]) -> V
     out
 }
 
-/// burn-flex's own threshold for threading a GEMM of `macs` multiply-accumulates.
-fn parallelism(macs: usize) -> gemm::Parallelism {
-    match macs >= 192 * 192 * 192 {
-        true => gemm::Parallelism::Rayon(0),
-        false => gemm::Parallelism::None,
+/// `f(first, cols)` over blocks of the `n` columns of a product of `macs` multiply-accumulates,
+/// one block per thread from burn-flex's own threshold for threading a GEMM (192³), else one
+/// block. Each block is a single-threaded gemm: gemm's own threads fork and join for every
+/// block they pack, and in wasm, where a waiting worker sleeps in `Atomics.wait`, two threads
+/// then ran the network no faster than one.
+fn in_column_blocks(macs: usize, n: usize, f: impl Fn(usize, usize) + Sync) {
+    if n == 0 {
+        return;
     }
+    let parts = match macs >= 192 * 192 * 192 {
+        true => rayon::current_num_threads().min(n.div_ceil(COLUMNS)),
+        false => 1,
+    };
+    let width = n.div_ceil(parts).next_multiple_of(COLUMNS).min(n);
+    (0..n.div_ceil(width)).into_par_iter().for_each(|block| f(block * width, width.min(n - block * width)));
 }
 
 /// `bias + conv3x3(x)` at stride 1 with one zero of padding, `x` one image `[cin, h, w]`,
@@ -124,36 +124,39 @@ pub fn conv3x3(x: &[f32], weight: &[f32], bias: &[f32], [cin, cout, h, w]: [usiz
     let mut wide: Vec<f32> = bias.iter().flat_map(|&b| std::iter::repeat_n(b, span)).collect();
     // The last row's two extra values would read past the padded copy; they are dropped anyway.
     let n = span - 2;
-    let parallelism = parallelism(9 * cout * cin * n);
-    for tap in 0..9 {
-        let (ky, kx) = (tap / 3, tap % 3);
-        // SAFETY: dst is [cout, span] row-major; tap's weights are element (o, c) at
-        // (o * cin + c) * 9 + tap; the view of `padded` is [cin, n] with rows a plane apart, and
-        // its last value, (cin - 1) * ph * pw + 2 * pw + 2 + n - 1, is the copy's last one.
-        unsafe {
-            gemm::gemm(
-                cout,
-                n,
-                cin,
-                wide.as_mut_ptr(),
-                1,
-                span as isize,
-                true,
-                weight.as_ptr().add(tap),
-                9,
-                (cin * 9) as isize,
-                padded.as_ptr().add(ky * pw + kx),
-                1,
-                (ph * pw) as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            )
-        };
-    }
+    let dst = Columns(wide.as_mut_ptr());
+    in_column_blocks(9 * cout * cin * n, n, |first, cols| {
+        for tap in 0..9 {
+            let (ky, kx) = (tap / 3, tap % 3);
+            // SAFETY: dst is [cout, span] row-major, here its columns first..first + cols, which
+            // no other block writes; tap's weights are element (o, c) at (o * cin + c) * 9 + tap;
+            // the view of `padded` is [cin, n] with rows a plane apart, and its last value,
+            // (cin - 1) * ph * pw + 2 * pw + 2 + n - 1, is the copy's last one.
+            unsafe {
+                gemm::gemm(
+                    cout,
+                    cols,
+                    cin,
+                    dst.at(first),
+                    1,
+                    span as isize,
+                    true,
+                    weight.as_ptr().add(tap),
+                    9,
+                    (cin * 9) as isize,
+                    padded.as_ptr().add(ky * pw + kx + first),
+                    1,
+                    (ph * pw) as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                )
+            };
+        }
+    });
     let mut out = Vec::with_capacity(cout * h * w);
     for row in wide.chunks_exact(pw) {
         out.extend_from_slice(&row[..w]);
@@ -164,6 +167,37 @@ pub fn conv3x3(x: &[f32], weight: &[f32], bias: &[f32], [cin, cout, h, w]: [usiz
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Large enough for column blocks (the ragged last one too), against the convolution's sum.
+    #[test]
+    fn the_3x3_convolution_in_column_blocks_is_the_convolution() {
+        let mut rng = crate::rng::Rng(4);
+        let [cin, cout, h, w] = [32, 48, 21, 67];
+        let x: Vec<f32> = (0..cin * h * w).map(|_| rng.unit() - 0.5).collect();
+        let weight: Vec<f32> = (0..cout * cin * 9).map(|_| rng.unit() - 0.5).collect();
+        let bias: Vec<f32> = (0..cout).map(|_| rng.unit()).collect();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        let got = pool.install(|| conv3x3(&x, &weight, &bias, [cin, cout, h, w]));
+        for o in 0..cout {
+            for y in 0..h {
+                for xo in 0..w {
+                    let mut want = bias[o];
+                    for c in 0..cin {
+                        for tap in 0..9 {
+                            let (iy, ix) = ((y + tap / 3) as isize - 1, (xo + tap % 3) as isize - 1);
+                            if (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix) {
+                                want += weight[(o * cin + c) * 9 + tap] * x[(c * h + iy as usize) * w + ix as usize];
+                            }
+                        }
+                    }
+                    let got = got[(o * h + y) * w + xo];
+                    assert!((got - want).abs() < 1e-4, "({o}, {y}, {xo}): {got} against {want}");
+                }
+            }
+        }
+        let single = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(single.install(|| conv3x3(&x, &weight, &bias, [cin, cout, h, w])), got);
+    }
 
     /// Large enough to be split into column blocks (on more than one thread), with a ragged
     /// last block, two images, and onto an existing `out`.
