@@ -28,26 +28,15 @@ pub fn product(x: &[f32], weight: &[f32], [n, cin, cout, hw]: [usize; 4], mut ou
             // [cout, hw], [cout, cin], [cin, hw]), here columns first..first + cols of dst and x;
             // blocks write disjoint columns; without `read` gemm writes every value of them.
             unsafe {
-                gemm::gemm(
-                    cout,
-                    cols,
-                    cin,
+                accumulate(
                     dst.at(first),
-                    1,
-                    hw as isize,
+                    hw,
                     read,
                     weight.as_ptr(),
-                    1,
-                    cin as isize,
+                    [cin, 1],
                     x.as_ptr().add(first),
-                    1,
-                    hw as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
+                    hw,
+                    [cout, cols, cin],
                 )
             };
         });
@@ -63,7 +52,7 @@ const COLUMNS: usize = 16;
 /// A matrix's first value, shared by the tasks that write its disjoint column blocks.
 #[derive(Clone, Copy)]
 struct Columns(*mut f32);
-// SAFETY: the tasks of `product` write disjoint columns.
+// SAFETY: the blocks of `in_column_blocks` write disjoint columns.
 unsafe impl Send for Columns {}
 unsafe impl Sync for Columns {}
 
@@ -107,6 +96,51 @@ fn in_column_blocks(macs: usize, n: usize, f: impl Fn(usize, usize) + Sync) {
     (0..n.div_ceil(width)).into_par_iter().for_each(|block| f(block * width, width.min(n - block * width)));
 }
 
+/// `dst = lhs · rhs`, or `dst += lhs · rhs` where `read`, on this thread: `dst` is `m` x `n` and
+/// `rhs` `k` x `n`, both with contiguous rows `dst_rs` and `rhs_rs` apart, `lhs` is `m` x `k`
+/// with the strides `[row, column]`.
+///
+/// # Safety
+/// The three matrices lie in valid memory with those strides; without `read` `dst` is written,
+/// never read.
+#[allow(clippy::too_many_arguments)]
+unsafe fn accumulate(
+    dst: *mut f32,
+    dst_rs: usize,
+    read: bool,
+    lhs: *const f32,
+    [lhs_rs, lhs_cs]: [usize; 2],
+    rhs: *const f32,
+    rhs_rs: usize,
+    [m, n, k]: [usize; 3],
+) {
+    let [dst_rs, lhs_rs, lhs_cs, rhs_rs] = [dst_rs, lhs_rs, lhs_cs, rhs_rs].map(|s| s as isize);
+    // SAFETY: as the caller promises.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            1,
+            dst_rs,
+            read,
+            lhs,
+            lhs_cs,
+            lhs_rs,
+            rhs,
+            1,
+            rhs_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        )
+    }
+}
+
 /// `bias + conv3x3(x)` at stride 1 with one zero of padding, `x` one image `[cin, h, w]`,
 /// `weight` as burn's `[cout, cin, 3, 3]`: nine GEMM calls, one per tap, each reading a shifted
 /// view of one zero-padded copy of `x` (no patch matrix) into rows of `w + 2` values, whose last
@@ -133,27 +167,9 @@ pub fn conv3x3(x: &[f32], weight: &[f32], bias: &[f32], [cin, cout, h, w]: [usiz
             // the view of `padded` is [cin, n] with rows a plane apart, and its last value,
             // (cin - 1) * ph * pw + 2 * pw + 2 + n - 1, is the copy's last one.
             unsafe {
-                gemm::gemm(
-                    cout,
-                    cols,
-                    cin,
-                    dst.at(first),
-                    1,
-                    span as isize,
-                    true,
-                    weight.as_ptr().add(tap),
-                    9,
-                    (cin * 9) as isize,
-                    padded.as_ptr().add(ky * pw + kx + first),
-                    1,
-                    (ph * pw) as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                )
+                let lhs = weight.as_ptr().add(tap);
+                let rhs = padded.as_ptr().add(ky * pw + kx + first);
+                accumulate(dst.at(first), span, true, lhs, [cin * 9, 9], rhs, ph * pw, [cout, cols, cin])
             };
         }
     });
