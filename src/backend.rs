@@ -72,6 +72,16 @@ pub fn float_slice(data: &TensorData) -> std::borrow::Cow<'_, [f32]> {
     }
 }
 
+/// A tensor's floats on a CPU backend. burn-ndarray reads a tensor that something else holds
+/// (every parameter, every stage a later head reads) through its n-dimensional iterator, a value
+/// at a time (about 15 ns a value in wasm, 3 million weights a photo); a product by one first
+/// gives the copy a buffer of its own in one vectorised pass.
+#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
+pub fn floats_on_cpu<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    let t = if t.device() == Device::ndarray() { t * 1.0 } else { t };
+    t.into_data().try_into_vec::<f32>().expect("a float tensor")
+}
+
 /// Whether `device` computes on the CPU (flex, ndarray), where reading a tensor back is a copy.
 #[allow(deprecated)] // Device::ndarray names the wasm CPU backend
 pub fn on_cpu(device: &Device) -> bool {

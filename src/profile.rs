@@ -39,9 +39,9 @@ pub struct LayerTable {
 /// Times each convolution of `model`'s backbone (undilated) on `img` at the model's max size,
 /// the median of `runs` runs after a warm-up, each on a copy of its input (and of the residual)
 /// made before the clock starts (a kernel that takes over its input's buffer pays no copy for
-/// it), with what
-/// the backend fuses into it: on flex the expanding layer's bias and ReLU6 and the depthwise
-/// layer's ReLU6 are all in the depthwise row, and the residual in the projecting row.
+/// it), with what the backend fuses into it: on the CPU the expanding layer's bias and ReLU6
+/// and the depthwise layer's ReLU6 are all in the depthwise row, and the residual in the
+/// projecting row.
 pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerTable> {
     let runs = runs.max(1);
     let device = model.device();
@@ -72,7 +72,7 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
     let as_layer = |x: Tensor<4>, _| match ops.rust_kernels() {
         true => {
             let dims = x.dims();
-            pointwise.product_on(&x.into_data(), dims, device)
+            pointwise.product_on(&x.into_data(), dims, Vec::new(), device)
         }
         false => pointwise.forward(x, 1, 1, ops),
     };

@@ -97,8 +97,8 @@ fn upsample2_aligned_as_tensors(x: Tensor<4>) -> Tensor<4> {
 fn upsample2_aligned_on_cpu(x: Tensor<4>) -> Tensor<4> {
     use rayon::prelude::*;
     let ([n, c, h, w], device) = (x.dims(), x.device());
-    let data = x.into_data();
-    let input = crate::backend::float_slice(&data);
+    // The stride-16 map is shared (the stages keep it).
+    let input = crate::backend::floats_on_cpu(x);
     let mut out = vec![0f32; n * c * 4 * h * w];
     out.par_chunks_mut(4 * h * w).zip(input.par_chunks(h * w)).for_each(|(out, plane)| {
         // Odd rows: each row widened; even rows: the mean of the widened rows either side.

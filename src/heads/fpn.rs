@@ -11,7 +11,7 @@ use burn::tensor::{Device, Distribution, Tensor, activation::relu};
 
 use crate::features::global::global_descriptor;
 use crate::model::Ops;
-use crate::{model::floats, model::pointwise};
+use crate::{backend::floats_on_cpu, model::pointwise};
 use burn::tensor::TensorData;
 use rayon::prelude::*;
 
@@ -91,12 +91,12 @@ impl Fpn {
         for (i, c) in stages.iter().enumerate().rev() {
             let [_, cin, h, w] = c.dims();
             // The stages are shared (the local features read them too).
-            let x = floats(c.clone());
+            let x = floats_on_cpu(c.clone());
             let (x, [h, w]) = match self.pool {
                 p if p > 1 && h >= p && w >= p => (average_pool(&x, [cin, h, w], p), [h / p, w / p]),
                 _ => (x, [h, w]),
             };
-            let (weight, bias) = (floats(self.weights[i].val()), floats(self.biases[i].val()));
+            let (weight, bias) = (floats_on_cpu(self.weights[i].val()), floats_on_cpu(self.biases[i].val()));
             let dim = bias.len();
             let mut f = pointwise::conv3x3(&x, &weight, &bias, [cin, dim, h, w]);
             add_upsampled_relu(&mut f, levels.last(), [dim, h, w]);

@@ -5,9 +5,9 @@
 
 use std::mem::MaybeUninit;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 
-use crate::backend::float_slice;
+use crate::backend::{float_slice, floats_on_cpu};
 use rayon::prelude::*;
 
 /// A convolution's window: kernel side, stride, dilation, zero padding before the first row
@@ -34,7 +34,7 @@ impl Window {
     ) -> Tensor<4> {
         let [n, c, h, w] = x.dims();
         let device = x.device();
-        let (weight, bias, expand_bias) = (floats(weight), floats(bias), expand_bias.map(floats));
+        let (weight, bias, expand_bias) = (floats_on_cpu(weight), floats_on_cpu(bias), expand_bias.map(floats_on_cpu));
         let input = x.into_data();
         let input = float_slice(&input);
         let [oh, ow] = self.out;
@@ -304,14 +304,4 @@ fn relu6_of(v: f32) -> f32 {
 #[allow(clippy::manual_clamp)]
 pub fn relu6(v: &mut [f32]) {
     v.iter_mut().for_each(|x| *x = relu6_of(*x));
-}
-
-/// A tensor's floats, for the weights the kernels read. burn-ndarray reads a tensor that
-/// something else holds (every parameter) through its n-dimensional iterator, a value at a
-/// time (about 15 ns a value in wasm, 3 million values a photo); a product by one first gives
-/// the copy a buffer of its own in one vectorised pass.
-#[allow(deprecated)] // Device::ndarray names the wasm CPU backend
-pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    let t = if t.device() == Device::ndarray() { t * 1.0 } else { t };
-    t.into_data().try_into_vec::<f32>().expect("float weights")
 }

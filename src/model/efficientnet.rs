@@ -12,8 +12,8 @@ use burn::tensor::{Device, Tensor, TensorData, s};
 use serde::{Deserialize, Serialize};
 
 use super::depthwise::Window;
-use super::{depthwise::floats, pointwise};
-use crate::backend::float_slice;
+use super::pointwise;
+use crate::backend::{float_slice, floats_on_cpu};
 
 /// Which pretrained EfficientNet-Lite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -152,11 +152,18 @@ impl ConvBn {
         Window { kernel: self.kernel(), stride, dilation, pad: [ph.0, pw.0], out: [out(h, ph), out(w, pw)] }
     }
 
-    /// This 1x1 layer on the CPU without its bias (an expanding layer's goes into the depthwise
-    /// pass): `weight · x` for `x` of `[n, cin, h, w]`.
-    pub(crate) fn product_on(&self, x: &TensorData, [n, cin, h, w]: [usize; 4], device: &Device) -> Tensor<4> {
+    /// This 1x1 layer on the CPU without its bias: `onto + weight · x` for `x` of `[n, cin, h, w]`,
+    /// in `onto`'s buffer (empty: zeros; an expanding layer's bias goes into the depthwise pass).
+    pub(crate) fn product_on(
+        &self,
+        x: &TensorData,
+        [n, cin, h, w]: [usize; 4],
+        onto: Vec<f32>,
+        device: &Device,
+    ) -> Tensor<4> {
         let cout = self.weight.dims()[0];
-        let values = pointwise::product(&float_slice(x), &floats(self.weight.val()), [n, cin, cout, h * w], Vec::new());
+        let values =
+            pointwise::product(&float_slice(x), &floats_on_cpu(self.weight.val()), [n, cin, cout, h * w], onto);
         Tensor::from_data(TensorData::new(values, [n, cout, h, w]), device)
     }
 
@@ -333,7 +340,7 @@ impl MbConv {
         let input = x.into_data();
         let (expanded, skip, unused) = match &self.expand {
             Some(expand) => {
-                let expanded = expand.product_on(&input, dims, &device);
+                let expanded = expand.product_on(&input, dims, Vec::new(), &device);
                 match self.residual {
                     true => (expanded, Some(input), None),
                     false => (expanded, None, Some(input)),
@@ -351,15 +358,12 @@ impl MbConv {
     /// The projecting layer on the CPU: `skip + bias + weight · h` (no `skip`: zeros), in `skip`'s
     /// own buffer.
     fn project_on(&self, h: Tensor<4>, skip: Option<TensorData>) -> Tensor<4> {
-        let [n, mid, oh, ow] = h.dims();
+        let [n, _, oh, ow] = h.dims();
         let cout = self.project.weight.dims()[0];
         let out = skip.map(|s| s.try_into_vec::<f32>().expect("a float map")).unwrap_or_default();
-        let out = pointwise::add_bias(out, &floats(self.project.bias.val()), [n, cout, oh * ow]);
-        let device = h.device();
-        let h = h.into_data();
-        let out =
-            pointwise::product(&float_slice(&h), &floats(self.project.weight.val()), [n, mid, cout, oh * ow], out);
-        Tensor::from_data(TensorData::new(out, [n, cout, oh, ow]), &device)
+        let out = pointwise::add_bias(out, &floats_on_cpu(self.project.bias.val()), [n, cout, oh * ow]);
+        let (dims, device) = (h.dims(), h.device());
+        self.project.product_on(&h.into_data(), dims, out, &device)
     }
 
     /// The expanding 1x1 layer and its ReLU6; the CPU kernels leave the bias and the ReLU6 to
@@ -368,7 +372,7 @@ impl MbConv {
         match &self.expand {
             Some(expand) if ops.rust_kernels() => {
                 let (dims, device) = (x.dims(), x.device());
-                expand.product_on(&x.into_data(), dims, &device)
+                expand.product_on(&x.into_data(), dims, Vec::new(), &device)
             }
             Some(expand) => ops.relu6(expand.forward(x, 1, 1, ops)),
             None => x,

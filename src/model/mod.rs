@@ -2,7 +2,6 @@
 
 mod classifier;
 mod depthwise;
-pub(crate) use depthwise::floats;
 mod efficientnet;
 pub(crate) mod pointwise;
 mod stem;

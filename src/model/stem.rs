@@ -7,8 +7,8 @@
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::depthwise::{LANES, Window, floats, sum_block};
-use crate::backend::float_slice;
+use super::depthwise::{LANES, Window, sum_block};
+use crate::backend::{float_slice, floats_on_cpu};
 
 impl Window {
     /// `relu6(conv(x) + bias)` for a dense `weight` `[cout, cin, k, k]` (dilation 1).
@@ -16,7 +16,7 @@ impl Window {
         let [n, cin, h, w] = x.dims();
         let cout = weight.dims()[0];
         let device = x.device();
-        let (weight, bias) = (floats(weight), floats(bias));
+        let (weight, bias) = (floats_on_cpu(weight), floats_on_cpu(bias));
         let input = x.into_data();
         let input = float_slice(&input);
         let [oh, ow] = self.out;
