@@ -11,7 +11,7 @@
 
 use std::path::PathBuf;
 
-use ur2kid::pipeline::ExtractTimings;
+use ur2kid::types::ExtractTimings;
 
 #[path = "common.rs"]
 mod common;

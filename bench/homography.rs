@@ -130,8 +130,15 @@ fn evaluate(
             let h_gt = scale[k + 1] * h;
             let (a, b) = (&feats[0], &feats[k + 1]);
             // With `--views auto|thorough`, synthesised views of B; their time counts as extraction's.
-            let vm = pollster::block_on(model.match_views(a, Some(&images[0]), b, &images[k + 1], model.config()))
-                .expect("match");
+            let vm = pollster::block_on(model.match_pair(
+                a,
+                Some(&images[0]),
+                b,
+                Some(&images[k + 1]),
+                model.config(),
+                |_| Ok(()),
+            ))
+            .expect("match");
             t.seconds += vm.views_ms / 1e3;
             let r = &vm.result;
             t.matches += r.matches.len();

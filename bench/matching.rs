@@ -27,15 +27,10 @@ fn time(
 ) -> (ur2kid::MatchResult, [f64; 3]) {
     let once = || {
         let t = std::time::Instant::now();
-        let r = pollster::block_on(model.match_with(a, b, config)).unwrap_or_else(|e| panic!("{e}"));
-        let r = match densify {
-            true => {
-                let mut vm = ur2kid::views::ViewMatch::as_is(r, a.sparse.clone(), b.sparse.clone());
-                model.densify_view(&mut vm, a, b, config);
-                vm.result
-            }
-            false => r,
-        };
+        let config = &ur2kid::Config { densify, ..config.clone() };
+        let r = pollster::block_on(model.match_pair(a, None, b, None, config, |_| Ok(())))
+            .unwrap_or_else(|e| panic!("{e}"))
+            .result;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         (r, ms)
     };

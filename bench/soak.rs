@@ -17,6 +17,7 @@ fn peak_mb() -> f64 {
     let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
     // SAFETY: getrusage fills the struct it is given.
     unsafe { libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) };
+    // SAFETY: zeroed, then filled by getrusage: every field is initialised.
     unsafe { usage.assume_init() }.ru_maxrss as f64 * 1024.0 / 1e6
 }
 

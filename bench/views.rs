@@ -118,7 +118,8 @@ fn curves(model: &Ur2kid, base: &Config, mode: ViewMode, only: Option<String>, p
                 let fb = pollster::block_on(model.extract(&b)).expect("extract");
                 for (k, views) in [ViewMode::Fast, mode].into_iter().enumerate() {
                     let config = Config { views, ..homography.clone() };
-                    let vm = pollster::block_on(model.match_views(fa, Some(img), &fb, &b, &config)).expect("match");
+                    let vm = pollster::block_on(model.match_pair(fa, Some(img), &fb, Some(&b), &config, |_| Ok(())))
+                        .expect("match");
                     let error = vm.result.model.map_or(f64::INFINITY, |m| {
                         corner_error(&Matrix3::from_row_slice(&m), &truth.matrix(), img.width(), img.height())
                     });
@@ -165,7 +166,8 @@ fn easy(model: &Ur2kid, base: &Config, runs: usize) {
             let (b, img) = extract(seq, k);
             let run = |config: &Config| {
                 let t = std::time::Instant::now();
-                let vm = pollster::block_on(model.match_views(&a, Some(&a_image), &b, &img, config)).expect("match");
+                let vm = pollster::block_on(model.match_pair(&a, Some(&a_image), &b, Some(&img), config, |_| Ok(())))
+                    .expect("match");
                 (vm, t.elapsed().as_secs_f64() * 1e3)
             };
             let (first, _) = run(&fast);
@@ -261,7 +263,8 @@ fn main() {
             for &(i, j) in set.iter() {
                 let (fa, ia) = load(i);
                 let (fb, ib) = load(j);
-                let vm = pollster::block_on(model.match_views(&fa, Some(&ia), &fb, &ib, &config)).expect("match");
+                let vm = pollster::block_on(model.match_pair(&fa, Some(&ia), &fb, Some(&ib), &config, |_| Ok(())))
+                    .expect("match");
                 row.pairs += 1;
                 row.judged_same += vm.result.same_place as usize;
                 row.inliers += vm.result.num_inliers;
@@ -288,9 +291,15 @@ fn main() {
         let img = open(other);
         let fb = pollster::block_on(model.extract(&img)).expect("extract");
         for views in [ViewMode::Fast, mode] {
-            let vm =
-                pollster::block_on(model.match_views(&a, Some(&a_image), &fb, &img, &Config { views, ..base.clone() }))
-                    .unwrap();
+            let vm = pollster::block_on(model.match_pair(
+                &a,
+                Some(&a_image),
+                &fb,
+                Some(&img),
+                &Config { views, ..base.clone() },
+                |_| Ok(()),
+            ))
+            .unwrap();
             println!(
                 "sacre_coeur1 / {other}, {views:?}: {} inliers, {}; view {} ({} tried, {:.1} s)",
                 vm.result.num_inliers,

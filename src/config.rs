@@ -8,26 +8,11 @@ use serde_json::Value;
 use crate::error::{Error, Result};
 use crate::features::detect::{Detection, DetectorConfig};
 use crate::features::refine::RefineConfig;
-use crate::geometry::GeometryModel;
+use crate::geometry::{GeometryModel, Ransac};
+use crate::heads::{GlobalHead, LocalHead};
 use crate::matching::MatchConfig;
 
-/// Which map a keypoint step reads: the teacher (backbone stages 3 + 5) or the trained student.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum LocalHead {
-    Teacher,
-    Student,
-}
-
-/// The global descriptor: GeM of the backbone stages as they are, or the trained FPN.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum GlobalHead {
-    Gem,
-    Fpn,
-}
-
-/// Whether a match may try synthesised views of the second photo (`crate::views`): never,
+/// Whether a match may try synthesised views of the second photo (the `views` module): never,
 /// when the first attempt is not confident or finds B turned or zoomed, or the whole schedule.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -35,6 +20,53 @@ pub enum ViewMode {
     Fast,
     Auto,
     Thorough,
+}
+
+/// One synthesised view of a photo.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase", tag = "kind")]
+pub enum View {
+    /// Turned counter-clockwise on screen.
+    Rotate { degrees: f64 },
+    /// The network sees the photo `factor` times larger (2: twice the detail, four times the
+    /// cost), then turned counter-clockwise by `degrees`.
+    Zoom {
+        factor: f64,
+        #[serde(default)]
+        degrees: f64,
+    },
+    /// ASIFT's tilt: stretched `t` times along the direction `degrees` counter-clockwise from x,
+    /// which undoes a slant that compressed the photo that way (the network's input size then
+    /// caps it). Unlike ASIFT's views, it is not left turned: these features are not
+    /// rotation-invariant.
+    Tilt { t: f64, degrees: f64 },
+}
+
+impl View {
+    /// Why the view cannot be made, if it cannot.
+    pub fn check(&self) -> std::result::Result<(), &'static str> {
+        match *self {
+            View::Rotate { degrees } if !degrees.is_finite() => Err("the turn must be a number of degrees"),
+            View::Zoom { factor, degrees }
+                if !(factor.is_finite() && (0.1..=8.0).contains(&factor) && degrees.is_finite()) =>
+            {
+                Err("zoom needs a factor in 0.1..=8 and a finite turn")
+            }
+            View::Tilt { t, degrees } if !((1.0..=16.0).contains(&t) && degrees.is_finite()) => {
+                Err("a tilt needs t in 1..=16 and a finite direction")
+            }
+            _ => Ok(()),
+        }
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            View::Rotate { degrees } => format!("rotate {degrees}°"),
+            View::Zoom { factor, degrees: 0.0 } => format!("zoom {factor}x"),
+            View::Zoom { factor, degrees } => format!("zoom {factor}x, rotate {degrees}°"),
+            View::Tilt { t, degrees } => format!("tilt {t} at {degrees}°"),
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,10 +113,10 @@ pub struct Config {
     pub views: ViewMode,
     /// Seconds the views may take after the first attempt; 0: no limit.
     pub views_budget: f64,
-    /// The views to try, in order; `None`: `crate::views::schedule` and its zoomed turns.
-    pub views_schedule: Option<Vec<crate::views::View>>,
+    /// The views to try, in order; `None`: the `views` module's schedule and its zoomed turns.
+    pub views_schedule: Option<Vec<View>>,
     /// `thorough` runs its schedule at a quarter of the pixels first, then at full size only
-    /// the views that did best there (`crate::views`).
+    /// the views that did best there (the `views` module).
     pub views_coarse: bool,
 }
 
@@ -165,7 +197,7 @@ impl Default for Config {
             refine_levels: refine.levels,
             model: GeometryModel::Fundamental,
             threshold: 3.0,
-            ransac_iterations: 5000,
+            ransac_iterations: Ransac::DEFAULT_MAX_ITERATIONS,
             densify: true,
             views: ViewMode::Fast,
             views_budget: 10.0,
@@ -220,12 +252,12 @@ impl Config {
     pub fn set(&mut self, key: &str, value: Value) -> Result<()> {
         let key = camel_case(key);
         if !OPTIONS.iter().any(|(k, _)| *k == key) {
-            return Err(Error::InvalidArgument(format!("unknown option `{}`", kebab_case(&key))));
+            return Err(Error::InvalidOption(format!("unknown option `{}`", kebab_case(&key))));
         }
-        let mut json = serde_json::to_value(&*self).map_err(|e| Error::InvalidArgument(e.to_string()))?;
+        let mut json = serde_json::to_value(&*self).map_err(|e| Error::InvalidOption(e.to_string()))?;
         json[&key] = value;
         let next: Config =
-            serde_json::from_value(json).map_err(|e| Error::InvalidArgument(format!("`{}`: {e}", kebab_case(&key))))?;
+            serde_json::from_value(json).map_err(|e| Error::InvalidOption(format!("`{}`: {e}", kebab_case(&key))))?;
         next.validate()?;
         *self = next;
         Ok(())
@@ -245,7 +277,7 @@ impl Config {
             let name = arg.strip_prefix("--").map(camel_case);
             match name.filter(|n| OPTIONS.iter().any(|(k, _)| k == n)) {
                 Some(name) => {
-                    let value = it.next().ok_or_else(|| Error::InvalidArgument(format!("{arg} needs a value")))?;
+                    let value = it.next().ok_or_else(|| Error::InvalidOption(format!("{arg} needs a value")))?;
                     self.set(&name, parse_value(value))?;
                 }
                 None => rest.push(arg.clone()),
@@ -256,7 +288,7 @@ impl Config {
 
     pub fn validate(&self) -> Result<()> {
         let bad = |key: &str, rule: &str, value: String| {
-            Err(Error::InvalidArgument(format!("`{}` is {value}; it must be {rule}", kebab_case(key))))
+            Err(Error::InvalidOption(format!("`{}` is {value}; it must be {rule}", kebab_case(key))))
         };
         let finite = |v: f64| v.is_finite();
         if !(1024..=1 << 28).contains(&self.max_pixels) {
@@ -310,9 +342,8 @@ impl Config {
             return bad("viewsBudget", "a number of seconds >= 0", self.views_budget.to_string());
         }
         for view in self.views_schedule.iter().flatten() {
-            view.check().map_err(|why| {
-                Error::InvalidArgument(format!("`views-schedule`: {}: {why}", serde_json::json!(view)))
-            })?;
+            view.check()
+                .map_err(|why| Error::InvalidOption(format!("`views-schedule`: {}: {why}", serde_json::json!(view))))?;
         }
         Ok(())
     }
@@ -347,8 +378,8 @@ impl Config {
         MatchConfig { ratio: self.ratio, refine }
     }
 
-    pub fn verify(&self) -> crate::VerifyConfig {
-        crate::VerifyConfig { model: self.model, threshold_px: self.threshold, max_iterations: self.ransac_iterations }
+    pub fn ransac(&self) -> Ransac {
+        Ransac { max_iterations: self.ransac_iterations, ..Ransac::new(self.model, self.threshold) }
     }
 
     /// A one-line summary for benchmark headers and logs.
@@ -383,14 +414,14 @@ mod tests {
     }
 
     #[test]
-    fn the_typescript_types_and_the_readme_list_every_option() {
-        let web = include_str!("web.rs");
+    fn the_typescript_types_and_the_options_page_list_every_option() {
+        let web = include_str!("web/types.d.ts");
         let start = web.find("export interface Options {").expect("the Options interface");
         let types = &web[start..start + web[start..].find("\n}").expect("its end")];
-        let readme = include_str!("../README.md");
+        let readme = include_str!("../docs/options.md");
         for (name, _) in OPTIONS {
             assert!(types.contains(&format!("  {name}?:")), "{name} is missing from the TypeScript Options");
-            assert!(readme.contains(&format!("`--{}`", kebab_case(name))), "{name} is missing from the README");
+            assert!(readme.contains(&format!("`--{}`", kebab_case(name))), "{name} is missing from docs/options.md");
         }
     }
 
@@ -400,7 +431,7 @@ mod tests {
         c.set("views-schedule", parse_value(r#"[{"kind": "rotate", "degrees": 90}, {"kind": "zoom", "factor": 2}]"#))
             .unwrap();
         let views = c.views_schedule.clone().unwrap();
-        assert_eq!(views[1], crate::views::View::Zoom { factor: 2.0, degrees: 0.0 });
+        assert_eq!(views[1], View::Zoom { factor: 2.0, degrees: 0.0 });
         let e = c.set("viewsSchedule", parse_value(r#"[{"kind": "tilt", "t": 40, "degrees": 0}]"#)).unwrap_err();
         assert!(e.to_string().contains("t in 1..=16"), "{e}");
         assert!(c.set("viewsSchedule", parse_value(r#"[{"kind": "spin"}]"#)).is_err());

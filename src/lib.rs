@@ -20,6 +20,7 @@ pub mod rng;
 pub mod timing;
 #[cfg(feature = "native")]
 pub mod train;
+pub mod types;
 pub mod views;
 pub mod viz;
 #[cfg(target_arch = "wasm32")]
@@ -29,4 +30,5 @@ pub mod weights;
 pub use backend::{Backend, BackendChoice};
 pub use config::Config;
 pub use error::{Error, Result};
-pub use pipeline::{Features, MatchResult, SparseFeatures, Ur2kid, VerifyConfig};
+pub use pipeline::Ur2kid;
+pub use types::{Features, MatchResult, SparseFeatures};

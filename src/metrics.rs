@@ -140,7 +140,7 @@ pub fn rank_each_against_the_rest(globals: &[Vec<f32>], relevant: impl Fn(usize,
     for q in 0..globals.len() {
         let mut ranked: Vec<(f32, bool)> = (0..globals.len())
             .filter(|&d| d != q)
-            .map(|d| (globals[q].iter().zip(&globals[d]).map(|(a, b)| a * b).sum(), relevant(q, d)))
+            .map(|d| (crate::features::global::cosine(&globals[q], &globals[d]), relevant(q, d)))
             .collect();
         let total = ranked.iter().filter(|r| r.1).count();
         if total > 0 {

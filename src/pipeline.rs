@@ -3,193 +3,21 @@
 
 use ::image::RgbImage;
 use burn::tensor::{Device, Tensor, TensorData, s};
-use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, GlobalHead, LocalHead};
+use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::features::detect::{self, Detection, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, RefineConfig, refine_point};
 use crate::features::{global, l2_normalize, local, unit_channels_last};
-use crate::geometry::{LOCAL_AFFINE_NEIGHBOURS, Ransac, local_affine};
-use crate::heads::{Heads, HeadsInfo};
+use crate::geometry::{LOCAL_AFFINE_NEIGHBOURS, local_affine};
+use crate::heads::{GlobalHead, Heads, HeadsInfo, LocalHead};
 use crate::image::NetInput;
 use crate::matching;
 use crate::model::{Backbone, Stages, Variant};
 use crate::timing::now_ms;
+use crate::types::{ExtractTimings, Features, MatchResult, SparseFeatures, TeacherSample};
 use crate::{readback, weights};
 use rayon::prelude::*;
-
-/// What is kept and sent of a photo: keypoints in original pixels (x right, y down, origin
-/// at the centre of the top-left pixel), their descriptors and the global descriptor.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct SparseFeatures {
-    pub width: u32,
-    pub height: u32,
-    pub keypoints: Vec<[f32; 2]>,
-    pub scores: Vec<f32>,
-    /// Row-major, `keypoints.len() x descriptor_dim`, rows L2-normalised.
-    pub descriptors: Vec<f32>,
-    pub descriptor_dim: usize,
-    /// L2-normalised global descriptor for retrieval.
-    pub global: Vec<f32>,
-}
-
-impl SparseFeatures {
-    pub fn len(&self) -> usize {
-        self.keypoints.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.keypoints.is_empty()
-    }
-
-    pub fn descriptor(&self, i: usize) -> &[f32] {
-        &self.descriptors[i * self.descriptor_dim..(i + 1) * self.descriptor_dim]
-    }
-
-    /// Refuses features that were not made by an extractor: sizes that disagree, values that
-    /// are not finite, a missing global descriptor.
-    pub fn check(&self) -> Result<()> {
-        let bad = |m: String| Err(Error::InvalidArgument(format!("features: {m}")));
-        let n = self.len();
-        if self.width == 0 || self.height == 0 {
-            return bad(format!("the photo's size is {}x{}", self.width, self.height));
-        }
-        if !(1..=Self::MAX_DIM).contains(&self.descriptor_dim) || self.descriptors.len() != n * self.descriptor_dim {
-            return bad(format!(
-                "{} descriptor values for {n} keypoints of dimension {} (1..={})",
-                self.descriptors.len(),
-                self.descriptor_dim,
-                Self::MAX_DIM
-            ));
-        }
-        if self.scores.len() != n {
-            return bad(format!("{} scores for {n} keypoints", self.scores.len()));
-        }
-        if !(1..=Self::MAX_DIM).contains(&self.global.len()) {
-            return bad(format!("a global descriptor of {} values", self.global.len()));
-        }
-        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        if !(finite(self.keypoints.as_flattened())
-            && finite(&self.scores)
-            && finite(&self.descriptors)
-            && finite(&self.global))
-        {
-            return bad("values that are not finite numbers".into());
-        }
-        Ok(())
-    }
-
-    /// Descriptors longer than this are no extractor's.
-    pub const MAX_DIM: usize = 4096;
-
-    /// Reads the JSON that `ur2kid extract` writes (`keypoints` as `[x, y]` pairs,
-    /// `descriptors` one array a keypoint), checked with [`SparseFeatures::check`].
-    pub fn from_json(text: &[u8]) -> Result<Self> {
-        #[derive(Deserialize)]
-        struct Json {
-            width: u32,
-            height: u32,
-            keypoints: Vec<[f32; 2]>,
-            scores: Vec<f32>,
-            descriptors: Vec<Vec<f32>>,
-            global: Vec<f32>,
-        }
-        let j: Json =
-            serde_json::from_slice(text).map_err(|e| Error::InvalidArgument(format!("features JSON: {e}")))?;
-        let descriptor_dim = j.descriptors.first().map_or(1, |d| d.len());
-        if j.descriptors.iter().any(|d| d.len() != descriptor_dim) {
-            return Err(Error::InvalidArgument("features JSON: descriptors of different lengths".into()));
-        }
-        let features = Self {
-            width: j.width,
-            height: j.height,
-            keypoints: j.keypoints,
-            scores: j.scores,
-            descriptors: j.descriptors.concat(),
-            descriptor_dim,
-            global: j.global,
-        };
-        features.check()?;
-        Ok(features)
-    }
-}
-
-/// A photo's features: the sparse part, and the dense maps for match-time refinement (the
-/// teacher map, stride 4 and stride 2, coarse to fine; empty for features read back from a
-/// file, which then match without refinement).
-#[derive(Clone, Debug, Default)]
-pub struct Features {
-    pub sparse: SparseFeatures,
-    pub dense: Vec<FineMap>,
-    pub timings: ExtractTimings,
-}
-
-impl<'a> From<&'a SparseFeatures> for matching::guided::Keypoints<'a> {
-    fn from(f: &'a SparseFeatures) -> Self {
-        Self { points: &f.keypoints, descriptors: &f.descriptors, dim: f.descriptor_dim }
-    }
-}
-
-impl From<SparseFeatures> for Features {
-    fn from(sparse: SparseFeatures) -> Self {
-        Self { sparse, ..Default::default() }
-    }
-}
-
-#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
-pub struct ExtractTimings {
-    pub preprocess_ms: f64,
-    pub network_ms: f64,
-    pub detect_ms: f64,
-    pub describe_ms: f64,
-    pub total_ms: f64,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct VerifyConfig {
-    pub model: crate::geometry::GeometryModel,
-    pub threshold_px: f64,
-    pub max_iterations: usize,
-}
-
-impl VerifyConfig {
-    pub fn ransac(&self) -> Ransac {
-        Ransac { max_iterations: self.max_iterations, ..Ransac::new(self.model, self.threshold_px) }
-    }
-}
-
-impl Default for VerifyConfig {
-    fn default() -> Self {
-        Config::default().verify()
-    }
-}
-
-/// Matches between two feature sets, verified by RANSAC.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct MatchResult {
-    /// `(index in A, index in B)`.
-    pub matches: Vec<[u32; 2]>,
-    /// Where each match lands in B after refinement (B's keypoint when not refined); the
-    /// model is fitted to these.
-    pub points1: Vec<[f32; 2]>,
-    pub similarity: Vec<f32>,
-    pub inliers: Vec<bool>,
-    pub num_inliers: usize,
-    /// Inliers among the mutual nearest neighbours alone, before [`Ur2kid::densify`]: the
-    /// evidence the verdict and the views judge by.
-    pub mutual_inliers: usize,
-    pub model_kind: crate::geometry::GeometryModel,
-    /// Row-major 3x3 homography (A -> B) or fundamental matrix (x_Bᵀ F x_A = 0).
-    pub model: Option<[f64; 9]>,
-    /// Cosine similarity of the global descriptors.
-    pub retrieval_score: f32,
-    /// The verdict from the retrieval score and the inliers together, by the rule calibrated
-    /// for the global head in use (`heads::SamePlaceRule`).
-    pub same_place: bool,
-    pub match_ms: f64,
-    pub verify_ms: f64,
-}
 
 /// The guided pass needs enough inliers for their local affine maps to mean anything.
 const GUIDED_MIN_INLIERS: usize = 12;
@@ -203,13 +31,6 @@ const FIRST_PASS_LEVELS: usize = 2;
 /// Without a calibrated rule (no heads for this backbone): same place when this many matches
 /// agree with the geometry.
 const FALLBACK_SAME_PLACE_INLIERS: usize = 60;
-
-/// A photo as the training code reads it: the teacher-descriptor features and, per keypoint,
-/// D2-Net's soft detection score on the teacher map.
-pub struct TeacherSample {
-    pub features: Features,
-    pub soft_scores: Vec<f32>,
-}
 
 /// The network, its heads and its settings.
 pub struct Ur2kid {
@@ -539,7 +360,6 @@ impl Ur2kid {
             )));
         }
         let matching = config.matching();
-        let verify = config.verify();
         let corr = matching::mutual_nearest(&sa.descriptors, &sb.descriptors, dim, &matching, &self.device).await?;
         let t1 = now_ms();
         let refine = matching.refine.as_ref().filter(|_| !a.dense.is_empty() && !b.dense.is_empty());
@@ -565,7 +385,7 @@ impl Ur2kid {
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         let src: Vec<_> = corr.pairs.iter().map(|&[i, _]| to64(sa.keypoints[i as usize])).collect();
         let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
-        let ransac = verify.ransac();
+        let ransac = config.ransac();
         let mut fit = ransac.fit(&src, &dst);
         // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
         // by the local affine map of their inlier neighbours, which lines the patches up under
@@ -576,11 +396,11 @@ impl Ur2kid {
         {
             let (in_src, in_dst): (Vec<_>, Vec<_>) =
                 (0..src.len()).filter(|&k| first.inliers[k]).map(|k| (src[k], dst[k])).unzip();
-            let reach = GUIDED_REACH * verify.threshold_px;
+            let reach = GUIDED_REACH * ransac.threshold_px;
             let again: Vec<Option<[f32; 2]>> = (0..corr.pairs.len())
                 .into_par_iter()
                 .map(|k| {
-                    if verify.model.error(&first.model, src[k], dst[k]) > reach {
+                    if ransac.model.error(&first.model, src[k], dst[k]) > reach {
                         return None;
                     }
                     let m = local_affine(&in_src, &in_dst, src[k], LOCAL_AFFINE_NEIGHBOURS)?;
@@ -612,7 +432,7 @@ impl Ur2kid {
             mutual_inliers: num_inliers,
             inliers,
             num_inliers,
-            model_kind: verify.model,
+            model_kind: ransac.model,
             model,
             retrieval_score,
             same_place: self.same_place(config.global, retrieval_score, num_inliers),
@@ -632,10 +452,9 @@ impl Ur2kid {
         r: &mut MatchResult,
         config: &Config,
     ) {
-        let verify = config.verify();
         let matching = config.matching();
         let refine = matching.refine.as_ref().filter(|_| !a_dense.is_empty() && !b_dense.is_empty());
-        let ransac = verify.ransac();
+        let ransac = config.ransac();
         let to64 = |p: [f32; 2]| [p[0] as f64, p[1] as f64];
         // Keypoints are in the photo's pixels, the search radius in the network input's.
         let side = b.width.max(b.height).max(1) as f64;
@@ -653,9 +472,9 @@ impl Ur2kid {
                 in_dst.push(to64(r.points1[k]));
             }
             let guide = matching::guided::Guide {
-                kind: verify.model,
+                kind: ransac.model,
                 model: &model,
-                threshold_px: verify.threshold_px,
+                threshold_px: ransac.threshold_px,
                 src: &in_src,
                 dst: &in_dst,
             };

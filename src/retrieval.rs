@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::geometry::GeometryModel;
-use crate::pipeline::{Features, SparseFeatures, Ur2kid};
+use crate::pipeline::Ur2kid;
+use crate::types::{Features, SparseFeatures};
 
 const MAGIC: &[u8; 8] = b"UR2KIDIX";
 /// What `search` returns and re-ranks unless told otherwise (the CLI's and JavaScript's defaults).
@@ -258,7 +259,7 @@ impl Index {
     fn check(&self, settings: &IndexSettings) -> Result<()> {
         match &self.settings {
             Some(s) if (s.descriptor_dim, s.global_dim) != (settings.descriptor_dim, settings.global_dim) => {
-                Err(Error::InvalidArgument(format!(
+                Err(Error::OtherExtraction(format!(
                     "features of {}-d descriptors and a {}-d global descriptor do not fit an index of {}-d and {}-d \
                      (built with {})",
                     settings.descriptor_dim, settings.global_dim, s.descriptor_dim, s.global_dim, s.extraction
@@ -272,7 +273,7 @@ impl Index {
     /// own, e.g. after the weights or the heads changed: their scores would mean nothing.
     pub fn expect_features(&self, features_id: &str) -> Result<()> {
         match &self.settings {
-            Some(s) if s.features != features_id => Err(Error::InvalidArgument(format!(
+            Some(s) if s.features != features_id => Err(Error::OtherExtraction(format!(
                 "the index holds features of another extraction ({}); these are {features_id}: build the index \
                  again",
                 if s.features.is_empty() { "an earlier version's" } else { &s.features }
@@ -412,18 +413,18 @@ impl Index {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
         let mut r = Reader { bytes, at: 0 };
         if r.take(8)? != MAGIC {
-            return Err(Error::InvalidArgument("not a ur2kid index file".into()));
+            return Err(Error::Damaged("not a ur2kid index file".into()));
         }
         let version = r.u32()?;
         if version != FORMAT_VERSION {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Damaged(format!(
                 "index format version {version}; this build reads version {FORMAT_VERSION} (rebuild the index)"
             )));
         }
         let header_len = r.u32()? as usize;
-        let header: Header = serde_json::from_slice(r.take(header_len)?)
-            .map_err(|e| Error::InvalidArgument(format!("index header: {e}")))?;
-        Self::check_bits(header.descriptor_bits).map_err(|e| Error::InvalidArgument(format!("index header: {e}")))?;
+        let header: Header =
+            serde_json::from_slice(r.take(header_len)?).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+        Self::check_bits(header.descriptor_bits).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
         let bits = header.descriptor_bits;
         let (d, g) = (header.settings.descriptor_dim, header.settings.global_dim);
         let row = row_bytes(d, bits);
@@ -437,7 +438,7 @@ impl Index {
         for _ in 0..header.photos {
             let id_len = r.u32()? as usize;
             let id = String::from_utf8(r.take(id_len)?.to_vec())
-                .map_err(|_| Error::InvalidArgument("index: a photo id is not UTF-8".into()))?;
+                .map_err(|_| Error::Damaged("index: a photo id is not UTF-8".into()))?;
             let stamp = u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
             let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
             // Sizes are checked against what is left before anything is allocated.
@@ -448,12 +449,12 @@ impl Index {
             let descriptors = r.take(n * row)?.to_vec();
             index.globals.extend(r.f32s(g)?);
             if index.positions.insert(id.clone(), index.entries.len()).is_some() {
-                return Err(Error::InvalidArgument(format!("index: photo {id:?} twice")));
+                return Err(Error::Damaged(format!("index: photo {id:?} twice")));
             }
             index.entries.push(Entry { id, stamp, width, height, keypoints, scores, descriptors });
         }
         if r.at != bytes.len() {
-            return Err(Error::InvalidArgument(format!("index: {} bytes after the last photo", bytes.len() - r.at)));
+            return Err(Error::Damaged(format!("index: {} bytes after the last photo", bytes.len() - r.at)));
         }
         Ok(index)
     }
@@ -467,7 +468,7 @@ struct Reader<'a> {
 impl<'a> Reader<'a> {
     fn ensure(&self, n: usize) -> Result<()> {
         if self.bytes.len() - self.at < n {
-            return Err(Error::InvalidArgument(format!(
+            return Err(Error::Damaged(format!(
                 "index file truncated: {} bytes, more than {} expected",
                 self.bytes.len(),
                 self.at.saturating_add(n)

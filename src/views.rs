@@ -19,15 +19,16 @@ use std::borrow::Cow;
 use std::hash::{Hash, Hasher};
 
 use ::image::RgbImage;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use crate::config::{Config, ViewMode};
+use crate::config::{Config, View, ViewMode};
 use crate::error::{Error, Result};
 use crate::geometry::{Affine, Linear2, local_affine, model_in_original};
 use crate::image::warp::{canvas_size, resize, singular, warp_affine, warp_affine_averaged, warp_onto};
 use crate::image::{MIN_SIDE, NetInput};
-use crate::pipeline::{Features, MatchResult, SparseFeatures, Ur2kid};
+use crate::pipeline::Ur2kid;
 use crate::timing::now_ms;
+use crate::types::{Features, MatchResult, SparseFeatures};
 
 /// Inliers above which a match needs no other view: unrelated photos reach 20-30 with the
 /// fundamental matrix.
@@ -42,53 +43,6 @@ const SCALES_KEPT: std::ops::RangeInclusive<f64> = 0.5..=1.5;
 /// Keypoints of a view closer than this to B's border (in B's pixels) are dropped: the black
 /// canvas around a turned or tilted photo makes edges that are not in the photo.
 const BORDER_MARGIN: f64 = 8.0;
-
-/// One synthesised view of a photo.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "camelCase", tag = "kind")]
-pub enum View {
-    /// Turned counter-clockwise on screen.
-    Rotate { degrees: f64 },
-    /// The network sees the photo `factor` times larger (2: twice the detail, four times the
-    /// cost), then turned counter-clockwise by `degrees`.
-    Zoom {
-        factor: f64,
-        #[serde(default)]
-        degrees: f64,
-    },
-    /// ASIFT's tilt: stretched `t` times along the direction `degrees` counter-clockwise from x,
-    /// which undoes a slant that compressed the photo that way (the network's input size then
-    /// caps it). Unlike ASIFT's views, it is not left turned: these features are not
-    /// rotation-invariant.
-    Tilt { t: f64, degrees: f64 },
-}
-
-impl View {
-    /// Why the view cannot be made, if it cannot.
-    pub fn check(&self) -> std::result::Result<(), &'static str> {
-        match *self {
-            View::Rotate { degrees } if !degrees.is_finite() => Err("the turn must be a number of degrees"),
-            View::Zoom { factor, degrees }
-                if !(factor.is_finite() && (0.1..=8.0).contains(&factor) && degrees.is_finite()) =>
-            {
-                Err("zoom needs a factor in 0.1..=8 and a finite turn")
-            }
-            View::Tilt { t, degrees } if !((1.0..=16.0).contains(&t) && degrees.is_finite()) => {
-                Err("a tilt needs t in 1..=16 and a finite direction")
-            }
-            _ => Ok(()),
-        }
-    }
-
-    pub fn name(&self) -> String {
-        match self {
-            View::Rotate { degrees } => format!("rotate {degrees}°"),
-            View::Zoom { factor, degrees: 0.0 } => format!("zoom {factor}x"),
-            View::Zoom { factor, degrees } => format!("zoom {factor}x, rotate {degrees}°"),
-            View::Tilt { t, degrees } => format!("tilt {t} at {degrees}°"),
-        }
-    }
-}
 
 /// What a try or a winning match was: `view` (`None`: B as it is), then with `aligned` the
 /// pair aligned by its match ([`alignment`]).
@@ -324,7 +278,7 @@ impl ViewMatch {
     }
 }
 
-/// Where [`Ur2kid::match_views_reporting`] stands as it starts a view.
+/// Where [`Ur2kid::match_pair`] stands as it starts a view.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "camelCase")]
 pub struct ViewProgress {
@@ -365,24 +319,37 @@ impl Ur2kid {
         self.densify((&vm.a, da), (&vm.b, db), &mut vm.result, config);
     }
 
-    /// Matches A with B (whose features `b` were extracted from `b_image` with `config`) and,
-    /// as `config.views` says, with synthesised views ([`schedule`]). A tilt that would stretch
-    /// B past the network's input is made of A instead, compressed, when `a_image` (the photo
-    /// `a` was extracted from) is given: the same geometry at a fraction of the pixels.
-    pub async fn match_views(
+    /// Matches a pair: the one entry point of the CLI, the JavaScript API and the benchmarks.
+    /// With `b_image` (the photo `b` was extracted from with `config`), B is also tried in
+    /// synthesised views as `config.views` says ([`schedule`]), `on_view` told before each (an
+    /// error from it ends the match with that error); without it (stored features) the pair is
+    /// matched as it is, and views other than `fast` are refused. Then guided matching
+    /// ([`Self::densify_view`]). A tilt that would stretch B past the network's input is made
+    /// of A instead, compressed, when `a_image` (the photo of `a`) is given.
+    pub async fn match_pair(
         &self,
         a: &Features,
         a_image: Option<&RgbImage>,
         b: &Features,
-        b_image: &RgbImage,
+        b_image: Option<&RgbImage>,
         config: &Config,
+        on_view: impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<ViewMatch> {
-        self.match_views_reporting(a, a_image, b, b_image, config, |_| Ok(())).await
+        match b_image {
+            Some(b_image) => self.match_views(a, a_image, b, b_image, config, on_view).await,
+            None if config.views != ViewMode::Fast => Err(Error::InvalidArgument(
+                "views other than `fast` need photo B as an image: its features cannot be turned or tilted".into(),
+            )),
+            None => {
+                let result = self.match_with(a, b, config).await?;
+                let mut vm = ViewMatch::as_is(result, a.sparse.clone(), b.sparse.clone());
+                self.densify_view(&mut vm, a, b, config);
+                Ok(vm)
+            }
+        }
     }
 
-    /// [`Self::match_views`], telling `on_view` before each view; an error from it ends the
-    /// match with that error.
-    pub async fn match_views_reporting(
+    async fn match_views(
         &self,
         a: &Features,
         a_image: Option<&RgbImage>,

@@ -25,7 +25,15 @@ const SEAL: &[u8; 8] = b"UR2KSEAL";
 
 /// 64-bit FNV-1a: catches flipped and missing bytes; not meant to resist forgery.
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    fnv1a_extend(FNV1A_START, bytes)
+}
+
+/// FNV-1a's starting state, and its step over more bytes: a hash that stays the same across
+/// builds (the seals here, the training cache's keys).
+pub const FNV1A_START: u64 = 0xcbf2_9ce4_8422_2325;
+
+pub fn fnv1a_extend(hash: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(hash, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
 /// Appends the seal to a file's bytes.

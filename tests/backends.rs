@@ -7,6 +7,7 @@ mod common;
 
 use burn::tensor::Device;
 use ur2kid::config::parse_value;
+use ur2kid::features::global::cosine;
 use ur2kid::{Features, Ur2kid};
 
 fn extract(device: Device, heads: &str) -> Features {
@@ -25,13 +26,13 @@ fn extract(device: Device, heads: &str) -> Features {
 /// the same descriptors.
 fn assert_agree(a: &Features, b: &Features, name: &str) {
     let (a, b) = (&a.sparse, &b.sparse);
-    let g: f32 = a.global.iter().zip(&b.global).map(|(x, y)| x * y).sum();
+    let g = cosine(&a.global, &b.global);
     assert!(g > 0.9999, "{name}: global cosine {g}");
     let mut same = 0;
     for (i, p) in a.keypoints.iter().enumerate() {
         let hit = b.keypoints.iter().position(|q| (p[0] - q[0]).abs() < 0.05 && (p[1] - q[1]).abs() < 0.05);
         if let Some(j) = hit {
-            let cos: f32 = a.descriptor(i).iter().zip(b.descriptor(j)).map(|(x, y)| x * y).sum();
+            let cos = cosine(a.descriptor(i), b.descriptor(j));
             assert!(cos > 0.999, "{name}: descriptor cosine {cos}");
             same += 1;
         }

@@ -39,6 +39,7 @@ fn children_peak_bytes() -> u64 {
     let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
     // SAFETY: getrusage fills the struct it is given.
     unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, usage.as_mut_ptr()) };
+    // SAFETY: zeroed, then filled by getrusage: every field is initialised.
     unsafe { usage.assume_init() }.ru_maxrss as u64 * 1024
 }
 

@@ -123,7 +123,7 @@ fn a_verified_pair_gains_the_matches_its_model_leads_to() {
     let [a, b, c] = [&ia, &ib, &ic].map(|img| pollster::block_on(model.extract(img)).unwrap());
     let matched = |other: &Features, img, densify: &str| {
         let config = with(&model, &[("densify", densify)]);
-        pollster::block_on(model.match_views(&a, Some(&ia), other, img, &config)).unwrap().result
+        pollster::block_on(model.match_pair(&a, Some(&ia), other, Some(img), &config, |_| Ok(()))).unwrap().result
     };
     let (plain, dense, unrelated) = (matched(&b, &ib, "false"), matched(&b, &ib, "true"), matched(&c, &ic, "true"));
     eprintln!(
@@ -141,7 +141,7 @@ fn a_verified_pair_gains_the_matches_its_model_leads_to() {
     assert!(!unrelated.same_place && unrelated.num_inliers == unrelated.mutual_inliers);
     // Confident once densified, so `auto` tries no views (it tried 28 in 7 s before).
     let auto = with(&model, &[("views", "auto")]);
-    let vm = pollster::block_on(model.match_views(&a, Some(&ia), &b, &ib, &auto)).unwrap();
+    let vm = pollster::block_on(model.match_pair(&a, Some(&ia), &b, Some(&ib), &auto, |_| Ok(()))).unwrap();
     assert_eq!((vm.views_tried, vm.result.num_inliers), (0, dense.num_inliers));
 }
 
@@ -157,7 +157,7 @@ fn matches_searched_along_epipolar_lines_land_where_the_truth_puts_them() {
         common::open("homography/oxford-affine/graf/img3.png"),
     );
     let [a, b] = [&ia, &ib].map(|img| pollster::block_on(model.extract(img)).unwrap());
-    let vm = pollster::block_on(model.match_views(&a, Some(&ia), &b, &ib, model.config())).unwrap();
+    let vm = pollster::block_on(model.match_pair(&a, Some(&ia), &b, Some(&ib), model.config(), |_| Ok(()))).unwrap();
     let r = &vm.result;
     let plain = pollster::block_on(model.match_features(&a, &b)).unwrap();
     let h = homography("homography/oxford-affine/graf/H1to3p");

@@ -3,6 +3,7 @@
 
 mod common;
 
+use ur2kid::features::global::cosine;
 use ur2kid::retrieval::{FORMAT_VERSION, Index};
 use ur2kid::{Config, SparseFeatures};
 
@@ -80,7 +81,7 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     assert_eq!((loaded.descriptor_bits(), loaded.to_bytes()), (4, b4));
     let back = loaded.features("a").unwrap();
     for (a, b) in back.descriptors.chunks(5).zip(odd.descriptors.chunks(5)) {
-        let cos: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+        let cos = cosine(a, b);
         assert!(cos > 0.98, "{a:?} {b:?}");
     }
 }
@@ -174,6 +175,6 @@ fn the_same_place_comes_first_after_reranking() {
     let loaded = Index::from_bytes(&before).unwrap();
     assert!(loaded.expect_features(&id).is_ok(), "the id survives the file");
     // The teacher with GeM reads no heads: other heads do not change its features.
-    let plain = ur2kid::Config { global: ur2kid::config::GlobalHead::Gem, ..model.config().clone() };
+    let plain = ur2kid::Config { global: ur2kid::heads::GlobalHead::Gem, ..model.config().clone() };
     assert_eq!(model.features_id(&plain), other.features_id(&plain));
 }

@@ -5,11 +5,12 @@
 mod common;
 
 use nalgebra::Matrix3;
+use ur2kid::config::View;
 use ur2kid::config::{ViewMode, parse_value};
 use ur2kid::geometry::Affine;
 use ur2kid::image::warp::{resize, warp_affine};
 use ur2kid::metrics::corner_error;
-use ur2kid::views::{CONFIDENT_INLIERS, View, ViewMatch, ViewProgress};
+use ur2kid::views::{CONFIDENT_INLIERS, ViewMatch, ViewProgress};
 use ur2kid::{Config, Features, Ur2kid};
 
 fn setup() -> (Ur2kid, Config) {
@@ -41,7 +42,7 @@ fn match_views(
     let mut reports: Vec<ViewProgress> = Vec::new();
     // No time budget: what is tried must not depend on the machine's speed.
     let config = Config { views, views_budget: 0.0, ..config.clone() };
-    let vm = pollster::block_on(model.match_views_reporting(a, a_image, &fb, b, &config, |p| {
+    let vm = pollster::block_on(model.match_pair(a, a_image, &fb, Some(b), &config, |p| {
         reports.push(p.clone());
         Ok(())
     }))
@@ -255,7 +256,7 @@ fn a_report_that_fails_stops_the_match() {
     let fb = extract(&model, &b);
     let config = Config { views: ViewMode::Auto, views_budget: 0.0, ..config };
     let mut seen = 0;
-    let stopped = pollster::block_on(model.match_views_reporting(&a, Some(&img), &fb, &b, &config, |_| {
+    let stopped = pollster::block_on(model.match_pair(&a, Some(&img), &fb, Some(&b), &config, |_| {
         seen += 1;
         Err(ur2kid::Error::Stopped("enough".into()))
     }));

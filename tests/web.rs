@@ -3,6 +3,7 @@
 #![cfg(target_arch = "wasm32")]
 
 use js_sys::{Float32Array, Object, Reflect, Uint8Array, Uint32Array};
+use ur2kid::features::global::cosine;
 use ur2kid::web::Matcher;
 use wasm_bindgen::{JsCast, JsValue};
 use wasm_bindgen_futures::JsFuture;
@@ -39,6 +40,13 @@ fn num(o: &JsValue, key: &str) -> f64 {
 
 fn error_message(e: JsValue) -> String {
     e.dyn_into::<js_sys::Error>().map(|e| String::from(e.message())).expect("a JS Error")
+}
+
+/// The `code` of a library exception, which also has the name "Ur2kidError".
+fn error_code(e: &JsValue) -> String {
+    let name = e.dyn_ref::<js_sys::Error>().map(|e| String::from(e.name()));
+    assert_eq!(name.as_deref(), Some("Ur2kidError"), "{e:?}");
+    field(e, "code").as_string().expect("a code")
 }
 
 /// The message of a promise that must reject (without printing a large resolved value).
@@ -146,7 +154,7 @@ async fn views_turn_the_second_photo_back() {
     // Features cannot be turned: a clear error.
     let f = JsFuture::from(m.extract(fixture(fixtures::PHOTO_B))).await.unwrap();
     let e = rejection("views of features", m.match_(fixture(fixtures::PHOTO_A), f, auto)).await;
-    assert!(e.contains("needs the second photo as an image"), "{e}");
+    assert!(e.contains("need photo B as an image"), "{e}");
 }
 
 #[wasm_bindgen_test]
@@ -182,7 +190,9 @@ async fn trained_heads_are_built_in_and_options_are_checked() {
         let e = rejection(key, m.match_(teacher.clone(), teacher.clone(), options(&[(key, value.clone())]))).await;
         assert!(e.contains(named), "{key}: {e}");
         let create = options(&[("weights", fixture(fixtures::WEIGHTS)), (key, value)]);
-        let e = error_message(Matcher::create(create).await.err().expect("a bad option must fail"));
+        let e = Matcher::create(create).await.err().expect("a bad option must fail");
+        assert_eq!(error_code(&e), "invalid-option", "{key}");
+        let e = error_message(e);
         assert!(e.contains(named), "{key}: {e}");
     }
 }
@@ -218,7 +228,9 @@ async fn extracted_features_match_like_images() {
 async fn bad_input_throws_errors_with_messages() {
     let m = matcher("cpu").await.expect("create");
     let not_an_image = Uint8Array::from(&b"definitely not a JPEG"[..]).into();
-    let e = rejection("text bytes", m.extract(not_an_image)).await;
+    let e = JsFuture::from(m.extract(not_an_image)).await.err().expect("text bytes");
+    assert_eq!(error_code(&e), "unsupported-image");
+    let e = error_message(e);
     assert!(e.contains("not a supported image"), "{e}");
     let photo = fixtures::PHOTO_A.unwrap();
     let e = rejection("truncated JPEG", m.extract(Uint8Array::from(&photo[..photo.len() / 2]).into())).await;
@@ -253,7 +265,7 @@ async fn webgpu_agrees_with_cpu() {
     let fg = JsFuture::from(gpu.extract(a.clone())).await.expect("gpu extract");
     let fc = JsFuture::from(cpu.extract(a)).await.expect("cpu extract");
     let global = |f: &JsValue| field(f, "global").dyn_into::<Float32Array>().unwrap().to_vec();
-    let cos: f32 = global(&fg).iter().zip(global(&fc)).map(|(x, y)| x * y).sum();
+    let cos = cosine(&global(&fg), &global(&fc));
     assert!(cos > 0.999, "global descriptors differ: cosine {cos}");
     let kps = |f: &JsValue| field(f, "keypoints").dyn_into::<Float32Array>().unwrap().to_vec();
     let (kg, kc) = (kps(&fg), kps(&fc));
@@ -293,7 +305,7 @@ async fn blob_image_bitmap_and_image_data_work_like_bytes() {
             "{name}"
         );
         // The browser's JPEG decoder differs from the image crate's by a grey level here and there.
-        let cos: f32 = global(&f).iter().zip(global(&reference)).map(|(x, y)| x * y).sum();
+        let cos = cosine(&global(&f), &global(&reference));
         assert!(cos > 0.99, "{name}: global cosine {cos}");
         let ratio = count(&f) / count(&reference);
         assert!((0.9..=1.1).contains(&ratio), "{name}: {} keypoints against {}", count(&f), count(&reference));
@@ -358,13 +370,17 @@ async fn index_adds_searches_reranks_and_round_trips() {
 
     let bytes = index.to_bytes().to_vec();
     let truncated = Uint8Array::from(&bytes[..bytes.len() - 9]).into();
-    let e = error_message(Index::from_bytes(truncated, &m).err().expect("truncated"));
+    let e = Index::from_bytes(truncated, &m).err().expect("truncated");
+    assert_eq!(error_code(&e), "damaged-file");
+    let e = error_message(e);
     assert!(e.contains("truncated"), "{e}");
     // A matcher whose features do not compare (another block weight) refuses the index.
     let reweighed =
         options(&[("weights", fixture(fixtures::WEIGHTS)), ("backend", "cpu".into()), ("b2Weight", 0.5.into())]);
     let other = Matcher::create(reweighed).await.expect("create");
-    let e = error_message(Index::from_bytes(index.to_bytes().into(), &other).err().expect("other features"));
+    let e = Index::from_bytes(index.to_bytes().into(), &other).err().expect("other features");
+    assert_eq!(error_code(&e), "other-extraction");
+    let e = error_message(e);
     assert!(e.contains("another extraction"), "{e}");
     let mut newer = bytes.clone();
     newer[8] = 99;

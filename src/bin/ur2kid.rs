@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use ur2kid::model::Variant;
+use ur2kid::types::FeaturesFile;
+use ur2kid::views::ViewProgress;
 use ur2kid::{Error, Features, Result, Ur2kid, weights};
 
 #[derive(Parser)]
@@ -103,12 +105,12 @@ enum Command {
     /// Calibrate the same-place verdict of a heads file (--heads, default the shipped ones)
     /// again on the photos it held out, and write the file with the new rules.
     Calibrate {
-        #[arg(long, default_value = "../shared/data/train")]
+        #[arg(long, default_value = ur2kid::train::DEFAULT_DATA)]
         data: PathBuf,
-        #[arg(long, default_value = "heads/ur2kid-lite0-heads.bpk")]
+        #[arg(long, default_value = ur2kid::train::DEFAULT_HEADS)]
         out: PathBuf,
         /// Where the pairs' scores and inliers are written (verdict-pairs.csv).
-        #[arg(long, default_value = "docs/training")]
+        #[arg(long, default_value = ur2kid::train::DEFAULT_LOG_DIR)]
         log_dir: PathBuf,
         /// Pairs per label (same place, other place).
         #[arg(long, default_value_t = 300)]
@@ -211,7 +213,7 @@ fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
         && !meta.is_file()
     {
         if meta.is_dir() {
-            return Err(Error::Write { path: path.display().to_string(), message: "is a folder".into() });
+            return Err(Error::write(path, std::io::Error::other("is a folder")));
         }
         return std::fs::OpenOptions::new()
             .write(true)
@@ -254,7 +256,7 @@ fn load(cli: &Cli, pairs: &[(&str, serde_json::Value)]) -> Result<Ur2kid> {
     config.apply(pairs.iter().cloned())?;
     let path = weights_path(cli, &weights::backbone_file(Variant::Lite0));
     let bytes = read(&path).map_err(|e| match e {
-        Error::Io { path, message } => Error::Weights(format!("{path}: {message} (run scripts/fetch-weights)")),
+        Error::Io { path, source } => Error::Weights(format!("{path}: {source} (run scripts/fetch-weights)")),
         other => other,
     })?;
     let mut model = Ur2kid::from_bytes(&bytes, device(cli)?)?;
@@ -264,30 +266,6 @@ fn load(cli: &Cli, pairs: &[(&str, serde_json::Value)]) -> Result<Ur2kid> {
     // The options given on top of the model's defaults (which lack the heads it has none for).
     model.configure(pairs.iter().cloned())?;
     Ok(model)
-}
-
-#[derive(Serialize)]
-struct ExtractJson<'a> {
-    width: u32,
-    height: u32,
-    keypoints: &'a [[f32; 2]],
-    scores: &'a [f32],
-    descriptors: Vec<&'a [f32]>,
-    global: &'a [f32],
-    timings: &'a ur2kid::pipeline::ExtractTimings,
-}
-
-fn extract_json(f: &Features) -> ExtractJson<'_> {
-    let s = &f.sparse;
-    ExtractJson {
-        width: s.width,
-        height: s.height,
-        keypoints: &s.keypoints,
-        scores: &s.scores,
-        descriptors: (0..s.len()).map(|i| s.descriptor(i)).collect(),
-        global: &s.global,
-        timings: &f.timings,
-    }
 }
 
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
@@ -412,7 +390,7 @@ struct MatchJson<'a> {
     result: &'a ur2kid::MatchResult,
     extract_ms: [f64; 2],
     /// The synthesised view of the second photo that won (`null`: the photo as it is).
-    view: Option<ur2kid::views::View>,
+    view: Option<ur2kid::config::View>,
     /// Whether the first photo was then warped onto the second by that view's match.
     aligned: bool,
     views_tried: usize,
@@ -428,7 +406,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             std::fs::create_dir_all(dir).map_err(|e| Error::write(dir, e))?;
             let mut bad = 0;
             for (p, out) in paths.iter().zip(&outputs) {
-                match extract(&model, p).and_then(|(f, _)| write_json(out, &extract_json(&f))) {
+                match extract(&model, p).and_then(|(f, _)| write_json(out, &FeaturesFile::from(&f))) {
                     Ok(()) => {}
                     Err(e) if is_per_input(&e) => {
                         eprintln!("ur2kid: {e}");
@@ -446,7 +424,7 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             check_output(out, &[img])?;
             let model = load(&cli, &pairs)?;
             let (f, _) = extract(&model, img)?;
-            write_json(out, &extract_json(&f))?;
+            write_json(out, &FeaturesFile::from(&f))?;
         }
         Command::Match { a, b, json, viz } => {
             for out in json.iter().chain(viz) {
@@ -455,34 +433,19 @@ fn run(cli: Cli, pairs: Vec<(&str, serde_json::Value)>) -> Result<usize> {
             let model = load(&cli, &pairs)?;
             let (fa, ia) = features_of(&model, a)?;
             let (fb, ib) = features_of(&model, b)?;
-            let vm = match &ib {
-                // Views may take seconds each: say which one runs, on stderr.
-                Some(ib) => {
-                    pollster::block_on(model.match_views_reporting(&fa, ia.as_ref(), &fb, ib, model.config(), |p| {
-                        eprintln!(
-                            "view {}/{}: {} ({} inliers so far, {:.1} s)",
-                            p.index,
-                            p.planned,
-                            ur2kid::views::try_name(p.view.as_ref(), p.aligning),
-                            p.best_inliers,
-                            p.elapsed_ms / 1e3
-                        );
-                        Ok(())
-                    }))?
-                }
-                None if model.config().views != ur2kid::config::ViewMode::Fast => {
-                    return Err(Error::InvalidArgument(format!(
-                        "--views needs {} as a photo: features cannot be turned or tilted",
-                        b.display()
-                    )));
-                }
-                None => {
-                    let r = pollster::block_on(model.match_features(&fa, &fb))?;
-                    let mut vm = ur2kid::views::ViewMatch::as_is(r, fa.sparse.clone(), fb.sparse.clone());
-                    model.densify_view(&mut vm, &fa, &fb, model.config());
-                    vm
-                }
+            // Views may take seconds each: say which one runs, on stderr.
+            let report = |p: &ViewProgress| {
+                let name = ur2kid::views::try_name(p.view.as_ref(), p.aligning);
+                eprintln!(
+                    "view {}/{}: {name} ({} inliers so far, {:.1} s)",
+                    p.index,
+                    p.planned,
+                    p.best_inliers,
+                    p.elapsed_ms / 1e3
+                );
+                Ok(())
             };
+            let vm = pollster::block_on(model.match_pair(&fa, ia.as_ref(), &fb, ib.as_ref(), model.config(), report))?;
             let r = &vm.result;
             println!(
                 "keypoints {} / {}, matches {}, inliers {}{}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",

@@ -22,7 +22,8 @@ pub fn global_descriptor(levels: &[Tensor<4>]) -> Tensor<2> {
     l2_normalize(Tensor::cat(pooled, 1))
 }
 
-/// Cosine similarity of two L2-normalised descriptors.
+/// Cosine similarity of two L2-normalised descriptors (summed in order: the figures that rank by
+/// it stay bit for bit; `local::dot` is the faster one for long scans).
 pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }

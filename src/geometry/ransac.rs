@@ -66,8 +66,10 @@ pub struct Ransac {
 }
 
 impl Ransac {
+    pub const DEFAULT_MAX_ITERATIONS: usize = 5000;
+
     pub fn new(model: GeometryModel, threshold_px: f64) -> Self {
-        Self { model, threshold_px, confidence: 0.9999, max_iterations: 5000, seed: 0x5eed }
+        Self { model, threshold_px, confidence: 0.9999, max_iterations: Self::DEFAULT_MAX_ITERATIONS, seed: 0x5eed }
     }
 }
 

@@ -17,9 +17,24 @@ use burn::tensor::{Bytes, DType, Device};
 use burn_store::{BurnpackStore, FloatCastAdapter, ModuleSnapshot};
 use serde::{Deserialize, Serialize};
 
-use crate::config::GlobalHead;
 use crate::error::{Error, Result};
 use crate::model::Variant;
+
+/// Which map a keypoint step reads: the teacher (backbone stages 3 + 5) or the trained student.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LocalHead {
+    Teacher,
+    Student,
+}
+
+/// The global descriptor: GeM of the backbone stages as they are, or the trained FPN.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GlobalHead {
+    Gem,
+    Fpn,
+}
 
 const METADATA_KEY: &str = "ur2kid-heads";
 

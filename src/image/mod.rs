@@ -119,7 +119,7 @@ fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage> {
 /// device) before opening it, so that neither can hang or exhaust memory.
 pub fn read_file(path: &std::path::Path, max_bytes: u64) -> Result<Vec<u8>> {
     use std::io::Read;
-    let fail = |message: String| Error::Io { path: path.display().to_string(), message };
+    let fail = |message: String| Error::io(path, std::io::Error::other(message));
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if !meta.is_file() {
         return Err(fail(if meta.is_dir() { "is a folder".into() } else { "not a regular file".into() }));

@@ -99,7 +99,7 @@ pub fn guided_matches(
                 {
                     return;
                 }
-                let s: f32 = da.iter().zip(b.descriptor(j)).map(|(x, y)| x * y).sum();
+                let s = crate::features::global::cosine(da, b.descriptor(j));
                 if s > best.0 {
                     second = best.0;
                     best = (s, j as u32);

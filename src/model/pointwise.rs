@@ -54,6 +54,7 @@ const COLUMNS: usize = 16;
 struct Columns(*mut f32);
 // SAFETY: the blocks of `in_column_blocks` write disjoint columns.
 unsafe impl Send for Columns {}
+// SAFETY: as for `Send`: no two tasks write the same column.
 unsafe impl Sync for Columns {}
 
 impl Columns {

@@ -89,6 +89,7 @@ impl RowWriter {
     /// # Safety
     /// `at + values.len()` is within the buffer and no other thread writes there.
     unsafe fn write(&self, at: usize, values: &[f32]) {
+        // SAFETY: the caller keeps `at + values.len()` within the buffer, written by it alone.
         unsafe { std::ptr::copy_nonoverlapping(values.as_ptr(), self.0.add(at), values.len()) }
     }
 }

@@ -8,9 +8,12 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::config::{Config, GlobalHead, LocalHead};
+use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::pipeline::{SparseFeatures, Ur2kid};
+use crate::heads::{GlobalHead, LocalHead};
+use crate::pipeline::Ur2kid;
+use crate::types::SparseFeatures;
+use crate::weights::{FNV1A_START, fnv1a_extend};
 
 const MAGIC: &[u8; 8] = b"UR2KTC02";
 
@@ -109,16 +112,10 @@ fn get_f32s(r: &mut impl Read) -> std::io::Result<Vec<f32>> {
     Ok(buf.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect())
 }
 
-/// FNV-1a: a hash that stays the same across builds, for cache keys.
+/// FNV-1a of the parts, each closed by a 0xff byte (so that `["a", "bc"]` and `["ab", "c"]`
+/// differ), for cache keys.
 pub fn fnv1a(parts: &[&[u8]]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for part in parts {
-        for &b in *part {
-            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-        }
-        h = (h ^ 0xff).wrapping_mul(0x0100_0000_01b3);
-    }
-    h
+    parts.iter().fold(FNV1A_START, |h, part| fnv1a_extend(fnv1a_extend(h, part), &[0xff]))
 }
 
 /// What the cached features depend on.

@@ -27,27 +27,33 @@ use serde::{Deserialize, Serialize};
 use self::cache::{CacheSettings, Cached};
 use self::data::Photo;
 use self::tuples::{Positive, Tuple};
-use crate::config::{Config, GlobalHead};
+use crate::config::Config;
 use crate::error::{Error, Result};
+use crate::heads::GlobalHead;
 use crate::heads::{Fpn, Heads, HeadsConfig, HeadsInfo, SamePlaceRule, Student, ValidationSplit};
 use crate::metrics::{RetrievalScores, balanced_accuracy, rank_each_against_the_rest};
 use crate::pipeline::Ur2kid;
 use crate::rng::Rng;
 
+/// Where `ur2kid train` and `ur2kid calibrate` read and write by default.
+pub const DEFAULT_DATA: &str = "../shared/data/train";
+pub const DEFAULT_HEADS: &str = "heads/ur2kid-lite0-heads.bpk";
+pub const DEFAULT_LOG_DIR: &str = "docs/training";
+
 /// `ur2kid train`'s options.
 #[derive(clap::Args, Clone, Debug, Serialize, Deserialize)]
 pub struct TrainConfig {
     /// The collection: places/<place>/*.jpg and optionally sf-streets/*.jpg with gps.tsv.
-    #[arg(long, default_value = "../shared/data/train")]
+    #[arg(long, default_value = DEFAULT_DATA)]
     pub data: PathBuf,
     /// The heads file to write.
-    #[arg(long, default_value = "heads/ur2kid-lite0-heads.bpk")]
+    #[arg(long, default_value = DEFAULT_HEADS)]
     pub out: PathBuf,
     /// Cached features, verified pairs and checkpoints (default: $HOME/.cache/ur2kid/train).
     #[arg(long)]
     pub cache: Option<PathBuf>,
     /// Loss curves and validation figures (CSV and PNG).
-    #[arg(long, default_value = "docs/training")]
+    #[arg(long, default_value = DEFAULT_LOG_DIR)]
     pub log_dir: PathBuf,
     #[arg(long, default_value_t = 10)]
     pub epochs: usize,
@@ -1086,7 +1092,7 @@ fn calibrate_verdicts(
         let (fi, gi) = &features[&i];
         let (fj, gj) = &features[&j];
         let r = pollster::block_on(model.match_features(fi, fj))?;
-        let gem_score: f32 = gi.iter().zip(gj).map(|(a, b)| a * b).sum();
+        let gem_score = crate::features::global::cosine(gi, gj);
         csv.push_str(&format!(
             "{},{},{},{:.4},{:.4},{},{}\n",
             relative(&photos[i].path, settings.data),

@@ -10,7 +10,9 @@ use super::cache::Cached;
 use super::data::Photo;
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::pipeline::{Features, Ur2kid};
+use crate::features::global::cosine;
+use crate::pipeline::Ur2kid;
+use crate::types::Features;
 
 /// A verified pair: photo indices and the inliers that verified it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -25,10 +27,6 @@ pub struct Tuple {
     pub query: usize,
     pub positive: usize,
     pub negatives: Vec<usize>,
-}
-
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// For each photo in `pool`, its `candidates` most similar (untrained GeM) photos of the pool
@@ -51,7 +49,7 @@ pub fn verify_positives(
             .iter()
             .copied()
             .filter(|&j| j != i && photos[i].may_overlap(&photos[j]))
-            .map(|j| (dot(&cache[i].teacher.global, &cache[j].teacher.global), j))
+            .map(|j| (cosine(&cache[i].teacher.global, &cache[j].teacher.global), j))
             .collect();
         near.sort_by(|a, b| b.0.total_cmp(&a.0));
         for &(_, j) in near.iter().take(candidates) {
@@ -77,9 +75,9 @@ pub fn verify_positives(
 /// Matching settings for the cached teacher features (no heads involved).
 fn cache_config() -> Config {
     Config {
-        descriptor: crate::config::LocalHead::Teacher,
-        detect_on: crate::config::LocalHead::Teacher,
-        global: crate::config::GlobalHead::Gem,
+        descriptor: crate::heads::LocalHead::Teacher,
+        detect_on: crate::heads::LocalHead::Teacher,
+        global: crate::heads::GlobalHead::Gem,
         ..Config::default()
     }
 }
@@ -136,7 +134,7 @@ pub fn mine(
             let mut ranked: Vec<(f32, usize)> = pool_globals
                 .iter()
                 .filter(|(j, _)| photos[*q].is_other_place(&photos[*j]))
-                .map(|(j, g)| (dot(&gq, g), *j))
+                .map(|(j, g)| (cosine(&gq, g), *j))
                 .collect();
             ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
             let mut groups = HashSet::new();

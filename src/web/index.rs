@@ -1,0 +1,162 @@
+//! `Index`: a photo collection searched by the global descriptor and re-ranked by local matches.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use js_sys::{Array, Object, Promise, Reflect, Uint8Array};
+use wasm_bindgen::prelude::*;
+use wasm_bindgen_futures::future_to_promise;
+
+use super::convert::{features_to_js, option_pairs, set, timings_to_js};
+use super::input::bytes_of;
+use super::js_error;
+use super::matcher::{Inner, Matcher};
+use crate::retrieval::{self, DEFAULT_RERANK, DEFAULT_TOP, Hit};
+use crate::types::Features;
+use crate::{Error, Result};
+
+/// A photo collection: global search, re-ranked by verified local matches. Keeps per photo its
+/// global descriptor and sparse features (8-bit descriptors), not the dense maps.
+#[wasm_bindgen]
+pub struct Index {
+    /// Borrowed only between awaits, so that calls made while another one waits never clash.
+    pub(super) index: Rc<RefCell<retrieval::Index>>,
+    pub(super) matcher: Rc<Inner>,
+}
+
+#[wasm_bindgen]
+impl Index {
+    /// `Index.fromBytes(bytes, matcher)`: an index saved by `toBytes` (or the CLI's
+    /// `ur2kid index`), searched with `matcher`; refused when its features are not the
+    /// matcher's (other weights, heads or descriptor settings: build it again).
+    #[wasm_bindgen(js_name = "fromBytes")]
+    pub fn from_bytes(
+        #[wasm_bindgen(unchecked_param_type = "Uint8Array | ArrayBuffer")] bytes: JsValue,
+        matcher: &Matcher,
+    ) -> std::result::Result<Index, JsValue> {
+        let bytes = bytes_of(&bytes)
+            .ok_or_else(|| js_error(Error::InvalidArgument("expected a Uint8Array or an ArrayBuffer".into())))?;
+        let index = retrieval::Index::from_bytes(&bytes).map_err(js_error)?;
+        let engine = &matcher.inner.engine;
+        index.expect_features(&engine.features_id(engine.config())).map_err(js_error)?;
+        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: matcher.inner.clone() })
+    }
+
+    /// The versioned binary form, for `Index.fromBytes`.
+    #[wasm_bindgen(js_name = "toBytes")]
+    pub fn to_bytes(&self) -> Uint8Array {
+        Uint8Array::from(&self.index.borrow().to_bytes()[..])
+    }
+
+    /// The number of photos.
+    #[wasm_bindgen(getter)]
+    pub fn size(&self) -> u32 {
+        self.index.borrow().len() as u32
+    }
+
+    /// The photos' ids, in the order they were added.
+    pub fn ids(&self) -> Vec<String> {
+        self.index.borrow().ids().map(String::from).collect()
+    }
+
+    pub fn has(&self, id: &str) -> bool {
+        self.index.borrow().stamp(id).is_some()
+    }
+
+    /// Removes a photo; false if it was not there.
+    pub fn remove(&self, id: &str) -> bool {
+        self.index.borrow_mut().remove(id)
+    }
+
+    /// Adds a photo (an image, or features from `extract`) under `id`, replacing one of the
+    /// same id. A photo that fails leaves the index as it was.
+    #[wasm_bindgen(unchecked_return_type = "Promise<Added>")]
+    pub fn add(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "string")] id: JsValue,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] image: JsValue,
+    ) -> Promise {
+        let (index, inner) = (self.index.clone(), self.matcher.clone());
+        future_to_promise(async move {
+            let id = id_of(&id).map_err(js_error)?;
+            let config = inner.engine.config();
+            let (f, extracted) =
+                inner.features(&image, config).await.map(|(f, img)| (f, img.is_some())).map_err(js_error)?;
+            index.borrow_mut().add(&id, &f.sparse, 0, config, &inner.engine.features_id(config)).map_err(js_error)?;
+            let o = Object::new();
+            set(&o, "id", id);
+            set(&o, "width", f.sparse.width);
+            set(&o, "height", f.sparse.height);
+            set(&o, "numKeypoints", f.sparse.len() as u32);
+            let timings: JsValue = if extracted { timings_to_js(&f.timings).into() } else { JsValue::NULL };
+            set(&o, "timings", timings);
+            Ok(o.into())
+        })
+    }
+
+    /// The photos most like `query` (an image, or features), best first: `top` by the global
+    /// descriptor, the first `rerank` of them re-ranked by verified local matches.
+    #[wasm_bindgen(unchecked_return_type = "Promise<SearchHit[]>")]
+    pub fn search(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] query: JsValue,
+        #[wasm_bindgen(unchecked_param_type = "SearchOptions | undefined")] options: JsValue,
+    ) -> Promise {
+        let (index, inner) = (self.index.clone(), self.matcher.clone());
+        future_to_promise(async move {
+            let (top, rerank) = search_options(&options).map_err(js_error)?;
+            index.borrow().expect_features(&inner.engine.features_id(inner.engine.config())).map_err(js_error)?;
+            let (q, _) = inner.features(&query, inner.engine.config()).await.map_err(js_error)?;
+            let shortlist = index.borrow().shortlist(&q.sparse.global, top, rerank).map_err(js_error)?;
+            let hits = shortlist.rerank(&inner.engine, &q.sparse).await.map_err(js_error)?;
+            Ok(hits.iter().map(hit_to_js).collect::<Array>().into())
+        })
+    }
+
+    /// The sparse features of a photo (no dense maps), or undefined.
+    #[wasm_bindgen(unchecked_return_type = "Features | undefined")]
+    pub fn get(&self, id: &str) -> JsValue {
+        match self.index.borrow().features(id) {
+            Some(sparse) => {
+                let o = features_to_js(&Features::from(sparse));
+                let _ = Reflect::delete_property(&o, &"timings".into());
+                o.into()
+            }
+            None => JsValue::UNDEFINED,
+        }
+    }
+}
+
+fn id_of(id: &JsValue) -> Result<String> {
+    id.as_string()
+        .filter(|s| !s.is_empty())
+        .ok_or_else(|| Error::InvalidArgument("index: a photo id must be a non-empty string".into()))
+}
+
+fn search_options(options: &JsValue) -> Result<(usize, usize)> {
+    let (mut top, mut rerank) = (DEFAULT_TOP, DEFAULT_RERANK);
+    if options.is_undefined() || options.is_null() {
+        return Ok((top, rerank));
+    }
+    for (key, value) in option_pairs(options, &[])? {
+        let n = value.as_u64().filter(|&n| n <= u32::MAX as u64).ok_or_else(|| {
+            Error::InvalidArgument(format!("search: `{key}` must be a non-negative integer, got {value}"))
+        })? as usize;
+        match key.as_str() {
+            "top" => top = n,
+            "rerank" => rerank = n,
+            _ => return Err(Error::InvalidArgument(format!("search: unknown option `{key}` (top, rerank)"))),
+        }
+    }
+    Ok((top, rerank))
+}
+
+fn hit_to_js(h: &Hit) -> JsValue {
+    let o = Object::new();
+    set(&o, "id", h.id.as_str());
+    set(&o, "score", h.score);
+    set(&o, "inliers", h.inliers.map_or(JsValue::NULL, |n| (n as u32).into()));
+    set(&o, "reranked", h.inliers.is_some());
+    set(&o, "samePlace", h.same_place.map_or(JsValue::NULL, JsValue::from));
+    o.into()
+}
