@@ -2,9 +2,9 @@
 // Everything shown is derived from the variables below by render() and draw(); every message
 // carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
 import { createGallery } from "./gallery.js";
-import initWasm, { probeImage } from "./pkg/ur2kid.js";
+import initWasm, { confidentInliers, probeImage } from "./pkg/ur2kid.js";
+import { $, dropZone, errorText } from "./ui.js";
 
-const $ = (id) => document.getElementById(id);
 const SLOTS = ["a", "b"];
 const ms = (t) => (t == null ? "–" : `${Math.round(t)} ms`);
 
@@ -20,7 +20,6 @@ const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedA
 let match = null;        // { id, result, error, ms, views, progress }
 // Synthesised views of photo B ("Try harder" and the Views setting), for at most this many seconds.
 const VIEWS_BUDGET = { auto: 10, thorough: 60 };
-const CONFIDENT_INLIERS = 50;   // as in the library: fewer, and views may help
 let swRegistered = false;
 let everReady = false;   // a matcher has started in this page: a worker error now is a crash
 let restarts = [];       // when the worker was last restarted
@@ -32,7 +31,7 @@ const wasmReady = initWasm();
 function startWorker() {
   worker = new Worker("worker.js", { type: "module" });
   worker.onmessage = ({ data }) => {
-    if (gallery.isGalleryMessage(data.type) && (data.type !== "error" || data.op.startsWith("gallery-"))) {
+    if (data.channel === "gallery") {
       gallery.on[data.type](data);
       return;
     }
@@ -136,7 +135,7 @@ async function extract(slot) {
     if (photos[slot] !== p || p.id !== id) return;
     worker.postMessage({ type: "extract", id, slot, bytes }, [bytes]);
   } catch (e) {
-    if (photos[slot] === p && p.id === id) p.error = `Photo ${slot.toUpperCase()} (${p.file.name}) could not be read: ${e.message}`;
+    if (photos[slot] === p && p.id === id) p.error = `Photo ${slot.toUpperCase()} (${p.file.name}) could not be read: ${errorText(e)}`;
   }
   render();
 }
@@ -153,7 +152,7 @@ async function choose(slot, file) {
     probeImage(new Uint8Array(await file.arrayBuffer()));
   } catch (e) {
     if (photos[slot] !== p) return;
-    p.error = `Photo ${slot.toUpperCase()} (${file.name}): ${e.message}`;
+    p.error = `Photo ${slot.toUpperCase()} (${file.name}): ${errorText(e)}`;
     p.noPreview = true;
     render(); draw();
     return;
@@ -176,7 +175,7 @@ async function loadSamples() {
     }));
     SLOTS.forEach((s, i) => choose(s, files[i]));
   } catch (e) {
-    pageError = `Could not load the sample photos: ${e.message}`;
+    pageError = `Could not load the sample photos: ${errorText(e)}`;
     render();
   }
 }
@@ -270,7 +269,7 @@ function render() {
     : `${r.view ? viewName(r.view) : r.aligned ? "photo B as it is" : "photo B as it is (no view did better)"}`
       + `${r.aligned ? ", then the photos aligned by its match" : ""}; ${r.viewsTried} ${r.viewsTried === 1 ? "view" : "views"} tried in ${(r.timings.viewsMs / 1000).toFixed(1)} s`;
   // Offered once per pair, when the match is weak and no view was tried yet.
-  $("try-harder").hidden = !(r && !match.views && (r.mutualInliers < CONFIDENT_INLIERS || !r.samePlace));
+  $("try-harder").hidden = !(r && !match.views && (r.mutualInliers < confidentInliers() || !r.samePlace));
 
   const [ta, tb] = [photos.a?.timings, photos.b?.timings];
   const rows = ["preprocess", "network", "detect", "describe", "total"]
@@ -351,13 +350,7 @@ for (const slot of SLOTS) {
     if (input.files[0]) choose(slot, input.files[0]);
     input.value = "";  // so that choosing the same file again still counts
   });
-  zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
-  zone.addEventListener("dragleave", () => zone.classList.remove("over"));
-  zone.addEventListener("drop", (e) => {
-    e.preventDefault();
-    zone.classList.remove("over");
-    if (e.dataTransfer.files[0]) choose(slot, e.dataTransfer.files[0]);
-  });
+  dropZone(zone, (dataTransfer) => { if (dataTransfer.files[0]) choose(slot, dataTransfer.files[0]); });
 }
 // A photo dropped next to a zone would otherwise replace the page.
 for (const type of ["dragover", "drop"]) window.addEventListener(type, (e) => e.preventDefault());

@@ -8,20 +8,21 @@
 //                                          | { type: "error", id, message }
 // features: the sparse part of Features (no dense maps), its arrays transferred.
 // The one-thread build: the pool already runs a photo per core.
-import init, { Matcher } from "./pkg/ur2kid.js";
+import * as build from "./pkg/ur2kid.js";
 import { GALLERY_OPTIONS, copies, withGalleryImage } from "./photo.js";
+import { errorText } from "./ui.js";
 
 let wasm = null;
 let matcher = null;
 
 const handlers = {
   async init({ weights, backend }) {
-    wasm = await init();
-    matcher = await Matcher.create({ ...GALLERY_OPTIONS, weights, backend });
+    wasm = await build.default();
+    matcher = await build.Matcher.create({ ...GALLERY_OPTIONS, weights, backend });
     postMessage({ type: "ready", backend: matcher.backend });
   },
   async extract({ id, blob }) {
-    const { features, thumb, work } = await withGalleryImage(blob, async (input, full) => {
+    const { features, thumb, work } = await withGalleryImage(build, blob, async (input, full) => {
       const { width, height, keypoints, scores, descriptors, descriptorDim, global } = await matcher.extract(input);
       return { features: { width, height, keypoints, scores, descriptors, descriptorDim, global }, ...await copies(full, blob) };
     });
@@ -33,6 +34,6 @@ const handlers = {
 let queue = Promise.resolve();
 onmessage = ({ data }) => {
   queue = queue.then(() => handlers[data.type](data)).catch((e) => {
-    postMessage({ type: "error", id: data.id, message: (e && e.message) || String(e) });
+    postMessage({ type: "error", id: data.id, code: e?.code, message: errorText(e) });
   });
 };

@@ -2,7 +2,8 @@
 // IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
 // offline, finds it again. Photos go to the worker a few at a time (one more than it has
 // extraction workers, so none waits): the page stays responsive and Cancel stops at once.
-const $ = (id) => document.getElementById(id);
+import { $, dropZone, errorText } from "./ui.js";
+
 const TOP = 12;
 const RERANK = 12;
 // Written every so many photos (a quarter of the collection, at least 25: each save writes it
@@ -65,7 +66,7 @@ export function createGallery({ post, openPair, onChange }) {
     parallel: 1,             // the worker's extraction workers
     batch: null,             // { total, done, skipped, startedAt }
     unsaved: 0,
-    search: null,            // { id, label, query, hits, ms, error }
+    search: null,            // { id, label, query, hits, ms, error, waiting }: waiting until it can run
     warnings: [],
     error: null,
   };
@@ -88,7 +89,7 @@ export function createGallery({ post, openPair, onChange }) {
       post({ type: "gallery-open", id: nextId(), bytes: bytes ?? null });
     } catch (e) {
       g.state = "error";
-      g.error = `The collection could not be read from this browser's storage: ${e.message || e}`;
+      g.error = `The collection could not be read from this browser's storage: ${errorText(e)}`;
     }
     render();
   }
@@ -136,6 +137,7 @@ export function createGallery({ post, openPair, onChange }) {
       g.batch.finishedAt = performance.now();
       save();
     }
+    runWaitingSearch();
     render();
   }
 
@@ -167,17 +169,31 @@ export function createGallery({ post, openPair, onChange }) {
       await idb(g.db, "photos", "readwrite", (s) => s.clear());
       await idb(g.db, "meta", "readwrite", (s) => s.delete("index"));
     } catch (e) {
-      g.error = `The collection could not be removed from storage: ${e.message || e}`;
+      g.error = `The collection could not be removed from storage: ${errorText(e)}`;
       render();
     }
   }
 
+  // A search asked for before it can run (the collection still opening, or the photo clicked
+  // still being indexed) waits, and says so, rather than being dropped.
   function search(query, label) {
-    if (g.state !== "ready") return;
-    g.search = { id: nextId(), label, query, hits: null, error: null };
-    const q = query.key != null ? { key: query.key } : { blob: query.file };
-    post({ type: "gallery-search", id: g.search.id, query: q, top: TOP, rerank: RERANK });
+    g.search = { id: nextId(), label, query, hits: null, error: null, waiting: true };
+    runWaitingSearch();
     render();
+  }
+
+  function canSearch(query) {
+    if (g.state !== "ready") return false;
+    const indexing = (key) => g.queue.some((q) => q.key === key) || [...g.inflight.values()].some((q) => q.key === key);
+    return query.key == null || !indexing(query.key);
+  }
+
+  function runWaitingSearch() {
+    const s = g.search;
+    if (!s?.waiting || !canSearch(s.query)) return;
+    s.waiting = false;
+    const q = s.query.key != null ? { key: s.query.key } : { blob: s.query.file };
+    post({ type: "gallery-search", id: s.id, query: q, top: TOP, rerank: RERANK });
   }
 
   const file = (it) => new File([it.work], it.name, { type: it.work.type || "image/jpeg" });
@@ -205,7 +221,7 @@ export function createGallery({ post, openPair, onChange }) {
       try {
         await idb(g.db, "photos", "readwrite", (s) => s.put(record));
       } catch (e) {
-        g.warnings.push(`${key} is indexed but could not be stored (${e.message || e}); it will be gone after a reload`);
+        g.warnings.push(`${key} is indexed but could not be stored (${errorText(e)}); it will be gone after a reload`);
       }
       if (++g.unsaved >= Math.max(SAVE_EVERY, g.items.size / 4)) save();
       render();
@@ -222,7 +238,7 @@ export function createGallery({ post, openPair, onChange }) {
       try {
         await idb(g.db, "meta", "readwrite", (s) => s.put(bytes, "index"));
       } catch (e) {
-        g.warnings.push(`the index could not be stored (${e.message || e}); photos will be indexed again after a reload`);
+        g.warnings.push(`the index could not be stored (${errorText(e)}); photos will be indexed again after a reload`);
       }
       render();
     },
@@ -247,15 +263,17 @@ export function createGallery({ post, openPair, onChange }) {
 
   function status() {
     if (g.error) return ["error", g.error];
-    if (g.state === "loading") return ["loading", "Opening the collection…"];
+    const s = g.search;
+    const then = s?.waiting ? `, then searching for ${s.label}` : "";
+    if (g.state === "loading") return ["loading", `Opening the collection${then}…`];
     const n = g.items.size;
     const b = g.batch;
     const count = `${n} photo${n === 1 ? "" : "s"} in the collection`;
     if (b && !b.finishedAt) {
       const rate = b.done / ((performance.now() - b.startedAt) / 1000);
-      return ["indexing", `Indexing ${b.done + 1} of ${b.total}${b.done ? ` · ${rate.toFixed(1)} photos/s` : ""} · ${count}`];
+      return ["indexing", `Indexing ${b.done + 1} of ${b.total}${b.done ? ` · ${rate.toFixed(1)} photos/s` : ""} · ${count}${then}`];
     }
-    if (g.search && !g.search.hits && !g.search.error) return ["searching", `Searching ${count} for ${g.search.label}…`];
+    if (s && !s.hits && !s.error) return ["searching", `Searching ${count} for ${s.label}…`];
     if (b) {
       const rate = b.done / ((b.finishedAt - b.startedAt) / 1000);
       return ["ready", `${count} · last batch: ${b.done - b.skipped} indexed, ${b.skipped} skipped, ${rate.toFixed(1)} photos/s${size()}`];
@@ -313,10 +331,13 @@ export function createGallery({ post, openPair, onChange }) {
     const s = g.search;
     $("gallery-results-box").hidden = !s?.hits;
     if (!s?.hits) return;
-    $("results-for").textContent = `${s.label} (${(s.ms / 1000).toFixed(1)} s)`;
-    $("gallery-results").replaceChildren(...s.hits.map((h) => {
+    // Hits of photos no longer shown (removed meanwhile) are left out, and said to be.
+    const shown = s.hits.filter((h) => g.items.has(h.id));
+    const left = s.hits.length - shown.length;
+    const note = !s.hits.length ? ": nothing else in the collection" : left ? ` (${left} removed since left out)` : "";
+    $("results-for").textContent = `${s.label} (${(s.ms / 1000).toFixed(1)} s)${note}`;
+    $("gallery-results").replaceChildren(...shown.map((h) => {
       const it = g.items.get(h.id);
-      if (!it) return document.createComment(h.id);
       const el = tile(it, "gallery-result");
       el.classList.toggle("same-place", h.samePlace === true);
       const facts = document.createElement("span");
@@ -342,18 +363,12 @@ export function createGallery({ post, openPair, onChange }) {
     if (f) search({ file: f }, f.name);
     queryInput.value = "";
   });
-  for (const [zone, onFiles] of [
-    [$("gallery-drop"), (files) => add(files)],
-    [$("query-drop"), (files) => { const f = files[0]?.file ?? files[0]; if (f) search({ file: f }, f.name); }],
-  ]) {
-    zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
-    zone.addEventListener("dragleave", () => zone.classList.remove("over"));
-    zone.addEventListener("drop", async (e) => {
-      e.preventDefault();
-      zone.classList.remove("over");
-      onFiles(await droppedFiles(e.dataTransfer));
-    });
-  }
+  dropZone($("gallery-drop"), async (dataTransfer) => add(await droppedFiles(dataTransfer)));
+  dropZone($("query-drop"), async (dataTransfer) => {
+    const [first] = await droppedFiles(dataTransfer);
+    const f = first?.file ?? first;
+    if (f) search({ file: f }, f.name);
+  });
   $("gallery-cancel").addEventListener("click", cancel);
   $("gallery-clear").addEventListener("click", () => {
     if (!g.items.size || confirm(`Remove all ${g.items.size} photos from this browser?`)) clear();
@@ -370,5 +385,5 @@ export function createGallery({ post, openPair, onChange }) {
     open();
   }
 
-  return { open, restart, on, isGalleryMessage: (type) => type in on };
+  return { open, restart, on };
 }

@@ -1,7 +1,6 @@
 // Photos as the gallery's network sees them, decoded and scaled by the browser: decoding a
-// 12 MP JPEG in wasm costs more than the network. Shared by worker.js and extractor.js (both
-// have initialised the wasm module).
-import { probeImage } from "./pkg/ur2kid.js";
+// 12 MP JPEG in wasm costs more than the network. Shared by worker.js and extractor.js, each
+// with the build it runs (the threaded or the one-thread one: only that one is initialised).
 
 export const GALLERY_OPTIONS = { maxSize: 640 };   // the page's "fast" detail setting
 const WORK_SIZE = 1024;   // the stored copy that the two-photo view opens
@@ -23,10 +22,11 @@ async function jpeg(bitmap, size, quality) {
 }
 
 // Runs `use(input)` on the photo at the network's size; closes the bitmaps whatever happens.
-export async function withGalleryImage(blob, use) {
+// `build`: the wasm build's exports (its probeImage).
+export async function withGalleryImage(build, blob, use) {
   // The header first: a decompression bomb or a tiny image is refused with the library's own
   // reason before the browser is asked to decode it.
-  probeImage(new Uint8Array(await blob.arrayBuffer()));
+  build.probeImage(new Uint8Array(await blob.arrayBuffer()));
   let full;
   try {
     full = await createImageBitmap(blob, { imageOrientation: "from-image" });

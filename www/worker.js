@@ -1,5 +1,5 @@
 // Runs the matcher off the main thread so the page never freezes.
-// Protocol (page -> worker, answers worker -> page):
+// Protocol (page -> worker, answers worker -> page, each with `channel`: "pair" or "gallery"):
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter, threads } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
@@ -22,12 +22,14 @@
 //                                                (query: { key } of an indexed photo, or { blob })
 //   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
 //   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
-// Errors may carry `fatal` (a wasm trap) or `gpu` (WebGPU failed): the page then starts a new
+// Errors carry the library's `code` (ErrorCode in the package's types) where it has one, and
+// may carry `fatal` (a wasm trap) or `gpu` (WebGPU failed): the page then starts a new
 // worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
 // pkg/load.js picks the build: the threaded CPU one when this page is cross-origin isolated
 // and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
 import { load } from "./pkg/load.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
+import { errorText } from "./ui.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
 // "accurate": the paper's dilated backbone; "fast": the default undilated backbone on a
@@ -45,7 +47,9 @@ let gallery = null;   // { matcher, index, backend }
 const removedSince = new Map();   // key -> when it was last removed
 let api = null;       // the build in use: { Matcher, Index, memory }
 
-const messageOf = (e) => (e && e.message) || String(e);
+// Every answer names its channel: "pair" (the two-photo view) or "gallery".
+const toPair = (message, transfer = []) => postMessage({ channel: "pair", ...message }, transfer);
+const toGallery = (message, transfer = []) => postMessage({ channel: "gallery", ...message }, transfer);
 
 async function downloadWeights(fresh) {
   const res = await fetch(WEIGHTS_URL, fresh ? { cache: "reload" } : {});
@@ -59,7 +63,7 @@ async function downloadWeights(fresh) {
     if (done) break;
     chunks.push(value);
     loaded += value.length;
-    postMessage({ type: "progress", loaded, total });
+    toPair({ type: "progress", loaded, total });
   }
   const bytes = new Uint8Array(loaded);
   let at = 0;
@@ -78,9 +82,9 @@ async function withWeights(use) {
       stage = "load";
       return await use(weights);
     } catch (e) {
-      const damaged = stage === "download" || messageOf(e).startsWith("weights:");
+      const damaged = stage === "download" || e?.code === "weights";
       if (!damaged || attempt > 0) {
-        throw damaged ? new Error(`${messageOf(e)} (tried twice: check the connection, then reload)`) : e;
+        throw damaged ? new Error(`${errorText(e)} (tried twice: check the connection, then reload)`) : e;
       }
       weights = null;
       for (const key of await caches.keys().catch(() => [])) {
@@ -101,7 +105,7 @@ const handlers = {
     matcher = await withWeights((w) => api.Matcher.create({ ...DETAIL[detail], descriptor, weights: w, backend }));
     // The collection stays; only its matcher follows a new backend.
     if (gallery && (gallery.backend !== backend || gallery.api !== api)) await openGallery(gallery.index.toBytes());
-    postMessage({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter, threads: matcher.threads });
+    toPair({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter, threads: matcher.threads });
   },
   async extract({ id, slot, bytes }) {
     throwTestFault();
@@ -112,17 +116,17 @@ const handlers = {
     const f = await matcher.extract(input);
     features[slot] = f;
     inputs[slot] = input;
-    postMessage({ type: "extracted", id, slot, numKeypoints: f.keypoints.length / 2, timings: f.timings });
+    toPair({ type: "extracted", id, slot, numKeypoints: f.keypoints.length / 2, timings: f.timings });
   },
   async match({ id, views, budget }) {
     if (!matcher) throw new Error("the matcher is not ready");
     if (!features.a || !features.b) throw new Error("both photos must be extracted first");
     const result = views
       ? await matcher.match(features.a, inputs.b, {
-        views, viewsBudget: budget, onView: (progress) => postMessage({ type: "view", id, progress }),
+        views, viewsBudget: budget, onView: (progress) => toPair({ type: "view", id, progress }),
       })
       : await matcher.match(features.a, features.b);
-    postMessage({ type: "result", id, result });
+    toPair({ type: "result", id, result });
   },
 };
 
@@ -134,7 +138,7 @@ async function openGallery(bytes) {
     index = bytes ? api.Index.fromBytes(bytes, m) : m.createIndex();
   } catch (e) {
     index = m.createIndex();
-    warning = `the saved index could not be read (${messageOf(e)}); the photos are indexed again`;
+    warning = `the saved index could not be read (${errorText(e)}); the photos are indexed again`;
   }
   gallery?.index.free();
   gallery?.matcher.free();
@@ -218,7 +222,7 @@ function finished(e, data) {
   const job = e.busy;
   e.busy = null;
   if (data.memory) e.memory = data.memory;
-  if (job) { if (data.type === "error") job.reject(new Error(data.message)); else job.resolve(data); }
+  if (job) { if (data.type === "error") job.reject(Object.assign(new Error(data.message), { code: data.code })); else job.resolve(data); }
   dispatch();
 }
 
@@ -240,11 +244,11 @@ function requireGallery() {
   return gallery;
 }
 
-Object.assign(handlers, {
+const galleryHandlers = {
   async "gallery-open"({ id, bytes }) {
     if (!weights) throw new Error("the matcher is not ready");
     const warning = !gallery || bytes ? await openGallery(bytes) : undefined;
-    postMessage({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), warning });
+    toGallery({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), warning });
   },
   // Not awaited by the message queue: the next photos go to the other extractors meanwhile.
   "gallery-add"({ id, key, blob }) {
@@ -254,9 +258,9 @@ Object.assign(handlers, {
       // A photo removed, or a gallery reopened, while it was extracted is dropped.
       if (gallery !== g || removedSince.get(key) > t0) return;
       const added = await g.index.add(key, features);
-      postMessage({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
+      toGallery({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
         ms: performance.now() - t0, memory: api.memory.buffer.byteLength + poolMemory() });
-    }).catch((e) => postMessage({ type: "error", op: "gallery-add", id, message: messageOf(e) }));
+    }).catch((e) => toGallery({ type: "error", op: "gallery-add", id, code: e?.code, message: errorText(e) }));
   },
   async "gallery-search"({ id, query, top, rerank }) {
     const { index } = requireGallery();
@@ -268,21 +272,21 @@ Object.assign(handlers, {
       // One more, as the photo finds itself first.
       hits = (await index.search(f, { top: top + 1, rerank: rerank + 1 })).filter((h) => h.id !== query.key).slice(0, top);
     } else {
-      hits = await withGalleryImage(query.blob, (input) => index.search(input, { top, rerank }));
+      hits = await withGalleryImage(api, query.blob, (input) => index.search(input, { top, rerank }));
     }
-    postMessage({ type: "gallery-results", id, hits, ms: performance.now() - t0 });
+    toGallery({ type: "gallery-results", id, hits, ms: performance.now() - t0 });
   },
   async "gallery-remove"({ id, keys }) {
     const { index } = requireGallery();
     const now = performance.now();
     for (const k of keys) { index.remove(k); removedSince.set(k, now); }
-    postMessage({ type: "gallery-removed", id, size: index.size });
+    toGallery({ type: "gallery-removed", id, size: index.size });
   },
   async "gallery-save"({ id }) {
     const bytes = requireGallery().index.toBytes();
-    postMessage({ type: "gallery-saved", id, bytes }, [bytes.buffer]);
+    toGallery({ type: "gallery-saved", id, bytes }, [bytes.buffer]);
   },
-});
+};
 
 // Faults the page recovers from by starting a new worker: a trap leaves the wasm module in an
 // unknown state (fatal), and an error on WebGPU (a lost device, a failing adapter) is tried
@@ -290,7 +294,9 @@ Object.assign(handlers, {
 let testFault = null;   // set by "debug-fault", for the page's tests
 function classify(e) {
   const fatal = e instanceof WebAssembly.RuntimeError;
-  const gpuFailed = matcher?.backend === "webgpu" && (fatal || /device|lost|gpu|adapter|wgpu/i.test(messageOf(e)));
+  // The library's own errors carry a code; a lost device may also surface as a browser error.
+  const gpuFailed = matcher?.backend === "webgpu" &&
+    (fatal || e?.code === "backend" || (!e?.code && /device|lost|gpu|adapter|wgpu/i.test(errorText(e))));
   return { fatal, gpu: Boolean(e?.testGpu || gpuFailed) };
 }
 handlers["debug-fault"] = ({ kind }) => {
@@ -308,7 +314,8 @@ function throwTestFault() {
 
 let queue = Promise.resolve();
 onmessage = ({ data }) => {
-  queue = queue.then(() => handlers[data.type](data)).catch((e) => {
-    postMessage({ type: "error", op: data.type, id: data.id, slot: data.slot, message: messageOf(e), ...classify(e) });
+  const [answer, handler] = data.type in galleryHandlers ? [toGallery, galleryHandlers[data.type]] : [toPair, handlers[data.type]];
+  queue = queue.then(() => handler(data)).catch((e) => {
+    answer({ type: "error", op: data.type, id: data.id, slot: data.slot, code: e?.code, message: errorText(e), ...classify(e) });
   });
 };

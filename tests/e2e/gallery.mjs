@@ -2,11 +2,17 @@
 // files) through the multi-file input, checks the collection survives a reload (IndexedDB) and
 // a damaged saved index (indexed again), adds a folder with a subfolder through the folder
 // picker, runs a query by clicking a photo, checks that the best result shows the same object,
-// opens it in the two-photo view, then clears the collection.
+// opens it in the two-photo view, then clears the collection. Then a small collection as a new
+// user meets it: the page served by plain `python3 -m http.server` (not cross-origin isolated,
+// so the first visit runs the one-thread build and the reload, isolated by the service worker,
+// the threaded one), four photos of two objects (fewer than one periodic save of the index),
+// a search by clicking a photo, a reload, the same search again, and a search by a photo
+// dropped on the query zone.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`:
 //   node tests/e2e/gallery.mjs
 // Env: CHROMIUM, UR2KID_DATA (default ../shared/data), E2E_BACKEND (default cpu),
-//      GALLERY_PHOTOS (default 12: the first groups of four of ukbench-56).
+//      GALLERY_PHOTOS (default 12: the first groups of four of ukbench-56), GALLERY_SCENARIO
+//      (large or small: that one alone).
 import fs from "node:fs";
 import os from "node:os";
 import path from "node:path";
@@ -21,6 +27,10 @@ const count = Number(process.env.GALLERY_PHOTOS ?? 12);
 const backend = process.env.E2E_BACKEND || "cpu";
 const INDEX_TIMEOUT = 30_000 + count * 10_000;
 const MAX_GAP_MS = 500;
+// Two photos of each of two objects, and a third photo of the first object to drop as a query.
+const PHOTOS = ["ukbench00000.jpg", "ukbench00001.jpg", "ukbench00004.jpg", "ukbench00005.jpg"];
+const DROPPED = "ukbench00002.jpg";
+const SEARCH_TIMEOUT = 60_000;
 
 class Failure extends Error {}
 const check = (ok, message) => { if (!ok) throw new Failure(message); };
@@ -36,16 +46,23 @@ function labels() {
   return group;
 }
 
+const view = (page) => page.evaluate(() => ({
+  state: document.getElementById("gallery-view").dataset.state,
+  status: document.getElementById("gallery-status").textContent,
+  error: document.getElementById("gallery-error").textContent,
+  isolated: self.crossOriginIsolated,
+}));
+
 async function galleryState(page, want, timeout, what) {
   try {
     await page.waitForFunction((w) => [w, "error"].includes(document.getElementById("gallery-view").dataset.state),
       want, { timeout, polling: 250 });
   } catch {
-    const s = await page.evaluate(() => [document.getElementById("gallery-view").dataset.state, document.getElementById("gallery-status").textContent]);
-    throw new Failure(`${what}: the gallery did not reach "${want}" within ${timeout / 1000} s (state "${s[0]}": ${s[1]})`);
+    const s = await view(page);
+    throw new Failure(`${what}: the gallery did not reach "${want}" within ${timeout / 1000} s (state "${s.state}": ${s.status})`);
   }
-  const [state, error] = await page.evaluate(() => [document.getElementById("gallery-view").dataset.state, document.getElementById("gallery-error").textContent]);
-  check(state === want, `${what}: the gallery is in state "${state}": ${error}`);
+  const s = await view(page);
+  check(s.state === want, `${what}: the gallery is in state "${s.state}": ${s.error}`);
 }
 
 async function pageReady(page) {
@@ -56,16 +73,12 @@ async function pageReady(page) {
 
 const paths = (page, testid) => page.locator(`[data-testid="${testid}"]`).evaluateAll((els) => els.map((e) => e.dataset.path));
 
-async function run() {
-  check(fs.existsSync(path.join(root, "www/pkg/ur2kid.js")), "www/pkg is missing: run scripts/build-web first");
-  check(fs.existsSync(ukbench), `${ukbench} is missing (set UR2KID_DATA)`);
-  const group = labels();
-  const names = [...group.keys()].slice(0, count);
-  const folderNames = [...group.keys()].slice(count, count + 2);
-  check(names.length === count && count >= 8 && folderNames.length === 2, `need at least 10 UKBench photos, have ${group.size}`);
-
+// Opens the page's Gallery in a fresh profile (served cross-origin isolated, as scripts/serve
+// does, or by plain `python3 -m http.server`), on the CPU backend unless E2E_BACKEND says
+// otherwise, runs `scenario({ page, tmp })`, and cleans up whatever happens.
+async function inGallery(isolated, scenario) {
   const tmp = fs.mkdtempSync(path.join(os.tmpdir(), "ur2kid-gallery-"));
-  const server = await startServer(path.join(root, "www"));
+  const server = await startServer(path.join(root, "www"), { isolated });
   let context;
   try {
     context = await chromium.launchPersistentContext(path.join(tmp, "profile"), {
@@ -75,13 +88,29 @@ async function run() {
     page.on("pageerror", (e) => log("page error:", e.message));
     page.on("console", (m) => { if (m.type() === "error") log("console error:", m.text()); });
     page.on("dialog", (d) => d.accept());
-
     await page.goto(server.url);
     await pageReady(page);
     await page.selectOption("#backend-select", backend);
     await pageReady(page);
     await page.click("#tab-gallery");
     await galleryState(page, "ready", 120_000, "opening");
+    return await scenario({ page, tmp });
+  } finally {
+    await context?.close().catch(() => {});
+    server.kill();
+    fs.rmSync(tmp, { recursive: true, force: true });
+  }
+}
+
+async function largeCollection() {
+  check(fs.existsSync(path.join(root, "www/pkg/ur2kid.js")), "www/pkg is missing: run scripts/build-web first");
+  check(fs.existsSync(ukbench), `${ukbench} is missing (set UR2KID_DATA)`);
+  const group = labels();
+  const names = [...group.keys()].slice(0, count);
+  const folderNames = [...group.keys()].slice(count, count + 2);
+  check(names.length === count && count >= 8 && folderNames.length === 2, `need at least 10 UKBench photos, have ${group.size}`);
+
+  await inGallery(true, async ({ page, tmp }) => {
     check((await paths(page, "gallery-item")).length === 0, "a fresh profile has photos in its gallery");
 
     // 1. Add the photos, a broken JPEG and a text file; the page must stay responsive.
@@ -196,16 +225,109 @@ async function run() {
     console.log(`gallery ok: ${count} photos indexed at ${(count / seconds).toFixed(2)} photos/s (backend ${backend}), ` +
       `kept across a reload, query ${query} -> ${results[0]} (${searchSeconds.toFixed(1)} s), pair view ${inliers} inliers, ` +
       `longest main-thread gap ${gap.toFixed(0)} ms, clear ok`);
-  } finally {
-    await context?.close().catch(() => {});
-    server.kill();
-    fs.rmSync(tmp, { recursive: true, force: true });
-  }
+  });
 }
 
-// The last line in cargo's format, so that scripts/test counts this test with the others.
-run().then(() => console.log("test result: ok. 1 passed; 0 failed"), (e) => {
-  console.error(`gallery FAILED: ${e instanceof Failure ? e.message : e.stack || e}`);
-  console.log("test result: FAILED. 0 passed; 1 failed");
-  process.exitCode = 1;
+// Waits for the results of a search just started (the old ones are cleared first), or fails
+// with what the page shows.
+async function results(page, what) {
+  try {
+    await page.waitForFunction(() => {
+      const box = document.getElementById("gallery-results-box");
+      const state = document.getElementById("gallery-view").dataset.state;
+      return (box.dataset.fresh === "1" && !box.hidden && state === "ready") || state === "error" ||
+        !document.getElementById("gallery-error").hidden;
+    }, null, { timeout: SEARCH_TIMEOUT, polling: 250 });
+  } catch {
+    const s = await view(page);
+    throw new Failure(`${what}: no results within ${SEARCH_TIMEOUT / 1000} s (state "${s.state}": ${s.status})`);
+  }
+  const s = await view(page);
+  check(s.state === "ready" && !s.error, `${what}: ${s.error || s.status}`);
+  return paths(page, "gallery-result");
+}
+
+// Marks the results shown so far as old, so that `results` waits for the next ones.
+const markOld = (page) => page.evaluate(() => { document.getElementById("gallery-results-box").dataset.fresh = "0"; });
+const watchResults = (page) => page.evaluate(() => {
+  const box = document.getElementById("gallery-results-box");
+  const results = [document.getElementById("results-for"), document.getElementById("gallery-results")];
+  const observer = new MutationObserver(() => { box.dataset.fresh = "1"; });
+  for (const el of results) observer.observe(el, { childList: true, subtree: true, characterData: true });
 });
+
+async function searchByClick(page, group, name, what) {
+  await markOld(page);
+  await page.click(`[data-testid="gallery-item"][data-path="${name}"]`);
+  const found = await results(page, what);
+  check(found.length > 0 && !found.includes(name), `${what}: results ${JSON.stringify(found)}`);
+  check(group.get(found[0]) === group.get(name), `${what}: the best result ${found[0]} shows another object (${found})`);
+  return found;
+}
+
+async function searchByDrop(page, group, file, what) {
+  await markOld(page);
+  const dataTransfer = await page.evaluateHandle(({ name, b64 }) => {
+    const bytes = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+    const dt = new DataTransfer();
+    dt.items.add(new File([bytes], name, { type: "image/jpeg" }));
+    return dt;
+  }, { name: path.basename(file), b64: fs.readFileSync(file).toString("base64") });
+  await page.dispatchEvent("#query-drop", "drop", { dataTransfer });
+  const found = await results(page, what);
+  check(found.length === PHOTOS.length, `${what}: ${found.length} results for ${PHOTOS.length} photos (${found})`);
+  check(group.get(found[0]) === group.get(path.basename(file)), `${what}: the best result ${found[0]} shows another object (${found})`);
+  return found;
+}
+
+async function smallCollection() {
+  const group = labels();
+  await inGallery(false, async ({ page }) => {
+    await watchResults(page);
+
+    await page.setInputFiles('[data-testid="gallery-input"]', PHOTOS.map((n) => path.join(ukbench, "images", n)));
+    await galleryState(page, "indexing", 10_000, "adding");
+    await galleryState(page, "ready", 120_000, "indexing");
+    check((await paths(page, "gallery-item")).length === PHOTOS.length, "not every photo was indexed");
+    const before = await searchByClick(page, group, PHOTOS[0], "search before the reload");
+    log(`small: before the reload (isolated: ${(await view(page)).isolated}): ${PHOTOS[0]} -> ${before}`);
+
+    // A click at once after the reload, as the photos show from storage while the collection
+    // is still opening: the search waits for it rather than being lost.
+    await page.reload();
+    await page.waitForSelector('[data-testid="gallery-item"]');
+    await watchResults(page);
+    const clickedIn = await page.evaluate((name) => {
+      const state = document.getElementById("gallery-view").dataset.state;
+      document.querySelector(`[data-testid="gallery-item"][data-path="${name}"]`).click();
+      return state;
+    }, PHOTOS[1]);
+    const early = await results(page, `a click in state "${clickedIn}" as the page reopens`);
+    check(group.get(early[0]) === group.get(PHOTOS[1]), `a click as the page reopens: the best result ${early[0]} shows another object (${early})`);
+    log(`small: clicked ${PHOTOS[1]} in state "${clickedIn}" right after the reload -> ${early}`);
+    await pageReady(page);
+    await galleryState(page, "ready", 120_000, "reopening");
+    const reopened = await view(page);
+    check((await paths(page, "gallery-item")).length === PHOTOS.length, `after the reload: ${reopened.status}`);
+    const after = await searchByClick(page, group, PHOTOS[0], "search by a click after the reload");
+    log(`small: after the reload (isolated: ${reopened.isolated}): ${PHOTOS[0]} -> ${after}`);
+    const dropped = await searchByDrop(page, group, path.join(ukbench, "images", DROPPED), "search by a dropped photo after the reload");
+    log(`small: dropped ${DROPPED} -> ${dropped}`);
+    console.log(`gallery ok (small collection): ${PHOTOS.length} photos (backend ${backend}, plain server), ` +
+      `searched before and after a reload, by click and by drop`);
+  });
+}
+
+// The last lines in cargo's format, so that scripts/test counts these tests with the others.
+const only = process.env.GALLERY_SCENARIO;   // "large" or "small": that one alone
+for (const [name, scenario] of [["large", largeCollection], ["small", smallCollection]]) {
+  if (only && only !== name) continue;
+  try {
+    await scenario();
+    console.log(`test result: ok. 1 passed; 0 failed (gallery, ${name} collection)`);
+  } catch (e) {
+    console.error(`gallery FAILED (${name} collection): ${e instanceof Failure ? e.message : e.stack || e}`);
+    console.log(`test result: FAILED. 0 passed; 1 failed (gallery, ${name} collection)`);
+    process.exitCode = 1;
+  }
+}
