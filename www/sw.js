@@ -3,14 +3,9 @@
 // the cache answers only when the network does not. Every answer gets the cross-origin isolation
 // headers, so that the threaded build runs even where the server does not send them (from the
 // second visit on: a page is isolated only when its own answer carries them).
-const VERSION = "v6";
-const CACHE = `ur2kid-${VERSION}`;
-const FILES = [
-  "./", "index.html", "style.css", "app.js", "gallery.js", "worker.js", "extractor.js", "photo.js",
-  "weights/ur2kid-lite0.bpk", "samples/a.jpg", "samples/b.jpg",
-];
-// The wasm builds' files (scripts/build-web lists them: their snippets' names carry hashes).
-const BUILD_FILES = "pkg/files.json";
+// pkg/build.js (written by scripts/build-web): self.BUILD = { version, files }.
+importScripts("pkg/build.js");
+const CACHE = `ur2kid-${self.BUILD.version}`;
 
 function isolated(response) {
   if (response.type === "opaque" || response.type === "error") return response;
@@ -23,8 +18,7 @@ function isolated(response) {
 self.addEventListener("install", (event) => {
   // "no-cache" revalidates with the server rather than trusting a possibly stale HTTP cache.
   event.waitUntil((async () => {
-    const build = await (await fetch(BUILD_FILES, { cache: "no-cache" })).json();
-    const requests = [...FILES, BUILD_FILES, ...build].map((f) => new Request(f, { cache: "no-cache" }));
+    const requests = self.BUILD.files.map((f) => new Request(f, { cache: "no-cache" }));
     await (await caches.open(CACHE)).addAll(requests);
     await self.skipWaiting();
   })());

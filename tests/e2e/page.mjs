@@ -258,7 +258,7 @@ async function run() {
       navigator.serviceWorker.ready.then(() => true),
       new Promise((r) => setTimeout(() => r(false), 60_000)),
     ]));
-    check(installed, "the service worker did not install (is every file in sw.js FILES served?)");
+    check(installed, "the service worker did not install (is every file in pkg/build.js served?)");
     server.kill();
     await server.stopped;
     await page.reload();
