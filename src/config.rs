@@ -182,7 +182,7 @@ impl Default for Config {
             response_threshold: 1.0,
             edge_ratio: 5.0,
             detect_on: LocalHead::Teacher,
-            // The student (128-d) matched 0.044 MMA@3 below the teacher on Oxford; README.
+            // The student (128-d) matched 0.044 MMA@3 below the teacher on Oxford (docs/benchmarks.md).
             descriptor: LocalHead::Teacher,
             // Chosen on held-out training photos against warped copies (MMA@3 0.709 at 0.5,
             // 0.753 at 0.1); Oxford and v_dogman agree (docs/benchmarks.md).

@@ -1,5 +1,5 @@
 //! Real pairs from the shared data through the whole pipeline, with the default settings
-//! (the trained heads). Floors are below what was measured (see README) so that they catch
+//! (the trained heads). Floors are below what was measured (docs/benchmarks.md) so that they catch
 //! regressions, not noise.
 
 mod common;

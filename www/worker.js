@@ -33,7 +33,7 @@ import { errorText } from "./ui.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
 // "accurate": the paper's dilated backbone; "fast": the default undilated backbone on a
-// smaller network input (see the README's benchmarks).
+// smaller network input (docs/benchmarks.md).
 const DETAIL = { accurate: { localStride: 8 }, fast: GALLERY_OPTIONS };
 const POOL_MAX = 4;
 const POOL_IDLE_MS = 20000;

@@ -126,7 +126,7 @@ enum Command {
     },
 }
 
-/// Exit codes (README): 0 done; 2 an error, told in one line on stderr; 3 a batch
+/// Exit codes (docs/cli.md): 0 done; 2 an error, told in one line on stderr; 3 a batch
 /// (`extract --out-dir`, `index`) finished its good inputs but some were bad, each told.
 const EXIT_ERROR: u8 = 2;
 const EXIT_SOME_BAD: u8 = 3;
