@@ -24,12 +24,12 @@
 mod common;
 
 use nalgebra::Matrix3;
+use ur2kid::config::CONFIDENT_INLIERS;
 use ur2kid::config::ViewMode;
 use ur2kid::geometry::Affine;
 use ur2kid::image::warp::{resize, warp_affine};
 use ur2kid::metrics::corner_error;
 use ur2kid::train::data::Label;
-use ur2kid::views::CONFIDENT_INLIERS;
 use ur2kid::{Config, Features, Ur2kid};
 
 const CURVE_PHOTOS: [&str; 4] = ["graf", "boat", "bikes", "wall"];

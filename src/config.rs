@@ -120,54 +120,194 @@ pub struct Config {
     pub views_coarse: bool,
 }
 
-/// Each option's name and what it does, for the CLI's help and the docs.
-pub const OPTIONS: &[(&str, &str)] = &[
-    (
-        "maxPixels",
-        "decoded pixels accepted (width x height), 1024..=268435456; larger photos are refused before decoding",
-    ),
-    ("maxSize", "longer side of the network input, 32..=8192 (larger photos are downscaled)"),
-    ("maxKeypoints", "keypoints kept per photo, 1..=65536"),
-    ("localStride", "grid of the local features: 16 (undilated), 8 (dilated, the paper's) or 4"),
-    ("detection", "gc-dad (per-group L2 responses) or dad (D2-Net's channel max)"),
-    ("groups", "GC-DAD channel groups, 1..=64"),
-    ("responseThreshold", "minimum detection response relative to the map's mean, >= 0"),
-    ("edgeRatio", "Hessian edge ratio r of the detector, > 1"),
-    ("detectOn", "map the keypoints are detected on: teacher or student"),
-    ("descriptor", "local descriptor: teacher (backbone stages) or student (trained, smaller)"),
-    (
-        "b2Weight",
-        "weight of block B2 (stage 3) against B3 (stage 5) in the local descriptor (teacher or student), in [0, 1]; 0.5: the paper's concatenation",
-    ),
-    ("global", "global descriptor: gem (backbone stages as they are) or fpn (trained)"),
-    ("ratio", "Lowe's ratio test on top of mutual nearest neighbours, in (0, 1]; null for none"),
-    ("refine", "match-time refinement of the matched points on the dense maps"),
-    ("guided", "second refinement with patches warped by the local affine maps of the inliers"),
-    ("refineRadius", "refinement search radius in cells, 0..=4"),
-    ("refineStep", "refinement candidate spacing in cells, 0.05..=1"),
-    ("refineTemperature", "soft-argmax temperature at the fine levels, > 0"),
-    ("refineLevels", "refinement levels, coarse first, 0..=3"),
-    ("model", "geometry verified by RANSAC: fundamental or homography"),
-    ("threshold", "RANSAC inlier threshold in pixels, (0, 100]"),
-    ("ransacIterations", "RANSAC's most iterations, 1..=100000 (fewer: faster on pairs that fail)"),
-    (
-        "densify",
-        "after a match judged the same place, each keypoint still unmatched looks for its match where the verified model puts it (the verdict is made before)",
-    ),
-    (
-        "views",
-        "synthesised views of the second photo (rotations, zoom, tilts): fast (none), auto (when the first match is not confident, or finds B turned or zoomed) or thorough (all)",
-    ),
-    ("viewsBudget", "seconds the views of one match may take, >= 0 (0: no limit)"),
-    (
-        "viewsSchedule",
-        "the views to try, in order, as JSON ([{\"kind\": \"rotate\", \"degrees\": 90}, {\"kind\": \"zoom\", \"factor\": 2, \"degrees\": 45}, {\"kind\": \"tilt\", \"t\": 4, \"degrees\": 45}]); null: the default schedule",
-    ),
-    (
-        "viewsCoarse",
-        "thorough screens its views with both photos at 512 px first, then tries the best at full size (about a third of the time); false: every view at full size",
-    ),
+/// Inliers at which a match needs no synthesised view: unrelated photos reach 20-30 with the
+/// fundamental matrix (the `views` module; the page's "Try harder" below it).
+pub const CONFIDENT_INLIERS: usize = 50;
+/// `thorough`'s coarse pass runs at this size (or the network's input, if smaller): half the
+/// default input, a quarter of its pixels.
+pub const COARSE_SIZE: u32 = 512;
+
+/// What values an option takes: [`Config::validate`] checks them, and the CLI's help, the
+/// TypeScript `Options` and docs/options.md state them.
+#[derive(Clone, Copy, Debug)]
+pub enum Values {
+    /// Integers in `min..=max`.
+    Integers(u64, u64),
+    /// One of these integers.
+    OneOf(&'static [u64]),
+    /// Numbers from `min` (above it, when `above`), up to `max` if there is one.
+    Numbers {
+        min: f64,
+        above: bool,
+        max: Option<f64>,
+    },
+    /// One of these names.
+    Names(&'static [&'static str]),
+    Boolean,
+    /// A list of [`View`]s, each checked by [`View::check`].
+    Views,
+}
+
+impl Values {
+    /// The rule as a person reads it: "in 1..=64", "4, 8 or 16", "in (0, 1]", "a number > 0".
+    pub fn rule(&self) -> String {
+        let or = |items: Vec<String>| match items.split_last() {
+            Some((last, [])) => last.clone(),
+            Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+            None => String::new(),
+        };
+        match *self {
+            Values::Integers(min, max) => format!("in {min}..={max}"),
+            Values::OneOf(values) => or(values.iter().map(u64::to_string).collect()),
+            Values::Numbers { min, above, max: None } => format!("a number {} {min}", if above { ">" } else { ">=" }),
+            Values::Numbers { min, above, max: Some(max) } => {
+                format!("in {}{min}, {max}]", if above { "(" } else { "[" })
+            }
+            Values::Names(names) => or(names.iter().map(|n| format!("`{n}`")).collect()),
+            Values::Boolean => "true or false".into(),
+            Values::Views => "a list of views".into(),
+        }
+    }
+
+    fn admits(&self, value: &Value) -> bool {
+        match *self {
+            Values::Integers(min, max) => value.as_u64().is_some_and(|v| (min..=max).contains(&v)),
+            Values::OneOf(values) => value.as_u64().is_some_and(|v| values.contains(&v)),
+            Values::Numbers { min, above, max } => value.as_f64().is_some_and(|v| {
+                v.is_finite() && (if above { v > min } else { v >= min }) && max.is_none_or(|max| v <= max)
+            }),
+            Values::Names(names) => value.as_str().is_some_and(|v| names.contains(&v)),
+            Values::Boolean => value.is_boolean(),
+            Values::Views => value.is_array(),
+        }
+    }
+
+    fn typescript(&self) -> String {
+        match *self {
+            Values::OneOf(values) => values.iter().map(u64::to_string).collect::<Vec<_>>().join(" | "),
+            Values::Integers(..) | Values::Numbers { .. } => "number".into(),
+            Values::Names(names) => names.iter().map(|n| format!("\"{n}\"")).collect::<Vec<_>>().join(" | "),
+            Values::Boolean => "boolean".into(),
+            Values::Views => "View[]".into(),
+        }
+    }
+}
+
+/// One option: its JavaScript name (the CLI's flag is its kebab case), the values it takes,
+/// whether `null` is one of them, and what it does.
+pub struct OptionSpec {
+    pub name: &'static str,
+    pub values: Values,
+    pub nullable: bool,
+    help: &'static str,
+}
+
+impl OptionSpec {
+    const fn new(name: &'static str, values: Values, help: &'static str) -> Self {
+        OptionSpec { name, values, nullable: false, help }
+    }
+
+    const fn or_null(self) -> Self {
+        OptionSpec { nullable: true, ..self }
+    }
+
+    /// What it does, with the library's constants written in.
+    pub fn help(&self) -> String {
+        self.help
+            .replace("{CONFIDENT_INLIERS}", &CONFIDENT_INLIERS.to_string())
+            .replace("{COARSE_SIZE}", &COARSE_SIZE.to_string())
+    }
+
+    /// Its default, as the docs write it.
+    pub fn default_text(&self) -> String {
+        let json = serde_json::to_value(Config::default()).expect("plain config");
+        match &json[self.name] {
+            // f32 fields would show their f64 widening (0.10000000149011612).
+            Value::Number(n) if n.as_u64().is_none() => format!("{}", n.as_f64().unwrap_or(0.0) as f32),
+            Value::String(s) => s.clone(),
+            v => v.to_string(),
+        }
+    }
+
+    /// The CLI's help line.
+    pub fn cli_help(&self) -> String {
+        format!("{}: {} (default {})", self.help(), self.rule(), self.default_text())
+    }
+
+    fn rule(&self) -> String {
+        let rule = self.values.rule();
+        if self.nullable { format!("{rule}, or null") } else { rule }
+    }
+}
+
+/// Every option, in the order the docs list them: the one table that validation, the CLI's
+/// flags and help, the TypeScript `Options` (src/web/types.d.ts) and docs/options.md come from
+/// (the last two written by `UR2KID_UPDATE_GENERATED=1 cargo test --lib config`, and checked
+/// by that test otherwise).
+#[rustfmt::skip]
+pub const OPTIONS: &[OptionSpec] = &[
+    OptionSpec::new("maxPixels", Values::Integers(1024, 1 << 28), "decoded pixels accepted (width x height); a larger photo is refused from its header, before decoding"),
+    OptionSpec::new("maxSize", Values::Integers(32, 8192), "longer side of the network input (larger photos are downscaled; memory grows with its square)"),
+    OptionSpec::new("maxKeypoints", Values::Integers(1, 65536), "keypoints kept per photo"),
+    OptionSpec::new("localStride", Values::OneOf(&[4, 8, 16]), "grid of the local features: 16 (undilated), 8 (stage 5 dilated as in the paper, 1.4x slower) or 4 (stages 3-5 dilated)"),
+    OptionSpec::new("detection", Values::Names(&["gc-dad", "dad"]), "`gc-dad` (per-group L2 responses) or `dad` (D2-Net's channel max)"),
+    OptionSpec::new("groups", Values::Integers(1, 64), "GC-DAD channel groups"),
+    OptionSpec::new("responseThreshold", Values::Numbers { min: 0.0, above: false, max: None }, "minimum detection response, relative to the map's mean"),
+    OptionSpec::new("edgeRatio", Values::Numbers { min: 1.0, above: true, max: None }, "Hessian edge ratio r of the detector"),
+    OptionSpec::new("detectOn", Values::Names(&["teacher", "student"]), "the map keypoints are detected on"),
+    OptionSpec::new("descriptor", Values::Names(&["teacher", "student"]), "local descriptor: `teacher` (the backbone's stages, 152-d) or `student` (trained, 128-d)"),
+    OptionSpec::new("b2Weight", Values::Numbers { min: 0.0, above: false, max: Some(1.0) }, "weight of block B2 (stage 3) against B3 (stage 5) in the local descriptor (teacher or student); 0.5: the paper's concatenation"),
+    OptionSpec::new("global", Values::Names(&["gem", "fpn"]), "global descriptor: `fpn` (trained) or `gem` (the backbone's stages as they are)"),
+    OptionSpec::new("ratio", Values::Numbers { min: 0.0, above: true, max: Some(1.0) }, "Lowe's ratio test on top of mutual nearest neighbours; null: none").or_null(),
+    OptionSpec::new("refine", Values::Boolean, "match-time refinement of the matched points on the dense maps"),
+    OptionSpec::new("guided", Values::Boolean, "second refinement with patches warped by the local affine maps of the inliers"),
+    OptionSpec::new("refineRadius", Values::Integers(0, 4), "refinement search radius in cells"),
+    OptionSpec::new("refineStep", Values::Numbers { min: 0.05, above: false, max: Some(1.0) }, "refinement candidate spacing in cells"),
+    OptionSpec::new("refineTemperature", Values::Numbers { min: 0.0, above: true, max: None }, "soft-argmax temperature at the fine levels"),
+    OptionSpec::new("refineLevels", Values::Integers(0, 3), "refinement levels, coarse first"),
+    OptionSpec::new("model", Values::Names(&["fundamental", "homography"]), "geometry verified by RANSAC: `fundamental`, or `homography` for flat scenes"),
+    OptionSpec::new("threshold", Values::Numbers { min: 0.0, above: true, max: Some(100.0) }, "RANSAC inlier threshold in pixels"),
+    OptionSpec::new("ransacIterations", Values::Integers(1, 100_000), "RANSAC's most iterations (it stops sooner once confident); fewer is faster on pairs that fail"),
+    OptionSpec::new("densify", Values::Boolean, "after a match judged the same place, each keypoint still unmatched looks for its match where the verified model puts it (the verdict is made before)"),
+    OptionSpec::new("views", Values::Names(&["fast", "auto", "thorough"]), "synthesised views of the second photo, which must be an image (rotations, zoom, tilts): `fast` (none), `auto` (while the match has fewer than {CONFIDENT_INLIERS} inliers, or when it finds B turned or zoomed) or `thorough` (all)"),
+    OptionSpec::new("viewsBudget", Values::Numbers { min: 0.0, above: false, max: None }, "seconds the views of one match may take; 0: no limit"),
+    OptionSpec::new("viewsSchedule", Values::Views, "the views to try, in order, as JSON ([{\"kind\": \"rotate\", \"degrees\": 90}, {\"kind\": \"zoom\", \"factor\": 2, \"degrees\": 45}, {\"kind\": \"tilt\", \"t\": 4, \"degrees\": 45}]); null: the default schedule").or_null(),
+    OptionSpec::new("viewsCoarse", Values::Boolean, "`thorough` screens its views with both photos at {COARSE_SIZE} px first, then tries the best at full size (about a third of the time); false: every view at full size"),
 ];
+
+/// The option named `name` (camel case).
+pub fn option(name: &str) -> Option<&'static OptionSpec> {
+    OPTIONS.iter().find(|o| o.name == name)
+}
+
+/// The TypeScript `Options` interface, one doc comment an option.
+pub fn options_typescript() -> String {
+    let mut out = String::from(
+        "/** The options of `ur2kid::Config` (docs/options.md); each is checked as the CLI checks it. Generated from `config::OPTIONS`. */\nexport interface Options {\n",
+    );
+    for o in OPTIONS {
+        let ts = o.values.typescript();
+        let ts = if o.nullable { format!("{ts} | null") } else { ts };
+        out += &format!("  /** {}: {} (default {}). */\n  {}?: {ts};\n", o.help(), o.rule(), o.default_text(), o.name);
+    }
+    out + "}\n"
+}
+
+/// The table of docs/options.md.
+pub fn options_markdown() -> String {
+    let mut out = String::from("| option | CLI flag | default | values | what |\n|---|---|---|---|---|\n");
+    for o in OPTIONS {
+        out += &format!(
+            "| `{}` | `--{}` | {} | {} | {} |\n",
+            o.name,
+            kebab_case(o.name),
+            o.default_text(),
+            o.rule(),
+            o.help()
+        );
+    }
+    out
+}
 
 impl Default for Config {
     fn default() -> Self {
@@ -251,7 +391,7 @@ impl Config {
     /// Sets one option, then checks the whole configuration; on error `self` is unchanged.
     pub fn set(&mut self, key: &str, value: Value) -> Result<()> {
         let key = camel_case(key);
-        if !OPTIONS.iter().any(|(k, _)| *k == key) {
+        if option(&key).is_none() {
             return Err(Error::InvalidOption(format!("unknown option `{}`", kebab_case(&key))));
         }
         let mut json = serde_json::to_value(&*self).map_err(|e| Error::InvalidOption(e.to_string()))?;
@@ -275,7 +415,7 @@ impl Config {
         let mut it = args.iter();
         while let Some(arg) = it.next() {
             let name = arg.strip_prefix("--").map(camel_case);
-            match name.filter(|n| OPTIONS.iter().any(|(k, _)| k == n)) {
+            match name.filter(|n| option(n).is_some()) {
                 Some(name) => {
                     let value = it.next().ok_or_else(|| Error::InvalidOption(format!("{arg} needs a value")))?;
                     self.set(&name, parse_value(value))?;
@@ -287,59 +427,17 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<()> {
-        let bad = |key: &str, rule: &str, value: String| {
-            Err(Error::InvalidOption(format!("`{}` is {value}; it must be {rule}", kebab_case(key))))
-        };
-        let finite = |v: f64| v.is_finite();
-        if !(1024..=1 << 28).contains(&self.max_pixels) {
-            return bad("maxPixels", "in 1024..=268435456", self.max_pixels.to_string());
-        }
-        if !(32..=8192).contains(&self.max_size) {
-            return bad("maxSize", "in 32..=8192", self.max_size.to_string());
-        }
-        if !(1..=65536).contains(&self.max_keypoints) {
-            return bad("maxKeypoints", "in 1..=65536", self.max_keypoints.to_string());
-        }
-        if ![4, 8, 16].contains(&self.local_stride) {
-            return bad("localStride", "4, 8 or 16", self.local_stride.to_string());
-        }
-        if !(1..=64).contains(&self.groups) {
-            return bad("groups", "in 1..=64", self.groups.to_string());
-        }
-        if !(finite(self.response_threshold as f64) && self.response_threshold >= 0.0) {
-            return bad("responseThreshold", "a number >= 0", self.response_threshold.to_string());
-        }
-        if !(finite(self.b2_weight as f64) && (0.0..=1.0).contains(&self.b2_weight)) {
-            return bad("b2Weight", "in [0, 1]", self.b2_weight.to_string());
-        }
-        if !(finite(self.edge_ratio as f64) && self.edge_ratio > 1.0) {
-            return bad("edgeRatio", "a number > 1", self.edge_ratio.to_string());
-        }
-        if let Some(r) = self.ratio
-            && !(finite(r as f64) && r > 0.0 && r <= 1.0)
-        {
-            return bad("ratio", "in (0, 1]", r.to_string());
-        }
-        if self.refine_radius > 4 {
-            return bad("refineRadius", "in 0..=4", self.refine_radius.to_string());
-        }
-        if !(finite(self.refine_step as f64) && (0.05..=1.0).contains(&self.refine_step)) {
-            return bad("refineStep", "in 0.05..=1", self.refine_step.to_string());
-        }
-        if !(finite(self.refine_temperature as f64) && self.refine_temperature > 0.0) {
-            return bad("refineTemperature", "a number > 0", self.refine_temperature.to_string());
-        }
-        if self.refine_levels > 3 {
-            return bad("refineLevels", "in 0..=3", self.refine_levels.to_string());
-        }
-        if !(finite(self.threshold) && self.threshold > 0.0 && self.threshold <= 100.0) {
-            return bad("threshold", "in (0, 100]", self.threshold.to_string());
-        }
-        if !(1..=100_000).contains(&self.ransac_iterations) {
-            return bad("ransacIterations", "in 1..=100000", self.ransac_iterations.to_string());
-        }
-        if !(finite(self.views_budget) && self.views_budget >= 0.0) {
-            return bad("viewsBudget", "a number of seconds >= 0", self.views_budget.to_string());
+        let json = serde_json::to_value(self).map_err(|e| Error::InvalidOption(e.to_string()))?;
+        for o in OPTIONS {
+            let value = &json[o.name];
+            let admitted = o.values.admits(value) || (o.nullable && value.is_null());
+            if !admitted {
+                return Err(Error::InvalidOption(format!(
+                    "`{}` is {value}; it must be {}",
+                    kebab_case(o.name),
+                    o.values.rule()
+                )));
+            }
         }
         for view in self.views_schedule.iter().flatten() {
             view.check()
@@ -406,23 +504,58 @@ mod tests {
     fn every_field_is_a_documented_option() {
         let json = serde_json::to_value(Config::default()).unwrap();
         let mut fields: Vec<_> = json.as_object().unwrap().keys().cloned().collect();
-        let mut names: Vec<_> = OPTIONS.iter().map(|(k, _)| k.to_string()).collect();
+        let mut names: Vec<_> = OPTIONS.iter().map(|o| o.name.to_string()).collect();
         fields.sort();
         names.sort();
         assert_eq!(fields, names);
         Config::default().validate().unwrap();
     }
 
-    #[test]
-    fn the_typescript_types_and_the_options_page_list_every_option() {
-        let web = include_str!("web/types.d.ts");
-        let start = web.find("export interface Options {").expect("the Options interface");
-        let types = &web[start..start + web[start..].find("\n}").expect("its end")];
-        let readme = include_str!("../docs/options.md");
-        for (name, _) in OPTIONS {
-            assert!(types.contains(&format!("  {name}?:")), "{name} is missing from the TypeScript Options");
-            assert!(readme.contains(&format!("`--{}`", kebab_case(name))), "{name} is missing from docs/options.md");
+    /// Replaces the text between `start` (included) and `end` (excluded) in a file of the repo
+    /// with `generated`, when `UR2KID_UPDATE_GENERATED` is set; else fails if it differs.
+    fn check_generated(file: &str, start: &str, end: &str, generated: &str) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let from = text.find(start).unwrap_or_else(|| panic!("{file}: no {start:?}"));
+        let to = from + text[from..].find(end).unwrap_or_else(|| panic!("{file}: no {end:?} after {start:?}"));
+        if text[from..to] == *generated {
+            return;
         }
+        if std::env::var_os("UR2KID_UPDATE_GENERATED").is_some() {
+            std::fs::write(&path, format!("{}{generated}{}", &text[..from], &text[to..])).unwrap();
+            return;
+        }
+        panic!(
+            "{file} is stale: its part made from config::OPTIONS differs; write it anew with \
+             UR2KID_UPDATE_GENERATED=1 cargo test --release --lib config"
+        );
+    }
+
+    #[test]
+    fn the_typescript_options_and_the_options_page_are_made_from_the_table() {
+        let types = options_typescript();
+        check_generated("src/web/types.d.ts", "/** The options of `ur2kid::Config`", "/** A synthesised view", &types);
+        check_generated("docs/options.md", "| option | CLI flag |", "\nThe table is made", &options_markdown());
+        for o in OPTIONS {
+            assert!(types.contains(&format!("  {}?: ", o.name)), "{}", o.name);
+        }
+        // The help states the library's own constants.
+        assert!(option("views").unwrap().help().contains(&format!("fewer than {CONFIDENT_INLIERS} inliers")));
+        assert!(option("viewsCoarse").unwrap().help().contains(&format!("at {COARSE_SIZE} px")));
+    }
+
+    #[test]
+    fn the_table_states_each_rule_validate_enforces() {
+        let rules: Vec<String> = OPTIONS.iter().map(|o| o.values.rule()).collect();
+        assert_eq!(option("localStride").unwrap().values.rule(), "4, 8 or 16");
+        assert_eq!(option("ratio").unwrap().rule(), "in (0, 1], or null");
+        assert_eq!(option("b2Weight").unwrap().values.rule(), "in [0, 1]");
+        assert_eq!(option("edgeRatio").unwrap().values.rule(), "a number > 1");
+        assert_eq!(option("model").unwrap().values.rule(), "`fundamental` or `homography`");
+        assert_eq!(option("b2Weight").unwrap().default_text(), "0.1");
+        assert!(rules.iter().all(|r| !r.is_empty()));
+        let e = Config::default().set("edgeRatio", parse_value("1")).unwrap_err().to_string();
+        assert!(e.contains("`edge-ratio` is 1.0; it must be a number > 1"), "{e}");
     }
 
     #[test]

@@ -11,6 +11,23 @@ impl Lcg {
     }
 }
 
+/// `n` correspondences from `make(i, rng)`: a point and its match for an inlier, `None` for an
+/// outlier (then matched with a random point of a 640x480 image); and which are inliers.
+fn correspondences(
+    n: usize,
+    mut rng: Lcg,
+    mut make: impl FnMut(usize, &mut Lcg) -> ([f64; 2], Option<[f64; 2]>),
+) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>) {
+    let (mut src, mut dst, mut truth) = (vec![], vec![], vec![]);
+    for i in 0..n {
+        let (p, matched) = make(i, &mut rng);
+        truth.push(matched.is_some());
+        dst.push(matched.unwrap_or_else(|| [rng.uniform() * 640.0, rng.uniform() * 480.0]));
+        src.push(p);
+    }
+    (src, dst, truth)
+}
+
 fn h_true() -> Matrix3<f64> {
     Matrix3::new(0.9, 0.25, 30.0, -0.15, 1.05, 12.0, 2e-4, -1e-4, 1.0)
 }
@@ -28,22 +45,12 @@ fn dlt_recovers_an_exact_homography() {
 #[test]
 fn ransac_homography_rejects_outliers() {
     let h = h_true();
-    let mut rng = Lcg(7);
-    let (mut src, mut dst, mut truth) = (vec![], vec![], vec![]);
     // 250 noisy inliers among 420 correspondences: 40% outliers.
-    for i in 0..420 {
+    let (src, dst, truth) = correspondences(420, Lcg(7), |i, rng| {
         let p = [rng.uniform() * 640.0, rng.uniform() * 480.0];
-        let inlier = i < 250;
-        let q = if inlier {
-            let m = project(&h, p);
-            [m[0] + (rng.uniform() - 0.5), m[1] + (rng.uniform() - 0.5)]
-        } else {
-            [rng.uniform() * 640.0, rng.uniform() * 480.0]
-        };
-        src.push(p);
-        dst.push(q);
-        truth.push(inlier);
-    }
+        let m = project(&h, p);
+        (p, (i < 250).then(|| [m[0] + (rng.uniform() - 0.5), m[1] + (rng.uniform() - 0.5)]))
+    });
     let r = Ransac::new(GeometryModel::Homography, 3.0).fit(&src, &dst).expect("a model");
     let agree = r.inliers.iter().zip(&truth).filter(|(a, b)| a == b).count();
     assert!(agree as f64 >= 0.97 * truth.len() as f64, "{agree} of {} labelled right", truth.len());
@@ -58,23 +65,14 @@ fn ransac_fundamental_on_a_3d_scene() {
     let k = Matrix3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
     let (a, t) = (0.2f64, Vector3::new(-1.0, 0.1, 0.2));
     let r = Matrix3::new(a.cos(), 0.0, a.sin(), 0.0, 1.0, 0.0, -a.sin(), 0.0, a.cos());
-    let mut rng = Lcg(11);
-    let (mut src, mut dst, mut truth) = (vec![], vec![], vec![]);
-    for i in 0..400 {
+    let (src, dst, truth) = correspondences(400, Lcg(11), |i, rng| {
         let x = Vector3::new(rng.uniform() * 4.0 - 2.0, rng.uniform() * 3.0 - 1.5, 4.0 + rng.uniform() * 4.0);
         let p1 = k * x;
         let p2 = k * (r * x + t);
-        let p = [p1[0] / p1[2], p1[1] / p1[2]];
-        let inlier = i % 10 >= 3;
-        let q = if inlier {
-            [p2[0] / p2[2] + 0.3 * (rng.uniform() - 0.5), p2[1] / p2[2] + 0.3 * (rng.uniform() - 0.5)]
-        } else {
-            [rng.uniform() * 640.0, rng.uniform() * 480.0]
-        };
-        src.push(p);
-        dst.push(q);
-        truth.push(inlier);
-    }
+        let q = (i % 10 >= 3)
+            .then(|| [p2[0] / p2[2] + 0.3 * (rng.uniform() - 0.5), p2[1] / p2[2] + 0.3 * (rng.uniform() - 0.5)]);
+        ([p1[0] / p1[2], p1[1] / p1[2]], q)
+    });
     let res = Ransac::new(GeometryModel::Fundamental, 1.0).fit(&src, &dst).expect("a model");
     let found_inliers = res.inliers.iter().zip(&truth).filter(|(a, b)| **a && **b).count();
     let false_inliers = res.inliers.iter().zip(&truth).filter(|(a, b)| **a && !**b).count();

@@ -5,12 +5,13 @@
 mod common;
 
 use nalgebra::Matrix3;
+use ur2kid::config::CONFIDENT_INLIERS;
 use ur2kid::config::View;
 use ur2kid::config::{ViewMode, parse_value};
 use ur2kid::geometry::Affine;
 use ur2kid::image::warp::{resize, warp_affine};
 use ur2kid::metrics::corner_error;
-use ur2kid::views::{CONFIDENT_INLIERS, ViewMatch, ViewProgress};
+use ur2kid::views::{ViewMatch, ViewProgress};
 use ur2kid::{Config, Features, Ur2kid};
 
 fn setup() -> (Ur2kid, Config) {

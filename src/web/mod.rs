@@ -54,10 +54,10 @@ fn start() {
 }
 
 /// `confidentInliers()`: inliers at which a match needs no synthesised views
-/// ([`crate::views::CONFIDENT_INLIERS`]); below it, or not the same place, views may help.
+/// ([`crate::config::CONFIDENT_INLIERS`]); below it, or not the same place, views may help.
 #[wasm_bindgen(js_name = confidentInliers)]
 pub fn confident_inliers() -> u32 {
-    crate::views::CONFIDENT_INLIERS as u32
+    crate::config::CONFIDENT_INLIERS as u32
 }
 
 /// `probeImage(bytes, maxPixels?)`: the format and size of an encoded photo from its header

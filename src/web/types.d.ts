@@ -1,45 +1,59 @@
 export type ImageInput = Uint8Array | ArrayBuffer | Blob | ImageData | ImageBitmap;
-/** The options of `ur2kid::Config` (docs/options.md); each is checked as the CLI checks it. */
+/** The options of `ur2kid::Config` (docs/options.md); each is checked as the CLI checks it. Generated from `config::OPTIONS`. */
 export interface Options {
-  /** Decoded pixels accepted (width x height), 1024..=268435456 (default 64000000); larger photos are refused before decoding. */
+  /** decoded pixels accepted (width x height); a larger photo is refused from its header, before decoding: in 1024..=268435456 (default 64000000). */
   maxPixels?: number;
-  /** Longer side of the network input, 32..=8192 (default 1024). */
+  /** longer side of the network input (larger photos are downscaled; memory grows with its square): in 32..=8192 (default 1024). */
   maxSize?: number;
-  /** Keypoints kept per photo, 1..=65536 (default 2048). */
+  /** keypoints kept per photo: in 1..=65536 (default 2048). */
   maxKeypoints?: number;
-  /** 16 (default, undilated); 8: dilated as in the paper, slower, a little better localised; 4: finer, slower again. */
+  /** grid of the local features: 16 (undilated), 8 (stage 5 dilated as in the paper, 1.4x slower) or 4 (stages 3-5 dilated): 4, 8 or 16 (default 16). */
   localStride?: 4 | 8 | 16;
+  /** `gc-dad` (per-group L2 responses) or `dad` (D2-Net's channel max): `gc-dad` or `dad` (default gc-dad). */
   detection?: "gc-dad" | "dad";
+  /** GC-DAD channel groups: in 1..=64 (default 6). */
   groups?: number;
+  /** minimum detection response, relative to the map's mean: a number >= 0 (default 1). */
   responseThreshold?: number;
+  /** Hessian edge ratio r of the detector: a number > 1 (default 5). */
   edgeRatio?: number;
-  /** The map keypoints are detected on (default "teacher"). */
+  /** the map keypoints are detected on: `teacher` or `student` (default teacher). */
   detectOn?: "teacher" | "student";
-  /** "teacher" (default: the backbone's stages, 152-d) or "student" (trained, 128-d). */
+  /** local descriptor: `teacher` (the backbone's stages, 152-d) or `student` (trained, 128-d): `teacher` or `student` (default teacher). */
   descriptor?: "teacher" | "student";
+  /** weight of block B2 (stage 3) against B3 (stage 5) in the local descriptor (teacher or student); 0.5: the paper's concatenation: in [0, 1] (default 0.1). */
   b2Weight?: number;
-  /** "fpn" (default: trained) or "gem" (the backbone's stages as they are). */
+  /** global descriptor: `fpn` (trained) or `gem` (the backbone's stages as they are): `gem` or `fpn` (default fpn). */
   global?: "gem" | "fpn";
+  /** Lowe's ratio test on top of mutual nearest neighbours; null: none: in (0, 1], or null (default null). */
   ratio?: number | null;
+  /** match-time refinement of the matched points on the dense maps: true or false (default true). */
   refine?: boolean;
+  /** second refinement with patches warped by the local affine maps of the inliers: true or false (default true). */
   guided?: boolean;
+  /** refinement search radius in cells: in 0..=4 (default 1). */
   refineRadius?: number;
+  /** refinement candidate spacing in cells: in [0.05, 1] (default 0.5). */
   refineStep?: number;
+  /** soft-argmax temperature at the fine levels: a number > 0 (default 0.05). */
   refineTemperature?: number;
+  /** refinement levels, coarse first: in 0..=3 (default 3). */
   refineLevels?: number;
+  /** geometry verified by RANSAC: `fundamental`, or `homography` for flat scenes: `fundamental` or `homography` (default fundamental). */
   model?: "fundamental" | "homography";
-  /** RANSAC inlier threshold in pixels (default 3). */
+  /** RANSAC inlier threshold in pixels: in (0, 100] (default 3). */
   threshold?: number;
-  /** RANSAC's most iterations (default 5000); fewer is faster on pairs that fail. */
+  /** RANSAC's most iterations (it stops sooner once confident); fewer is faster on pairs that fail: in 1..=100000 (default 5000). */
   ransacIterations?: number;
+  /** after a match judged the same place, each keypoint still unmatched looks for its match where the verified model puts it (the verdict is made before): true or false (default true). */
   densify?: boolean;
-  /** Synthesised views of the second photo (rotations, zoom, tilts): "fast" (default: none), "auto" (when the first match is not confident, fewer than `confidentInliers()` inliers, or finds B turned or zoomed) or "thorough" (all). Needs the second photo as an image. */
+  /** synthesised views of the second photo, which must be an image (rotations, zoom, tilts): `fast` (none), `auto` (while the match has fewer than 50 inliers, or when it finds B turned or zoomed) or `thorough` (all): `fast`, `auto` or `thorough` (default fast). */
   views?: "fast" | "auto" | "thorough";
-  /** Seconds the views of one match may take (default 10); 0: no limit. */
+  /** seconds the views of one match may take; 0: no limit: a number >= 0 (default 10). */
   viewsBudget?: number;
-  /** The views to try, in order; null (default): rotations, zoomed turns, then tilts. */
+  /** the views to try, in order, as JSON ([{"kind": "rotate", "degrees": 90}, {"kind": "zoom", "factor": 2, "degrees": 45}, {"kind": "tilt", "t": 4, "degrees": 45}]); null: the default schedule: a list of views, or null (default null). */
   viewsSchedule?: View[] | null;
-  /** "thorough" screens its views with both photos at 512 px first, then tries the best at full size (default true, about a third of the time); false: every view at full size. */
+  /** `thorough` screens its views with both photos at 512 px first, then tries the best at full size (about a third of the time); false: every view at full size: true or false (default true). */
   viewsCoarse?: boolean;
 }
 /** A synthesised view: turned counter-clockwise by `degrees`; zoomed (the network sees it `factor` times larger), then turned; or stretched `t` times along the direction `degrees`. */

@@ -1,0 +1,368 @@
+//! The commands, one function each, all over the library's one pipeline.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde_json::Value;
+use ur2kid::model::Variant;
+use ur2kid::types::FeaturesFile;
+use ur2kid::views::{ViewMatch, ViewProgress};
+use ur2kid::{Error, Features, Result, Ur2kid, weights};
+
+use crate::cli::Cli;
+use crate::files::{batch_outputs, check_output, looks_like_photo, photos_under, read, stamp, write_file, write_json};
+
+/// `Config` options as `(name, value)` pairs, from the command line.
+pub type Pairs<'a> = [(&'a str, Value)];
+
+pub fn device(cli: &Cli) -> Result<burn::tensor::Device> {
+    let backend = match &cli.backend {
+        Some(name) => pollster::block_on(ur2kid::Backend::new(name.parse()?))?,
+        None => pollster::block_on(ur2kid::Backend::from_env())?,
+    };
+    Ok(backend.device)
+}
+
+pub fn weights_path(cli: &Cli, file: &str) -> PathBuf {
+    if let Some(p) = &cli.weights {
+        return p.clone();
+    }
+    if let Some(p) = std::env::var_os("UR2KID_WEIGHTS") {
+        return p.into();
+    }
+    let local = Path::new("weights").join(file);
+    if local.exists() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("weights").join(file)
+}
+
+/// Errors that concern one input of a batch, which the batch reports and goes past.
+pub fn is_per_input(e: &Error) -> bool {
+    matches!(e, Error::File { .. } | Error::Io { .. } | Error::Write { .. })
+}
+
+pub fn load(cli: &Cli, pairs: &Pairs) -> Result<Ur2kid> {
+    // Options first: a bad value is reported before the weights are read.
+    let mut config = ur2kid::Config::default();
+    config.apply(pairs.iter().cloned())?;
+    let path = weights_path(cli, &weights::backbone_file(Variant::Lite0));
+    let bytes = read(&path).map_err(|e| match e {
+        Error::Io { path, source } => Error::Weights(format!("{path}: {source} (run scripts/fetch-weights)")),
+        other => other,
+    })?;
+    let mut model = Ur2kid::from_bytes(&bytes, device(cli)?)?;
+    if let Some(heads) = &cli.heads {
+        model.set_heads(&read(heads)?)?;
+    }
+    // The options given on top of the model's defaults (which lack the heads it has none for).
+    model.configure(pairs.iter().cloned())?;
+    Ok(model)
+}
+
+pub fn extract(model: &Ur2kid, path: &Path) -> Result<(Features, image::RgbImage)> {
+    let img = ur2kid::image::open_with(path, model.config().max_pixels)?;
+    Ok((pollster::block_on(model.extract(&img))?, img))
+}
+
+/// A photo's features: read from `extract`'s JSON (then with no photo, so no refinement,
+/// views or drawing), or extracted from the photo.
+pub fn features_of(model: &Ur2kid, path: &Path) -> Result<(Features, Option<image::RgbImage>)> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        let sparse = ur2kid::SparseFeatures::from_json(&read(path)?).map_err(|e| e.in_file(path))?;
+        return Ok((sparse.into(), None));
+    }
+    extract(model, path).map(|(f, img)| (f, Some(img)))
+}
+
+pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Result<usize> {
+    use ur2kid::retrieval::Index;
+    let mut index = match out.exists() {
+        true => Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?,
+        false => Index::with_descriptor_bits(bits.unwrap_or(8))?,
+    };
+    // Features of other weights or heads would not compare with new ones: start afresh.
+    let features_id = model.features_id(model.config());
+    if let Err(e) = index.expect_features(&features_id) {
+        eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
+        index = Index::with_descriptor_bits(index.descriptor_bits())?;
+    }
+    if let Some(bits) = bits.filter(|&b| b != index.descriptor_bits()) {
+        return Err(Error::InvalidArgument(format!(
+            "{} keeps {}-bit descriptors, not {bits}: write a new index to change them",
+            out.display(),
+            index.descriptor_bits()
+        )));
+    }
+    let mut files = Vec::new();
+    for dir in dirs {
+        photos_under(dir, &mut files)?;
+    }
+    let own = out.canonicalize().ok();
+    files.retain(|p| p.canonicalize().ok() != own);
+    let todo: Vec<(PathBuf, u64)> = files
+        .into_iter()
+        .filter_map(|p| {
+            let s = stamp(&std::fs::metadata(&p).ok()?);
+            (index.stamp(&p.display().to_string()) != Some(s)).then_some((p, s))
+        })
+        .collect();
+    eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
+    let started = std::time::Instant::now();
+    let (mut added, mut passed, mut bad) = (0, 0, 0);
+    for (k, (path, s)) in todo.iter().enumerate() {
+        match extract(model, path) {
+            Ok((f, _)) => {
+                index.add(&path.display().to_string(), &f.sparse, *s, model.config(), &features_id)?;
+                added += 1;
+            }
+            Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
+                eprintln!("\rskipped, not a photo: {}", path.display());
+                passed += 1;
+            }
+            Err(e) if is_per_input(&e) => {
+                eprintln!("\rur2kid: {e}");
+                bad += 1;
+            }
+            Err(e) => return Err(e),
+        }
+        let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
+        eprint!("\rindexing {}/{} ({rate:.1} photos/s)   ", k + 1, todo.len());
+        // Written as it goes, so that an interrupted run resumes where it stopped.
+        if (k + 1) % 50 == 0 {
+            write_file(out, &index.to_bytes())?;
+        }
+    }
+    write_file(out, &index.to_bytes())?;
+    eprintln!();
+    println!("{}: {} photos ({added} added, {bad} bad, {passed} not photos)", out.display(), index.len());
+    Ok(bad)
+}
+
+#[derive(Serialize)]
+struct MatchJson<'a> {
+    keypoints0: &'a [[f32; 2]],
+    keypoints1: &'a [[f32; 2]],
+    #[serde(flatten)]
+    result: &'a ur2kid::MatchResult,
+    extract_ms: [f64; 2],
+    /// The synthesised view of the second photo that won (`null`: the photo as it is).
+    view: Option<ur2kid::config::View>,
+    /// Whether the first photo was then warped onto the second by that view's match.
+    aligned: bool,
+    views_tried: usize,
+    views_ms: f64,
+}
+
+/// `extract --out-dir DIR IMG...`; returns how many photos were bad.
+pub fn extract_batch(cli: &Cli, pairs: &Pairs, paths: &[PathBuf], dir: &Path) -> Result<usize> {
+    let outputs = batch_outputs(paths, dir)?;
+    let model = load(cli, pairs)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::write(dir, e))?;
+    let mut bad = 0;
+    for (p, out) in paths.iter().zip(&outputs) {
+        match extract(&model, p).and_then(|(f, _)| write_json(out, &FeaturesFile::from(&f))) {
+            Ok(()) => {}
+            Err(e) if is_per_input(&e) => {
+                eprintln!("ur2kid: {e}");
+                bad += 1;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(bad)
+}
+
+/// `extract IMG OUT.json`.
+pub fn extract_one(cli: &Cli, pairs: &Pairs, paths: &[PathBuf]) -> Result<usize> {
+    let [img, out] = paths else {
+        return Err(Error::InvalidArgument("expected IMG OUT.json, or --out-dir DIR IMG...".into()));
+    };
+    check_output(out, &[img])?;
+    let model = load(cli, pairs)?;
+    let (f, _) = extract(&model, img)?;
+    write_json(out, &FeaturesFile::from(&f))?;
+    Ok(0)
+}
+
+/// `match A B [--json OUT] [--viz OUT]`: photos or features files.
+pub fn match_pair(
+    cli: &Cli,
+    pairs: &Pairs,
+    (a, b): (&Path, &Path),
+    json: Option<&Path>,
+    viz: Option<&Path>,
+) -> Result<usize> {
+    for out in json.iter().chain(&viz) {
+        check_output(out, &[a, b])?;
+    }
+    let model = load(cli, pairs)?;
+    let (fa, ia) = features_of(&model, a)?;
+    let (fb, ib) = features_of(&model, b)?;
+    // Views may take seconds each: say which one runs, on stderr.
+    let report = |p: &ViewProgress| {
+        let name = ur2kid::views::try_name(p.view.as_ref(), p.aligning);
+        eprintln!(
+            "view {}/{}: {name} ({} inliers so far, {:.1} s)",
+            p.index,
+            p.planned,
+            p.best_inliers,
+            p.elapsed_ms / 1e3
+        );
+        Ok(())
+    };
+    let vm = pollster::block_on(model.match_pair(&fa, ia.as_ref(), &fb, ib.as_ref(), model.config(), report))?;
+    print_match(&vm, [&fa, &fb]);
+    if let Some(path) = json {
+        let out = MatchJson {
+            keypoints0: &vm.a.keypoints,
+            keypoints1: &vm.b.keypoints,
+            result: &vm.result,
+            extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
+            view: vm.view,
+            aligned: vm.aligned,
+            views_tried: vm.views_tried,
+            views_ms: vm.views_ms,
+        };
+        write_json(path, &out)?;
+    }
+    if let Some(path) = viz {
+        let (Some(ia), Some(ib)) = (&ia, &ib) else {
+            return Err(Error::InvalidArgument("--viz needs both photos, not features".into()));
+        };
+        draw_match(&vm, (ia, ib), path)?;
+    }
+    Ok(0)
+}
+
+fn print_match(vm: &ViewMatch, [fa, fb]: [&Features; 2]) {
+    let r = &vm.result;
+    println!(
+        "keypoints {} / {}, matches {}, inliers {}{}, retrieval score {:.3}: {}; extract {:.0} + {:.0} ms, match {:.0} ms, verify {:.0} ms",
+        vm.a.len(),
+        vm.b.len(),
+        r.matches.len(),
+        r.num_inliers,
+        match r.num_inliers == r.mutual_inliers {
+            true => String::new(),
+            false => format!(" ({} mutual, the rest guided)", r.mutual_inliers),
+        },
+        r.retrieval_score,
+        if r.same_place { "same place" } else { "not the same place" },
+        fa.timings.total_ms,
+        fb.timings.total_ms,
+        r.match_ms,
+        r.verify_ms
+    );
+    if vm.views_tried > 0 {
+        let won = match (vm.view, vm.aligned) {
+            (None, false) => "none better than the photo as it is".to_string(),
+            (view, aligned) => ur2kid::views::try_name(view.as_ref(), aligned),
+        };
+        println!("views: {} tried in {:.0} ms; best: {won}", vm.views_tried, vm.views_ms);
+    }
+}
+
+fn draw_match(vm: &ViewMatch, (ia, ib): (&image::RgbImage, &image::RgbImage), path: &Path) -> Result<()> {
+    let r = &vm.result;
+    let lines: Vec<_> = r
+        .matches
+        .iter()
+        .zip(&r.points1)
+        .zip(&r.inliers)
+        .map(|((&[i, _], &q), &inl)| (vm.a.keypoints[i as usize], q, inl))
+        .collect();
+    let canvas = ur2kid::viz::draw_matches(ia, ib, &lines, ia.height().max(ib.height()).min(800), false);
+    let format = image::ImageFormat::from_path(path)
+        .map_err(|_| Error::InvalidArgument(format!("{}: name a .png or .jpg file", path.display())))?;
+    let mut encoded = std::io::Cursor::new(Vec::new());
+    canvas.write_to(&mut encoded, format).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))?;
+    write_file(path, encoded.get_ref())
+}
+
+/// `search INDEX QUERY [--top N] [--rerank N] [--json OUT]`.
+pub fn search(
+    cli: &Cli,
+    pairs: &Pairs,
+    (index, query): (&Path, &Path),
+    (top, rerank): (usize, usize),
+    json: Option<&Path>,
+) -> Result<usize> {
+    if let Some(out) = json {
+        check_output(out, &[index, query])?;
+    }
+    let index = ur2kid::retrieval::Index::from_bytes(&read(index)?).map_err(|e| e.in_file(index))?;
+    let model = load(cli, pairs)?;
+    let (q, _) = extract(&model, query)?;
+    let hits = pollster::block_on(index.search_and_rerank(&model, &q.sparse, top, rerank))?;
+    let mut results = Vec::new();
+    for (rank, h) in hits.iter().enumerate() {
+        let inliers = h.inliers.map_or("-".to_string(), |n| n.to_string());
+        println!("{:>3}  {:.3}  {inliers:>5}  {}", rank + 1, h.score, h.id);
+        results.push(serde_json::json!({
+            "path": h.id, "score": h.score, "inliers": h.inliers, "reranked": h.inliers.is_some(),
+        }));
+    }
+    if let Some(path) = json {
+        write_json(path, &serde_json::json!({ "results": results }))?;
+    }
+    Ok(0)
+}
+
+/// `classify IMG`: the top five ImageNet classes.
+pub fn classify(cli: &Cli, pairs: &Pairs, image: &Path) -> Result<usize> {
+    let model = load(cli, pairs)?;
+    let head_path = weights_path(cli, &weights::classifier_file(model.variant()))
+        .with_file_name(weights::classifier_file(model.variant()));
+    let head = weights::load_classifier(&read(&head_path)?, model.variant(), model.device())?;
+    let img = ur2kid::image::open_with(image, model.config().max_pixels)?;
+    let top = pollster::block_on(ur2kid::classify::top_k(&model, &head, &img, 5))?;
+    for (class, p) in top {
+        println!("{class}\t{p:.3}");
+    }
+    Ok(0)
+}
+
+/// `train`: the heads, trained on a photo collection.
+pub fn train(cli: &Cli, pairs: &Pairs, config: &ur2kid::train::TrainConfig) -> Result<usize> {
+    let mut extraction = ur2kid::Config::default();
+    extraction.apply(pairs.iter().cloned())?;
+    extraction.validate()?;
+    let config = ur2kid::train::TrainConfig { b2_weight: extraction.b2_weight, ..config.clone() };
+    let report =
+        ur2kid::train::run(&config, &device(cli)?, weights_path(cli, &weights::backbone_file(Variant::Lite0)))?;
+    println!("{report}");
+    Ok(0)
+}
+
+/// `calibrate`: the same-place verdict of a heads file, calibrated again.
+pub fn calibrate(cli: &Cli, (data, out, log_dir): (&Path, &Path, &Path), pairs: usize) -> Result<usize> {
+    let heads = match &cli.heads {
+        Some(path) => read(path)?,
+        None => ur2kid::heads::shipped(Variant::Lite0)
+            .ok_or_else(|| Error::InvalidArgument("no heads shipped for lite0: name a file with --heads".into()))?
+            .to_vec(),
+    };
+    let backbone = weights_path(cli, &weights::backbone_file(Variant::Lite0));
+    let (bytes, report) = ur2kid::train::recalibrate(&heads, data, log_dir, pairs, &device(cli)?, &backbone)?;
+    write_file(out, &bytes)?;
+    println!("{report}\nwrote {} ({:.2} MB)", out.display(), bytes.len() as f64 / 1e6);
+    Ok(0)
+}
+
+/// `convert CHECKPOINT`: PyTorch weights into this crate's files.
+pub fn convert(checkpoint: &Path, variant: &str, out_dir: &Path) -> Result<usize> {
+    let variant = Variant::parse(variant)
+        .ok_or_else(|| Error::InvalidArgument(format!("unknown variant {variant:?} (lite0, lite1, lite2)")))?;
+    let (backbone, classifier) = weights::convert_pytorch(checkpoint, variant, &burn::tensor::Device::flex())?;
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::write(out_dir, e))?;
+    for (file, bytes) in [
+        (weights::backbone_file(variant), weights::to_bytes(&backbone)?),
+        (weights::classifier_file(variant), weights::to_bytes(&classifier)?),
+    ] {
+        let path = out_dir.join(&file);
+        write_file(&path, &bytes)?;
+        println!("{} ({:.2} MB)", path.display(), bytes.len() as f64 / 1e6);
+    }
+    Ok(0)
+}

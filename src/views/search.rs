@@ -1,0 +1,361 @@
+//! The search over views: the first match, then the schedule (with `thorough`'s coarse pass),
+//! each view matched against A, the best kept, the pair aligned by a match that finds it.
+
+use super::*;
+
+/// Sparse features of the views extracted so far in a pass, by a hash of their pixels and
+/// input size.
+pub(super) type Extracted = Vec<(u64, Features)>;
+
+/// A photo views are made of: its features, and its pixels where they are at hand.
+pub(super) struct Photo<'a> {
+    pub(super) features: &'a Features,
+    pub(super) source: Option<ViewSource<'a>>,
+}
+
+/// One view tried: the match (A first, as `match_with` gives it), the view's features, the
+/// maps between the photo's pixels and the view's, and whether the view was made of A.
+pub(super) struct Tried {
+    pub(super) result: MatchResult,
+    pub(super) features: Features,
+    pub(super) to_view: Affine,
+    pub(super) from_view: Affine,
+    pub(super) of_a: bool,
+}
+
+/// RANSAC's iterations in the coarse pass: a fifth of the default (on sacre_coeur, whose views
+/// all fail, 1.1 s of the pass's 4.4 s went to RANSAC).
+pub(super) const COARSE_RANSAC_ITERATIONS: usize = 1000;
+/// Views of the coarse pass that `thorough` tries again at full size, most inliers first.
+pub(super) const FULL_SIZE_VIEWS: usize = 2;
+
+pub(super) fn coarse_size(max_size: u32) -> u32 {
+    (max_size / 2).max(COARSE_SIZE).min(max_size)
+}
+
+/// Whether the views started at `t0` have spent `config.views_budget`.
+pub(super) fn out_of_time(config: &Config, t0: f64) -> bool {
+    config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3
+}
+
+impl Ur2kid {
+    pub(super) async fn match_views(
+        &self,
+        a: &Features,
+        a_image: Option<&RgbImage>,
+        b: &Features,
+        b_image: &RgbImage,
+        config: &Config,
+        mut on_view: impl FnMut(&ViewProgress) -> Result<()>,
+    ) -> Result<ViewMatch> {
+        let done = |mut vm: ViewMatch| {
+            self.densify_view(&mut vm, a, b, config);
+            Ok(vm)
+        };
+        let first = self.match_with(a, b, config).await?;
+        let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
+        let b_size = [b_image.width(), b_image.height()];
+        let undoing = |r: &MatchResult, a: &SparseFeatures, view: Option<&View>| {
+            view_undoing_match(r, a, b_size, config.max_size, view)
+        };
+        let undo = match config.views {
+            ViewMode::Fast => None,
+            _ => undoing(&first, &a.sparse, None),
+        };
+        let mut wanted = match config.views {
+            ViewMode::Fast => false,
+            ViewMode::Auto => !confident(&first) || undo.is_some(),
+            ViewMode::Thorough => true,
+        };
+        // A match judged the same place with a fair share of inliers that guided matching
+        // makes confident needs no views in `auto` (sacre_coeur, day and night: 33 inliers,
+        // then 127).
+        let mut first = first;
+        let densifiable = config.densify && first.same_place && first.num_inliers >= ALIGN_MIN_INLIERS;
+        if wanted && config.views == ViewMode::Auto && undo.is_none() && densifiable {
+            let mut densified = first.clone();
+            self.densify((&a.sparse, &a.dense), (&b.sparse, &b.dense), &mut densified, config);
+            if confident(&densified) {
+                (first, wanted) = (densified, false);
+            }
+        }
+        let (score, verdict) = (first.retrieval_score, first.same_place);
+        let adopt = |mut vm: ViewMatch| {
+            vm.result.retrieval_score = score;
+            // The best of many views has more inliers than one try by chance alone: a view
+            // changes the verdict only when it is confident.
+            vm.result.same_place = match confident(&vm.result) {
+                true => self.same_place(config.global, score, vm.result.num_inliers),
+                false => verdict,
+            };
+            vm
+        };
+        let as_is = first.num_inliers;
+        let mut best = ViewMatch::as_is(first, a.sparse.clone(), b.sparse.clone());
+        if !wanted {
+            return done(best);
+        }
+        let t0 = now_ms();
+        let photo_a = Photo { features: a, source: a_image.map(|img| ViewSource::new(img, config.max_size)) };
+        let photo_b = Photo { features: b, source: Some(ViewSource::new(b_image, config.max_size)) };
+        // A schedule given is tried as it is; the default one grows zoomed turns.
+        let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
+        let mut adaptive = config.views_schedule.is_none();
+        let coarse_size = coarse_size(config.max_size);
+        // Only a schedule longer than the views taken on at full size has something to screen,
+        // and only photos larger than the coarse size would shrink (one alone would change the
+        // scale between them).
+        let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
+        let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
+        if config.views == ViewMode::Thorough && a_image.is_some_and(larger) && screened {
+            // Counting inliers needs no refinement of the matched points, and the views that
+            // fail, most of them, spend RANSAC's iterations to the last.
+            let coarse = Config {
+                max_size: coarse_size,
+                refine: false,
+                guided: false,
+                ransac_iterations: COARSE_RANSAC_ITERATIONS,
+                ..config.clone()
+            };
+            let full = [&photo_a, &photo_b];
+            let ranked =
+                self.coarse_pass(full, config.max_size, &coarse, views, adaptive, t0, &mut best, &mut on_view).await?;
+            views = ranked.into_iter().take(FULL_SIZE_VIEWS).collect();
+            adaptive = false;
+        }
+        if undo.is_some() {
+            best = self.align(best, as_is, &photo_a, &photo_b, config, t0, views.len(), &mut on_view, &adopt).await?;
+        }
+        if best.aligned && config.views == ViewMode::Auto {
+            best.views_ms = now_ms() - t0;
+            return done(best);
+        }
+        if let Some(view) = undo.filter(|_| !best.aligned) {
+            // First; `auto` stops after it, the first match being confident already.
+            views.retain(|v| *v != view);
+            views.insert(0, view);
+        }
+        // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns; at every turn
+        // when zoom-ins are made of A, at a quarter of an extraction.
+        let mut turns = vec![(0.0, best.result.num_inliers)];
+        let zoom_in = View::Zoom { factor: 2.0, degrees: 0.0 };
+        let zoom_ins_of_a = photo_a.source.is_some()
+            && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&zoom_in, config.max_size));
+        let mut k = 0;
+        while let Some(&view) = views.get(k) {
+            k += 1;
+            if out_of_time(config, t0) {
+                break;
+            }
+            on_view(&ViewProgress::next(Some(view), false, &best, views.len() - k, t0))?;
+            let of_a = photo_a.source.is_some()
+                && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
+            let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config, None).await?;
+            best.views_tried += 1;
+            if adaptive {
+                grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns, zoom_ins_of_a);
+            }
+            if tried.result.num_inliers > best.result.num_inliers {
+                best = adopt(carry_back(tried, Some(view), a, b, best)?);
+                let planned = views.len() - k;
+                best = self.align(best, as_is, &photo_a, &photo_b, config, t0, planned, &mut on_view, &adopt).await?;
+                // A confident view can still leave B turned (a photo turned 180° against
+                // another keeps 100-170 inliers): unless aligned, the view that undoes the
+                // rest comes next.
+                let next =
+                    undoing(&best.result, &best.a, Some(&view)).filter(|v| !best.aligned && !views[..k].contains(v));
+                if let Some(next) = next {
+                    views.retain(|v| *v != next);
+                    views.insert(k, next);
+                    continue;
+                }
+            }
+            if config.views == ViewMode::Auto && confident(&best.result) {
+                break;
+            }
+        }
+        best.views_ms = now_ms() - t0;
+        done(best)
+    }
+
+    /// `best` aligned (see [`alignment`]) where it promises enough and time is left, if that
+    /// verifies more inliers; else `best` as it is. `planned`: the views still scheduled.
+    #[allow(clippy::too_many_arguments)]
+    async fn align(
+        &self,
+        mut best: ViewMatch,
+        as_is: usize,
+        a: &Photo<'_>,
+        b: &Photo<'_>,
+        config: &Config,
+        t0: f64,
+        planned: usize,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+        adopt: &impl Fn(ViewMatch) -> ViewMatch,
+    ) -> Result<ViewMatch> {
+        let b_size = [b.features.sparse.width, b.features.sparse.height];
+        let align = alignment(&best, as_is, b_size, config.max_size).filter(|_| !out_of_time(config, t0));
+        let Some((of_a, to_other)) = align.filter(|(of_a, _)| !of_a || a.source.is_some()) else { return Ok(best) };
+        on_view(&ViewProgress::next(best.view, true, &best, planned, t0))?;
+        let (photo, other) = if of_a { (a, b) } else { (b, a) };
+        let tried = self.try_aligned(&to_other, photo, other.features, of_a, config).await?;
+        best.views_tried += 1;
+        if tried.result.num_inliers <= best.result.num_inliers {
+            return Ok(best);
+        }
+        let view = best.view;
+        let mut aligned = adopt(carry_back(tried, view, a.features, b.features, best)?);
+        aligned.aligned = true;
+        Ok(aligned)
+    }
+
+    /// `photo` (A where `of_a` says so) warped by `to_other` (its pixels to the other photo's)
+    /// onto the other's canvas as the network saw it, its features extracted and matched
+    /// against the other's.
+    async fn try_aligned(
+        &self,
+        to_other: &Affine,
+        photo: &Photo<'_>,
+        other: &Features,
+        of_a: bool,
+        config: &Config,
+    ) -> Result<Tried> {
+        let source = photo.source.as_ref().ok_or_else(|| Error::InvalidArgument("views need the photo".into()))?;
+        let size = [other.sparse.width, other.sparse.height];
+        let r = NetInput::scale_for(size[0], size[1], config.max_size);
+        let canvas = size.map(|n| ((n as f64 * r).round() as u32).max(1));
+        let to_view = to_other.then(&Affine::resize(size, canvas));
+        let img = warp_onto(source.original, &to_view, canvas)?;
+        self.match_view(img, to_view, config.clone(), photo, other, of_a, config, None).await
+    }
+
+    /// `thorough`'s first pass, as MODS does: the whole schedule with both photos at the
+    /// `coarse` size (a quarter of the pixels), each view made of whichever photo is cheaper,
+    /// counted in `best.views_tried` (whose match it leaves as it is). Returns the views that
+    /// verified clearly more inliers than the two photos as they are at that size, most first.
+    #[allow(clippy::too_many_arguments)]
+    async fn coarse_pass(
+        &self,
+        full: [&Photo<'_>; 2],
+        max_size: u32,
+        coarse: &Config,
+        mut views: Vec<View>,
+        adaptive: bool,
+        t0: f64,
+        best: &mut ViewMatch,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+    ) -> Result<Vec<View>> {
+        let (Some(a_image), Some(b_image)) = (full[0].source.as_ref(), full[1].source.as_ref()) else {
+            return Err(Error::InvalidArgument("views need the photo".into()));
+        };
+        // Zoom views are as cheap at full size (of the photo that shrinks) and find more there.
+        let zoom_config = Config { max_size, ..coarse.clone() };
+        let (a_image, b_image) = (a_image.original, b_image.original);
+        let a = self.extract_with(a_image, coarse).await?;
+        let b = self.extract_with(b_image, coarse).await?;
+        let as_is = self.match_with(&a, &b, coarse).await?.num_inliers;
+        let photo_a = Photo { features: &a, source: Some(ViewSource::new(a_image, coarse.max_size)) };
+        let photo_b = Photo { features: &b, source: Some(ViewSource::new(b_image, coarse.max_size)) };
+        let (mut turns, mut counts, mut extracted) = (vec![(0.0, as_is)], Vec::new(), Extracted::new());
+        let mut k = 0;
+        while let Some(&view) = views.get(k) {
+            k += 1;
+            if out_of_time(coarse, t0) {
+                break;
+            }
+            on_view(&ViewProgress::next(Some(view), false, best, views.len() - k, t0))?;
+            let ([pa, pb], config, baseline) = match view {
+                View::Zoom { .. } => (full, &zoom_config, best.result.num_inliers),
+                _ => ([&photo_a, &photo_b], coarse, as_is),
+            };
+            // Turns of A: a turn of A at the coarse size is also the zoom-in at that turn, made
+            // of A at half size, when A fills the network's input.
+            let of_a = matches!(view, View::Rotate { .. })
+                || pb.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
+            let memo = matches!(view, View::Rotate { .. } | View::Zoom { .. }).then_some(&mut extracted);
+            let n = self.try_view(&view, pa, pb, of_a, config, memo).await?.result.num_inliers;
+            best.views_tried += 1;
+            if adaptive {
+                // Both photos are larger than the coarse size here: zoom-ins are made of A.
+                grow_zoomed_turns(&mut views, k, &view, n, &mut turns, true);
+            }
+            counts.push((view, n, baseline));
+        }
+        counts.retain(|c| clearly_beats(c.1, c.2));
+        counts.sort_by_key(|c| std::cmp::Reverse(c.1));
+        Ok(counts.into_iter().map(|c| c.0).collect())
+    }
+
+    /// Makes `view` of B, or where `of_a` says of A by its inverse, extracts the view's
+    /// features with `config` and matches them against the other photo's.
+    async fn try_view(
+        &self,
+        view: &View,
+        a: &Photo<'_>,
+        b: &Photo<'_>,
+        of_a: bool,
+        config: &Config,
+        memo: Option<&mut Extracted>,
+    ) -> Result<Tried> {
+        let photo = if of_a { a } else { b };
+        let source = photo.source.as_ref().ok_or_else(|| Error::InvalidArgument("views need the photo".into()))?;
+        let (img, to_view, view_config) = match (of_a, *view) {
+            (true, View::Tilt { t, degrees }) => {
+                let (img, map) = source.squeeze(t, degrees)?;
+                (img, map, config.clone())
+            }
+            (true, View::Zoom { factor, degrees }) => {
+                source.synthesise(&View::Zoom { factor: 1.0 / factor, degrees: -degrees }, config)?
+            }
+            (true, View::Rotate { degrees }) => source.synthesise(&View::Rotate { degrees: -degrees }, config)?,
+            (false, _) => source.synthesise(view, config)?,
+        };
+        let other = if of_a { b.features } else { a.features };
+        self.match_view(img, to_view, view_config, photo, other, of_a, config, memo).await
+    }
+
+    /// Extracts the features of `img`, a view of `photo` (`to_view`: the photo's pixels to the
+    /// view's) with `view_config` (or finds them in `memo`), and matches them against `other`'s
+    /// with `config`.
+    #[allow(clippy::too_many_arguments)]
+    async fn match_view(
+        &self,
+        img: RgbImage,
+        to_view: Affine,
+        view_config: Config,
+        photo: &Photo<'_>,
+        other: &Features,
+        of_a: bool,
+        config: &Config,
+        memo: Option<&mut Extracted>,
+    ) -> Result<Tried> {
+        let from_view = to_view.inverse().ok_or_else(singular)?;
+        let key = memo.is_some().then(|| {
+            let mut hasher = std::collections::hash_map::DefaultHasher::new();
+            (img.dimensions(), img.as_raw(), view_config.max_size).hash(&mut hasher);
+            hasher.finish()
+        });
+        let known = memo.as_ref().and_then(|m| m.iter().find(|e| Some(e.0) == key)).map(|e| e.1.clone());
+        let mut features = match known {
+            Some(features) => features,
+            None => {
+                let features = self.extract_with(&img, &view_config).await?;
+                // Matched without refinement where a memo is kept: the dense maps are not.
+                if let (Some(memo), Some(key)) = (memo, key) {
+                    memo.push((key, Features::from(features.sparse.clone())));
+                }
+                features
+            }
+        };
+        let (w, h) = (photo.features.sparse.width as f64, photo.features.sparse.height as f64);
+        retain(&mut features.sparse, |p| {
+            let [x, y] = from_view.apply(p);
+            x >= BORDER_MARGIN && y >= BORDER_MARGIN && x <= w - 1.0 - BORDER_MARGIN && y <= h - 1.0 - BORDER_MARGIN
+        });
+        let result = match of_a {
+            true => self.match_with(&features, other, config).await?,
+            false => self.match_with(other, &features, config).await?,
+        };
+        Ok(Tried { result, features, to_view, from_view, of_a })
+    }
+}
