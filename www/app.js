@@ -1,3 +1,4 @@
+// @ts-check
 // Page logic: picks photos, talks to the matcher in worker.js (protocol described there), draws.
 // Everything shown is derived from the variables below by render() and draw(); every message
 // carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
@@ -143,7 +144,7 @@ async function extract(slot) {
 async function choose(slot, file) {
   pageError = null;
   notice = null;
-  const p = photos[slot] = { file, bitmap: null, noPreview: false, id: 0 };
+  const p = photos[slot] = { file, bitmap: null, noPreview: false, id: 0, error: null };
   match = null;
   $(`name-${slot}`).textContent = `${file.name} (${(file.size / 1e6).toFixed(1)} MB)`;
   render(); draw();
@@ -255,7 +256,7 @@ function render() {
   $("adapter").textContent = engine ? `(${engine.adapter}${why})` : "";
   $("keypoints-a").textContent = photos.a?.numKeypoints ?? "–";
   $("keypoints-b").textContent = photos.b?.numKeypoints ?? "–";
-  $("matches").textContent = r ? r.matches.length / 2 : "–";
+  $("matches").textContent = r ? String(r.matches.length / 2) : "–";
   $("inliers").textContent = r ? r.numInliers : "–";
   $("guided").textContent = r && r.numInliers !== r.mutualInliers
     ? `${r.mutualInliers} as mutual nearest neighbours, the rest found where the geometry puts them` : "";
@@ -391,7 +392,7 @@ function showView() {
 window.addEventListener("hashchange", showView);
 
 // For the page's tests (tests/e2e/page.mjs): faults the page must survive.
-window.ur2kidTest = { fault: (kind) => worker.postMessage({ type: "debug-fault", kind }) };
+/** @type {any} */ (window).ur2kidTest = { fault: (kind) => worker.postMessage({ type: "debug-fault", kind }) };
 
 startWorker();
 startMatcher();

@@ -1,3 +1,4 @@
+// @ts-check
 // One extraction worker of the gallery's pool (started by worker.js, one per core up to four):
 // decodes a photo, extracts its sparse features at the gallery's setting and makes its
 // thumbnail and working copy, so that photos are indexed in parallel; the gallery worker only
@@ -10,9 +11,10 @@
 // The one-thread build: the pool already runs a photo per core.
 import * as build from "./pkg/ur2kid.js";
 import { GALLERY_OPTIONS, copies, withGalleryImage } from "./photo.js";
-import { errorText } from "./ui.js";
+import { errorText, postFromWorker } from "./ui.js";
 
 let wasm = null;
+/** @type {build.Matcher | null} */
 let matcher = null;
 
 const handlers = {
@@ -27,7 +29,7 @@ const handlers = {
       return { features: { width, height, keypoints, scores, descriptors, descriptorDim, global }, ...await copies(full, blob) };
     });
     const buffers = [features.keypoints, features.scores, features.descriptors, features.global].map((a) => a.buffer);
-    postMessage({ type: "extracted", id, features, thumb, work, memory: wasm.memory.buffer.byteLength }, buffers);
+    postFromWorker({ type: "extracted", id, features, thumb, work, memory: wasm.memory.buffer.byteLength }, buffers);
   },
 };
 

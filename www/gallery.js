@@ -1,3 +1,4 @@
+// @ts-check
 // The gallery: a photo collection indexed in the worker (protocol in worker.js) and kept in
 // IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
 // offline, finds it again. Photos go to the worker a few at a time (one more than it has
@@ -56,6 +57,7 @@ async function droppedFiles(dataTransfer) {
   return out;
 }
 
+/** @param {{ post: (message: any) => void, openPair: (a: File, b: File) => void, onChange?: () => void }} page */
 export function createGallery({ post, openPair, onChange }) {
   const g = {
     db: null,
@@ -296,7 +298,7 @@ export function createGallery({ post, openPair, onChange }) {
     const bar = $("gallery-progress");
     if (state === "indexing") { bar.max = g.batch.total; bar.value = g.batch.done; } else bar.removeAttribute("value");
     $("gallery-cancel").hidden = state !== "indexing";
-    $("gallery-count").textContent = g.items.size;
+    $("gallery-count").textContent = String(g.items.size);
     $("gallery-error").textContent = g.search?.error || g.error || "";
     $("gallery-error").hidden = !(g.search?.error || g.error);
     const w = $("gallery-warnings");

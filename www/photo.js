@@ -1,3 +1,4 @@
+// @ts-check
 // Photos as the gallery's network sees them, decoded and scaled by the browser: decoding a
 // 12 MP JPEG in wasm costs more than the network. Shared by worker.js and extractor.js, each
 // with the build it runs (the threaded or the one-thread one: only that one is initialised).
@@ -9,7 +10,9 @@ const THUMB_SIZE = 240;
 function scaled(bitmap, size) {
   const s = Math.min(1, size / Math.max(bitmap.width, bitmap.height));
   const [w, h] = [Math.max(1, Math.round(bitmap.width * s)), Math.max(1, Math.round(bitmap.height * s))];
-  return s === 1 ? null : { resizeWidth: w, resizeHeight: h, resizeQuality: "high" };
+  /** @type {ImageBitmapOptions} */
+  const resize = { resizeWidth: w, resizeHeight: h, resizeQuality: "high" };
+  return s === 1 ? null : resize;
 }
 
 async function jpeg(bitmap, size, quality) {

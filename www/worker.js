@@ -1,3 +1,4 @@
+// @ts-check
 // Runs the matcher off the main thread so the page never freezes.
 // Protocol (page -> worker, answers worker -> page, each with `channel`: "pair" or "gallery"):
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
@@ -29,7 +30,7 @@
 // and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
 import { load } from "./pkg/load.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
-import { errorText } from "./ui.js";
+import { errorText, postFromWorker } from "./ui.js";
 
 const WEIGHTS_URL = "weights/ur2kid-lite0.bpk";
 // "accurate": the paper's dilated backbone; "fast": the default undilated backbone on a
@@ -38,18 +39,23 @@ const DETAIL = { accurate: { localStride: 8 }, fast: GALLERY_OPTIONS };
 const POOL_MAX = 4;
 const POOL_IDLE_MS = 20000;
 
+/** @type {Uint8Array | null} */
 let weights = null;   // kept so that switching backends does not download them again
+/** @type {import("./pkg/ur2kid.js").Matcher | null} */
 let matcher = null;
 const features = {};  // slot -> Features
 const inputs = {};    // slot -> the photo's bytes, for synthesised views
+/** @type {"auto" | "webgpu" | "cpu"} */
 let backendChoice = "auto";
-let gallery = null;   // { matcher, index, backend }
+/** @type {{ matcher: import("./pkg/ur2kid.js").Matcher, index: import("./pkg/ur2kid.js").Index, backend: string, api: import("./pkg/load.js").Build } | null} */
+let gallery = null;
 const removedSince = new Map();   // key -> when it was last removed
-let api = null;       // the build in use: { Matcher, Index, memory }
+/** The build in use. @type {import("./pkg/load.js").Build | null} */
+let api = null;
 
 // Every answer names its channel: "pair" (the two-photo view) or "gallery".
-const toPair = (message, transfer = []) => postMessage({ channel: "pair", ...message }, transfer);
-const toGallery = (message, transfer = []) => postMessage({ channel: "gallery", ...message }, transfer);
+const toPair = (message, transfer = []) => postFromWorker({ channel: "pair", ...message }, transfer);
+const toGallery = (message, transfer = []) => postFromWorker({ channel: "gallery", ...message }, transfer);
 
 async function downloadWeights(fresh) {
   const res = await fetch(WEIGHTS_URL, fresh ? { cache: "reload" } : {});

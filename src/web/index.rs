@@ -100,7 +100,7 @@ impl Index {
     pub fn search(
         &self,
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] query: JsValue,
-        #[wasm_bindgen(unchecked_param_type = "SearchOptions | undefined")] options: JsValue,
+        #[wasm_bindgen(unchecked_optional_param_type = "SearchOptions")] options: JsValue,
     ) -> Promise {
         let (index, inner) = (self.index.clone(), self.matcher.clone());
         future_to_promise(async move {

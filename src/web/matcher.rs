@@ -102,7 +102,7 @@ impl Matcher {
         &self,
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] a: JsValue,
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] b: JsValue,
-        #[wasm_bindgen(unchecked_param_type = "MatchOptions | undefined")] options: JsValue,
+        #[wasm_bindgen(unchecked_optional_param_type = "MatchOptions")] options: JsValue,
     ) -> Promise {
         let inner = self.inner.clone();
         future_to_promise(async move { inner.match_pair(&a, &b, &options).await.map_err(js_error) })
@@ -137,7 +137,7 @@ impl Matcher {
     #[wasm_bindgen(js_name = "createIndex")]
     pub fn create_index(
         &self,
-        #[wasm_bindgen(unchecked_param_type = "IndexOptions | undefined")] options: JsValue,
+        #[wasm_bindgen(unchecked_optional_param_type = "IndexOptions")] options: JsValue,
     ) -> std::result::Result<Index, JsValue> {
         let mut bits = 8;
         let pairs = if options.is_undefined() || options.is_null() {

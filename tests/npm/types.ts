@@ -12,7 +12,9 @@ export async function use(weights: Uint8Array, a: Blob, b: Blob): Promise<string
   const r: MatchResult = await matcher.match(fa, b, { onView: (p) => console.log(p.index, p.planned) });
   const weak = r.mutualInliers < confidentInliers() || !r.samePlace;
   const { width, height } = probeImage(new Uint8Array(await a.arrayBuffer()));
+  const plain: MatchResult = await matcher.match(a, b);   // options are optional
   const index = matcher.createIndex({ descriptorBits: 4 });
+  const again = await matcher.createIndex().search(a);
   await index.add("a", fa);
   const copy: Index = Index.fromBytes(index.toBytes(), matcher);
   const hits: SearchHit[] = await copy.search(b, { top: 5, rerank: 5 });
@@ -22,5 +24,5 @@ export async function use(weights: Uint8Array, a: Blob, b: Blob): Promise<string
     const code: ErrorCode = (e as Ur2kidError).code;
     if (code === "unsupported-image") console.log("refused");
   }
-  return [String(weak), String(width * height), ...hits.map((h) => `${h.id} ${h.score} ${h.inliers ?? "-"}`)];
+  return [String(weak), String(width * height), String(plain.numInliers + again.length), ...hits.map((h) => `${h.id} ${h.score} ${h.inliers ?? "-"}`)];
 }
