@@ -13,6 +13,23 @@ pub(super) struct Photo<'a> {
     pub(super) source: Option<ViewSource<'a>>,
 }
 
+/// What the steps of one search over views share: the two photos, the settings, and when the
+/// views started (for `viewsBudget`).
+pub(super) struct Pass<'p> {
+    pub(super) a: &'p Photo<'p>,
+    pub(super) b: &'p Photo<'p>,
+    pub(super) config: &'p Config,
+    pub(super) t0: f64,
+}
+
+/// A view's pixels, the map from the photo's pixels to them, and the settings to extract them
+/// with.
+pub(super) struct Synthesised {
+    pub(super) img: RgbImage,
+    pub(super) to_view: Affine,
+    pub(super) config: Config,
+}
+
 /// One view tried: the match (A first, as `match_with` gives it), the view's features, the
 /// maps between the photo's pixels and the view's, and whether the view was made of A.
 pub(super) struct Tried {
@@ -98,6 +115,7 @@ impl Ur2kid {
         let t0 = now_ms();
         let photo_a = Photo { features: a, source: a_image.map(|img| ViewSource::new(img, config.max_size)) };
         let photo_b = Photo { features: b, source: Some(ViewSource::new(b_image, config.max_size)) };
+        let pass = Pass { a: &photo_a, b: &photo_b, config, t0 };
         // A schedule given is tried as it is; the default one grows zoomed turns.
         let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
         let mut adaptive = config.views_schedule.is_none();
@@ -117,14 +135,12 @@ impl Ur2kid {
                 ransac_iterations: COARSE_RANSAC_ITERATIONS,
                 ..config.clone()
             };
-            let full = [&photo_a, &photo_b];
-            let ranked =
-                self.coarse_pass(full, config.max_size, &coarse, views, adaptive, t0, &mut best, &mut on_view).await?;
+            let ranked = self.coarse_pass(&pass, &coarse, views, adaptive, &mut best, &mut on_view).await?;
             views = ranked.into_iter().take(FULL_SIZE_VIEWS).collect();
             adaptive = false;
         }
         if undo.is_some() {
-            best = self.align(best, as_is, &photo_a, &photo_b, config, t0, views.len(), &mut on_view, &adopt).await?;
+            best = self.align(best, as_is, &pass, views.len(), &mut on_view, &adopt).await?;
         }
         if best.aligned && config.views == ViewMode::Auto {
             best.views_ms = now_ms() - t0;
@@ -158,7 +174,7 @@ impl Ur2kid {
             if tried.result.num_inliers > best.result.num_inliers {
                 best = adopt(carry_back(tried, Some(view), a, b, best)?);
                 let planned = views.len() - k;
-                best = self.align(best, as_is, &photo_a, &photo_b, config, t0, planned, &mut on_view, &adopt).await?;
+                best = self.align(best, as_is, &pass, planned, &mut on_view, &adopt).await?;
                 // A confident view can still leave B turned (a photo turned 180° against
                 // another keeps 100-170 inliers): unless aligned, the view that undoes the
                 // rest comes next.
@@ -180,19 +196,16 @@ impl Ur2kid {
 
     /// `best` aligned (see [`alignment`]) where it promises enough and time is left, if that
     /// verifies more inliers; else `best` as it is. `planned`: the views still scheduled.
-    #[allow(clippy::too_many_arguments)]
     async fn align(
         &self,
         mut best: ViewMatch,
         as_is: usize,
-        a: &Photo<'_>,
-        b: &Photo<'_>,
-        config: &Config,
-        t0: f64,
+        pass: &Pass<'_>,
         planned: usize,
         on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
         adopt: &impl Fn(ViewMatch) -> ViewMatch,
     ) -> Result<ViewMatch> {
+        let Pass { a, b, config, t0 } = *pass;
         let b_size = [b.features.sparse.width, b.features.sparse.height];
         let align = alignment(&best, as_is, b_size, config.max_size).filter(|_| !out_of_time(config, t0));
         let Some((of_a, to_other)) = align.filter(|(of_a, _)| !of_a || a.source.is_some()) else { return Ok(best) };
@@ -226,25 +239,23 @@ impl Ur2kid {
         let canvas = size.map(|n| ((n as f64 * r).round() as u32).max(1));
         let to_view = to_other.then(&Affine::resize(size, canvas));
         let img = warp_onto(source.original, &to_view, canvas)?;
-        self.match_view(img, to_view, config.clone(), photo, other, of_a, config, None).await
+        self.match_view(Synthesised { img, to_view, config: config.clone() }, photo, other, of_a, config, None).await
     }
 
     /// `thorough`'s first pass, as MODS does: the whole schedule with both photos at the
     /// `coarse` size (a quarter of the pixels), each view made of whichever photo is cheaper,
     /// counted in `best.views_tried` (whose match it leaves as it is). Returns the views that
     /// verified clearly more inliers than the two photos as they are at that size, most first.
-    #[allow(clippy::too_many_arguments)]
     async fn coarse_pass(
         &self,
-        full: [&Photo<'_>; 2],
-        max_size: u32,
+        pass: &Pass<'_>,
         coarse: &Config,
         mut views: Vec<View>,
         adaptive: bool,
-        t0: f64,
         best: &mut ViewMatch,
         on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
     ) -> Result<Vec<View>> {
+        let (full, max_size, t0) = ([pass.a, pass.b], pass.config.max_size, pass.t0);
         let (Some(a_image), Some(b_image)) = (full[0].source.as_ref(), full[1].source.as_ref()) else {
             return Err(Error::InvalidArgument("views need the photo".into()));
         };
@@ -311,24 +322,21 @@ impl Ur2kid {
             (false, _) => source.synthesise(view, config)?,
         };
         let other = if of_a { b.features } else { a.features };
-        self.match_view(img, to_view, view_config, photo, other, of_a, config, memo).await
+        self.match_view(Synthesised { img, to_view, config: view_config }, photo, other, of_a, config, memo).await
     }
 
-    /// Extracts the features of `img`, a view of `photo` (`to_view`: the photo's pixels to the
-    /// view's) with `view_config` (or finds them in `memo`), and matches them against `other`'s
-    /// with `config`.
-    #[allow(clippy::too_many_arguments)]
+    /// Extracts the features of `view`, a view of `photo`, with its settings (or finds them in
+    /// `memo`), and matches them against `other`'s with `config`.
     async fn match_view(
         &self,
-        img: RgbImage,
-        to_view: Affine,
-        view_config: Config,
+        view: Synthesised,
         photo: &Photo<'_>,
         other: &Features,
         of_a: bool,
         config: &Config,
         memo: Option<&mut Extracted>,
     ) -> Result<Tried> {
+        let Synthesised { img, to_view, config: view_config } = view;
         let from_view = to_view.inverse().ok_or_else(singular)?;
         let key = memo.is_some().then(|| {
             let mut hasher = std::collections::hash_map::DefaultHasher::new();
