@@ -220,7 +220,9 @@ impl OptionSpec {
 
     /// Its default, as the docs write it.
     pub fn default_text(&self) -> String {
-        let json = serde_json::to_value(Config::default()).expect("plain config");
+        // Serialised once: the CLI writes every option's help at start-up.
+        static DEFAULTS: std::sync::OnceLock<Value> = std::sync::OnceLock::new();
+        let json = DEFAULTS.get_or_init(|| serde_json::to_value(Config::default()).expect("plain config"));
         match &json[self.name] {
             // f32 fields would show their f64 widening (0.10000000149011612).
             Value::Number(n) if n.as_u64().is_none() => format!("{}", n.as_f64().unwrap_or(0.0) as f32),

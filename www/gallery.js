@@ -336,7 +336,7 @@ export function createGallery({ post, openPair, onChange }) {
     // Hits of photos no longer shown (removed meanwhile) are left out, and said to be.
     const shown = s.hits.filter((h) => g.items.has(h.id));
     const left = s.hits.length - shown.length;
-    const note = !s.hits.length ? ": nothing else in the collection" : left ? ` (${left} removed since left out)` : "";
+    const note = !s.hits.length ? ": nothing else in the collection" : left ? ` (${left} since removed, not shown)` : "";
     $("results-for").textContent = `${s.label} (${(s.ms / 1000).toFixed(1)} s)${note}`;
     $("gallery-results").replaceChildren(...shown.map((h) => {
       const it = g.items.get(h.id);
