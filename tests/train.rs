@@ -170,3 +170,98 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
     assert!(err.is_err_and(|e| e.to_string().contains("no held-out places")));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `ur2kid train` end to end on a tiny collection: the heads file it writes loads, keeps the
+/// run's settings and both verdict rules, its logs are written, and a resumed run (every epoch
+/// already done) picks the same heads.
+#[test]
+fn a_tiny_run_trains_calibrates_and_writes_heads_that_load() {
+    let dir = std::env::temp_dir().join(format!("ur2kid-train-run-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for place in ["south-building", "sakharov-monument", "lund-street", "sceaux-castle"] {
+        std::fs::create_dir_all(dir.join("data/places").join(place)).unwrap();
+        for k in 0..5 {
+            let name = format!("{k:03}.jpg");
+            std::fs::copy(
+                common::data(&format!("train/places/{place}/{name}")),
+                dir.join("data/places").join(place).join(&name),
+            )
+            .unwrap();
+        }
+    }
+    let path = |p: &str| dir.join(p).to_str().unwrap().to_string();
+    let (data, out, cache, logs) = (path("data"), path("heads.bpk"), path("cache"), path("logs"));
+    let args = [
+        "--data",
+        &data,
+        "--out",
+        &out,
+        "--cache",
+        &cache,
+        "--log-dir",
+        &logs,
+        "--epochs",
+        "2",
+        "--queries",
+        "6",
+        "--batch",
+        "3",
+        "--negatives",
+        "2",
+        "--pool",
+        "10",
+        "--fpn-dim",
+        "16",
+        "--local-size",
+        "320",
+        "--keypoints",
+        "256",
+        "--global-size",
+        "256",
+        "--candidates",
+        "2",
+        "--min-inliers",
+        "15",
+        "--val-places",
+        "lund-street,sceaux-castle",
+        "--warp-photos",
+        "2",
+        "--verdict-pairs",
+        "4",
+        "--lr",
+        "1e-2",
+    ];
+    let weights = common::weights_dir().join("ur2kid-lite0.bpk");
+    let device = Device::flex();
+    let report = ur2kid::train::run(&config(&args), &device, weights.clone()).unwrap();
+    eprintln!("{report}");
+    assert!(
+        report.contains("--epochs 2") && report.contains("validation places: lund-street,sceaux-castle"),
+        "{report}"
+    );
+    let bytes = std::fs::read(&out).unwrap();
+    let (heads, info) = Heads::from_bytes(&bytes, &device).unwrap();
+    assert_eq!(info.config.fpn_dim, 16);
+    assert_eq!(info.validation.places, ["lund-street", "sceaux-castle"]);
+    assert!(info.same_place_fpn.is_some() && info.same_place_gem.is_some(), "{info:?}");
+    assert!(report.starts_with(&info.training), "the report is kept in the file");
+    let mut model = common::model();
+    model.set_heads(&bytes).expect("the pipeline takes the heads it trained");
+    for log in ["training.csv", "training.png", "verdict-pairs.csv"] {
+        let text = std::fs::read(dir.join("logs").join(log)).unwrap_or_else(|e| panic!("{log}: {e}"));
+        assert!(text.len() > 100, "{log}: {} bytes", text.len());
+    }
+    let epochs = std::fs::read_to_string(dir.join("logs/training.csv")).unwrap();
+    assert_eq!(epochs.lines().count(), 1 + 3, "epochs 0, 1 and 2: {epochs}");
+
+    let resumed = [&args[..], &["--resume"]].concat();
+    ur2kid::train::run(&config(&resumed), &device, weights).unwrap();
+    let (again, _) = Heads::from_bytes(&std::fs::read(&out).unwrap(), &device).unwrap();
+    let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
+    let diff: f32 = (heads.student.describe(x.clone(), [0.1, 0.9]) - again.student.describe(x, [0.1, 0.9]))
+        .abs()
+        .max()
+        .into_scalar();
+    assert_eq!(diff, 0.0, "resumed after the last epoch: the same best student");
+    let _ = std::fs::remove_dir_all(&dir);
+}

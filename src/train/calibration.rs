@@ -199,3 +199,51 @@ pub fn recalibrate(
     let minutes = started.elapsed().as_secs_f64() / 60.0;
     Ok((heads.to_bytes(&info)?, format!("{report}\n{minutes:.1} min")))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_finds_the_rule_and_validates_it_across_folds() {
+        // Same-place pairs: a high score or many inliers; other places: neither.
+        let pair = |score, inliers, same_place, places: [usize; 2], half| VerdictPair {
+            score,
+            inliers,
+            same_place,
+            places,
+            half,
+        };
+        let mut pairs = Vec::new();
+        for k in 0..20 {
+            let (place, half) = (k % 4, Some(k / 4 % 2));
+            pairs.push(pair(0.9, 5, true, [place; 2], half));
+            pairs.push(pair(0.6, 200, true, [place; 2], half));
+            pairs.push(pair(0.6, 3, false, [place, (place + 1) % 4], half));
+            pairs.push(pair(0.7, 0, false, [place, (place + 2) % 4], None));
+        }
+        let rule = calibrate(&pairs);
+        assert_eq!(rule.accuracy, 1.0, "{rule:?}");
+        assert_eq!(rule.accuracy_new_places, Some(1.0), "{rule:?}");
+        assert!(pairs.iter().all(|p| rule.judge(p.score, p.inliers) == p.same_place), "{rule:?}");
+        assert!(rule.inlier_weight > 0.0, "the score alone cannot separate these: {rule:?}");
+    }
+
+    #[test]
+    fn a_place_unlike_the_others_lowers_only_the_new_place_accuracy() {
+        // Places 0-2 separate at a score of 0.8; place 3's same-place pairs score 0.75, as
+        // its photos look less alike: rules fitted without it misjudge them.
+        let mut pairs = Vec::new();
+        for k in 0..40 {
+            let (place, half) = (k % 4, Some(k / 4 % 2));
+            let score = if place == 3 { 0.75 } else { 0.85 };
+            pairs.push(VerdictPair { score, inliers: 0, same_place: true, places: [place; 2], half });
+            let other = [place, (place + 1) % 3];
+            pairs.push(VerdictPair { score: 0.7, inliers: 0, same_place: false, places: other, half });
+        }
+        let rule = calibrate(&pairs);
+        assert_eq!(rule.accuracy, 1.0, "both halves hold place 3: {rule:?}");
+        let new_places = rule.accuracy_new_places.expect("places left out");
+        assert!(new_places < 1.0, "{rule:?}");
+    }
+}

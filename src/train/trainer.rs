@@ -181,7 +181,8 @@ impl Trainer {
                 wins += v[1..].iter().all(|&n| n < v[0]) as usize;
             }
         }
-        let n = tuples.len().max(1) as f64;
+        // No tuples: NaN figures, not zeros that would read as a result.
+        let n = tuples.len() as f64;
         let losses = sum.divided(n);
         let globals = photos.iter().map(|&i| global(i).into_data().iter::<f32>().collect()).collect();
         Evaluation { losses, tuple_accuracy: wins as f64 / n, globals }

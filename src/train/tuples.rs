@@ -117,7 +117,8 @@ pub fn read_positives(path: &Path, key: &str, photos: &[Photo]) -> Option<Vec<Po
 
 /// One tuple per query: a positive drawn with `pick` among its verified ones, and the
 /// `negatives` photos of `pool` most similar to the query by `globals` that are of other
-/// places, at most one per group.
+/// places, at most one per group. A query with no photo of another place in `pool` makes no
+/// tuple: it has nothing to be told apart from.
 pub fn mine(
     photos: &[Photo],
     globals: &dyn Fn(usize) -> Vec<f32>,
@@ -129,7 +130,7 @@ pub fn mine(
     let pool_globals: Vec<(usize, Vec<f32>)> = pool.iter().map(|&j| (j, globals(j))).collect();
     queries
         .iter()
-        .map(|(q, positives)| {
+        .filter_map(|(q, positives)| {
             let gq = globals(*q);
             let mut ranked: Vec<(f32, usize)> = pool_globals
                 .iter()
@@ -139,7 +140,11 @@ pub fn mine(
             ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
             let mut groups = HashSet::new();
             let negs = ranked.iter().filter(|(_, j)| groups.insert(photos[*j].group())).take(negatives).map(|x| x.1);
-            Tuple { query: *q, positive: positives[pick(positives.len())], negatives: negs.collect() }
+            let negatives: Vec<usize> = negs.collect();
+            if negatives.is_empty() {
+                return None;
+            }
+            Some(Tuple { query: *q, positive: positives[pick(positives.len())], negatives })
         })
         .collect()
 }
@@ -158,5 +163,7 @@ mod tests {
         let globals = |i: usize| g[i].to_vec();
         let tuples = mine(&photos, &globals, &[(0, vec![1])], &[1, 2, 3, 4, 5], 2, |_| 0);
         assert_eq!(tuples, vec![Tuple { query: 0, positive: 1, negatives: vec![3, 5] }]);
+        let alone = mine(&photos, &globals, &[(0, vec![1])], &[1], 2, |_| 0);
+        assert!(alone.is_empty(), "no other place in the pool: no tuple, {alone:?}");
     }
 }

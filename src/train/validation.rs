@@ -56,7 +56,7 @@ pub(super) fn teacher_tuple_accuracy(tuples: &[Tuple], cache: &[Cached], device:
         let p = sim(t.query, t.positive);
         t.negatives.iter().all(|&n| sim(t.query, n) < p)
     });
-    wins.count() as f64 / tuples.len().max(1) as f64
+    wins.count() as f64 / tuples.len() as f64
 }
 
 /// The held-out photos as two retrieval sets: places, and GPS photos.
