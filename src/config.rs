@@ -244,7 +244,7 @@ impl OptionSpec {
 
 /// Every option, in the order the docs list them: the one table that validation, the CLI's
 /// flags and help, the TypeScript `Options` (src/web/types.d.ts) and docs/options.md come from
-/// (the last two written by `UR2KID_UPDATE_GENERATED=1 cargo test --lib config`, and checked
+/// (the last two written by `UR2KID_UPDATE_GENERATED=1 cargo test --release --lib`, and checked
 /// by that test otherwise).
 #[rustfmt::skip]
 pub const OPTIONS: &[OptionSpec] = &[
@@ -513,31 +513,16 @@ mod tests {
         Config::default().validate().unwrap();
     }
 
-    /// Replaces the text between `start` (included) and `end` (excluded) in a file of the repo
-    /// with `generated`, when `UR2KID_UPDATE_GENERATED` is set; else fails if it differs.
-    fn check_generated(file: &str, start: &str, end: &str, generated: &str) {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(file);
-        let text = std::fs::read_to_string(&path).unwrap();
-        let from = text.find(start).unwrap_or_else(|| panic!("{file}: no {start:?}"));
-        let to = from + text[from..].find(end).unwrap_or_else(|| panic!("{file}: no {end:?} after {start:?}"));
-        if text[from..to] == *generated {
-            return;
-        }
-        if std::env::var_os("UR2KID_UPDATE_GENERATED").is_some() {
-            std::fs::write(&path, format!("{}{generated}{}", &text[..from], &text[to..])).unwrap();
-            return;
-        }
-        panic!(
-            "{file} is stale: its part made from config::OPTIONS differs; write it anew with \
-             UR2KID_UPDATE_GENERATED=1 cargo test --release --lib config"
-        );
-    }
-
     #[test]
     fn the_typescript_options_and_the_options_page_are_made_from_the_table() {
         let types = options_typescript();
-        check_generated("src/web/types.d.ts", "/** The options of `ur2kid::Config`", "/** A synthesised view", &types);
-        check_generated("docs/options.md", "| option | CLI flag |", "\nThe table is made", &options_markdown());
+        crate::generated::check(
+            "src/web/types.d.ts",
+            "/** The options of `ur2kid::Config`",
+            "/** A synthesised view",
+            &types,
+        );
+        crate::generated::check("docs/options.md", "| option | CLI flag |", "\nThe table is made", &options_markdown());
         for o in OPTIONS {
             assert!(types.contains(&format!("  {}?: ", o.name)), "{}", o.name);
         }

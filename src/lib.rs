@@ -6,12 +6,15 @@ pub mod classify;
 pub mod config;
 pub mod error;
 pub mod features;
+#[cfg(test)]
+mod generated;
 pub mod geometry;
 pub mod heads;
 pub mod image;
 pub mod matching;
 pub mod metrics;
 pub mod model;
+pub mod output;
 pub mod pipeline;
 pub mod profile;
 mod readback;

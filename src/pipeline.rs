@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::features::detect::{self, Detection, GridKeypoint, Planes};
 use crate::features::refine::{FineMap, RefineConfig, refine_point};
 use crate::features::{global, l2_normalize, local, unit_channels_last};
-use crate::geometry::{LOCAL_AFFINE_NEIGHBOURS, local_affine};
+use crate::geometry::{LOCAL_AFFINE_NEIGHBOURS, Ransac, RansacResult, local_affine};
 use crate::heads::{GlobalHead, Heads, HeadsInfo, LocalHead};
 use crate::image::NetInput;
 use crate::matching;
@@ -154,7 +154,7 @@ impl Ur2kid {
     }
 
     fn heads(&self) -> Result<&Heads> {
-        self.heads.as_ref().map(|h| &h.0).ok_or_else(|| Error::InvalidArgument("no trained heads loaded".into()))
+        self.heads.as_ref().map(|h| &h.0).ok_or_else(|| Error::Weights("no trained heads loaded (the student and the pyramid need them)".into()))
     }
 
     /// Network input tensor [1,3,H,W].
@@ -192,29 +192,25 @@ impl Ur2kid {
 
     /// Keypoints, descriptors and the global descriptor of one photo.
     pub async fn extract(&self, img: &RgbImage) -> Result<Features> {
-        Ok(self.extract_inner(img, &self.config, false).await?.0)
+        Ok(self.extract_inner(img, &self.config).await?.0)
     }
 
     /// [`Ur2kid::extract`] with other settings for this one call.
     pub async fn extract_with(&self, img: &RgbImage, config: &Config) -> Result<Features> {
         self.check(config)?;
-        Ok(self.extract_inner(img, config, false).await?.0)
+        Ok(self.extract_inner(img, config).await?.0)
     }
 
     /// The teacher's features of a photo and D2-Net's soft detection scores at its keypoints,
     /// for training: the settings of `config` but teacher detection and description.
     pub async fn extract_teacher(&self, img: &RgbImage, config: &Config) -> Result<TeacherSample> {
         let config = Config { descriptor: LocalHead::Teacher, detect_on: LocalHead::Teacher, ..config.clone() };
-        let (features, soft) = self.extract_inner(img, &config, true).await?;
-        Ok(TeacherSample { features, soft_scores: soft.unwrap_or_default() })
+        let (features, detected_on) = self.extract_inner(img, &config).await?;
+        Ok(TeacherSample { features, soft_scores: detected_on.soft_scores().await? })
     }
 
-    async fn extract_inner(
-        &self,
-        img: &RgbImage,
-        config: &Config,
-        soft_scores: bool,
-    ) -> Result<(Features, Option<Vec<f32>>)> {
+    /// The features, and the map detection ran on (which training's soft scores read).
+    async fn extract_inner(&self, img: &RgbImage, config: &Config) -> Result<(Features, DetectedOn)> {
         let t0 = now_ms();
         let input = NetInput::new(img, config.max_size);
         let t1 = now_ms();
@@ -224,98 +220,14 @@ impl Ur2kid {
             true => local::upsample2_aligned(stages.c3.clone()),
             false => stages.c3.clone(),
         };
-        let global = match config.global {
-            GlobalHead::Fpn => self.heads()?.fpn.global(&Self::pyramid_input(&stages)),
-            GlobalHead::Gem => {
-                global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3.clone(), stages.c4.clone()])
-            }
-        };
-        let global = readback::floats(global).await?;
-        check_finite(&global)?;
+        let global = self.global_descriptor(&stages, &c3, config).await?;
         let t2 = now_ms();
-
-        let c2 = stages.c2;
-        // The teacher map: each block unit length. Detection reads the raw blocks.
-        let [_, c2_channels, h, w] = c2.dims();
-        let c = c2_channels + c3.dims()[1];
-        let detect_map = match config.detect_on {
-            LocalHead::Teacher => Tensor::cat(vec![c2.clone(), c3.clone()], 1),
-            LocalHead::Student => {
-                let teacher = Tensor::cat(vec![l2_normalize(c2.clone()), l2_normalize(c3.clone())], 1);
-                self.heads()?.student.dense(teacher)
-            }
-        };
-        let det = config.detector();
-        let mut raw = None;
-        let mut grid = match det.detection {
-            Detection::GcDad { groups } => {
-                let responses = readback::floats(local::group_responses(&detect_map, groups)).await?;
-                let n = responses.len() / (h * w);
-                detect::detect_peaks(&Planes { data: &responses, n, h, w }, &det)
-            }
-            Detection::Dad => {
-                let n = detect_map.dims()[1];
-                let data = readback::floats(detect_map.clone()).await?;
-                let grid = detect::detect_dad(&Planes { data: &data, n, h, w }, &det);
-                raw = Some(data);
-                grid
-            }
-        };
-        let contrast = crate::image::Contrast::new(&input);
-        let step = stride as f64;
-        grid.retain(|kp| {
-            let (x, y) = (step * kp.x as f64 + step - 1.0, step * kp.y as f64 + step - 1.0);
-            contrast.std_around(x, y, stride) >= crate::image::Contrast::FLAT
-        });
-        let soft = match soft_scores {
-            false => None,
-            true => {
-                let data = match raw {
-                    Some(data) => data,
-                    None => readback::floats(detect_map).await?,
-                };
-                let n = data.len() / (h * w);
-                let cells: Vec<[f32; 2]> = grid.iter().map(|k| [k.x, k.y]).collect();
-                Some(detect::soft_detection_scores(&Planes { data: &data, n, h, w }, &cells))
-            }
-        };
+        let detected_on = self.detect(&input, &stages.c2, &c3, stride, config).await?;
         let t3 = now_ms();
-
-        // Channels last, so that sampling a point reads contiguous memory.
-        let desc_map = unit_channels_last(vec![c2, c3]).await?;
-        check_finite(&desc_map)?;
-        let mut samples = vec![0f32; grid.len() * c];
-        // Each block is unit length at each cell, so that 0.5 weighs them as the paper does;
-        // other weights scale B2's samples against B3's.
-        let b2_scale = match config.b2_weight == 0.5 {
-            true => None,
-            false => Some(config.block_weights().map(f32::sqrt)),
-        };
-        for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
-            local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
-            if let Some([s2, s3]) = b2_scale {
-                let (b2, b3) = row.split_at_mut(c2_channels);
-                b2.iter_mut().for_each(|v| *v *= s2);
-                b3.iter_mut().for_each(|v| *v *= s3);
-            }
-            local::normalize(row);
-        }
-        let (descriptors, descriptor_dim) = match config.descriptor {
-            LocalHead::Teacher => (samples, c),
-            LocalHead::Student => {
-                let student = &self.heads()?.student;
-                let out = match grid.len() {
-                    0 => Vec::new(),
-                    n => {
-                        let rows = Tensor::<2>::from_data(TensorData::new(samples, [n, c]), &self.device);
-                        readback::floats(student.describe(rows, config.block_weights())).await?
-                    }
-                };
-                (out, student.dim())
-            }
-        };
+        let grid = &detected_on.keypoints;
+        let (descriptors, descriptor_dim, desc_map) = self.describe(grid, stages.c2, c3, config).await?;
         let mut dense = Vec::with_capacity(3);
-        dense.push(FineMap { data: desc_map, channels: c, height: h, width: w, stride, scale: input.scale });
+        dense.push(desc_map.with_scale(stride, input.scale));
         for (map, stride) in [(stages.c1, 4), (stages.c0, 2)] {
             let [_, channels, height, width] = map.dims();
             let data = unit_channels_last(vec![map]).await?;
@@ -338,7 +250,108 @@ impl Ur2kid {
             describe_ms: t4 - t3,
             total_ms: t4 - t0,
         };
-        Ok((Features { sparse, dense, timings }, soft))
+        Ok((Features { sparse, dense, timings }, detected_on))
+    }
+
+    /// The global descriptor: the trained pyramid's, or GeM of the four stages.
+    async fn global_descriptor(&self, stages: &Stages, c3: &Tensor<4>, config: &Config) -> Result<Vec<f32>> {
+        let global = match config.global {
+            GlobalHead::Fpn => self.heads()?.fpn.global(&Self::pyramid_input(stages)),
+            GlobalHead::Gem => {
+                global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3.clone(), stages.c4.clone()])
+            }
+        };
+        let global = readback::floats(global).await?;
+        check_finite(&global)?;
+        Ok(global)
+    }
+
+    /// Keypoints on the stride's grid: GC-DAD or DAD on the teacher's blocks or the student's
+    /// map, where the photo is not flat.
+    async fn detect(
+        &self,
+        input: &NetInput,
+        c2: &Tensor<4>,
+        c3: &Tensor<4>,
+        stride: usize,
+        config: &Config,
+    ) -> Result<DetectedOn> {
+        let [_, _, h, w] = c2.dims();
+        // Detection reads the raw blocks; the student reads each block at unit length.
+        let map = match config.detect_on {
+            LocalHead::Teacher => Tensor::cat(vec![c2.clone(), c3.clone()], 1),
+            LocalHead::Student => {
+                let teacher = Tensor::cat(vec![l2_normalize(c2.clone()), l2_normalize(c3.clone())], 1);
+                self.heads()?.student.dense(teacher)
+            }
+        };
+        let det = config.detector();
+        let (mut keypoints, read) = match det.detection {
+            Detection::GcDad { groups } => {
+                let responses = readback::floats(local::group_responses(&map, groups)).await?;
+                let n = responses.len() / (h * w);
+                (detect::detect_peaks(&Planes { data: &responses, n, h, w }, &det), None)
+            }
+            Detection::Dad => {
+                let n = map.dims()[1];
+                let data = readback::floats(map.clone()).await?;
+                (detect::detect_dad(&Planes { data: &data, n, h, w }, &det), Some(data))
+            }
+        };
+        let contrast = crate::image::Contrast::new(input);
+        let step = stride as f64;
+        keypoints.retain(|kp| {
+            let (x, y) = (step * kp.x as f64 + step - 1.0, step * kp.y as f64 + step - 1.0);
+            contrast.std_around(x, y, stride) >= crate::image::Contrast::FLAT
+        });
+        Ok(DetectedOn { keypoints, map, read })
+    }
+
+    /// Each keypoint's descriptor (the teacher's, B2 and B3 weighed, or the student's), its
+    /// size, and the teacher's unit-length map the samples were read from.
+    async fn describe(
+        &self,
+        grid: &[GridKeypoint],
+        c2: Tensor<4>,
+        c3: Tensor<4>,
+        config: &Config,
+    ) -> Result<(Vec<f32>, usize, TeacherMap)> {
+        let [_, c2_channels, h, w] = c2.dims();
+        let c = c2_channels + c3.dims()[1];
+        // Channels last, so that sampling a point reads contiguous memory.
+        let desc_map = unit_channels_last(vec![c2, c3]).await?;
+        check_finite(&desc_map)?;
+        let mut samples = vec![0f32; grid.len() * c];
+        // Each block is unit length at each cell, so that 0.5 weighs them as the paper does;
+        // other weights scale B2's samples against B3's.
+        let b2_scale = match config.b2_weight == 0.5 {
+            true => None,
+            false => Some(config.block_weights().map(f32::sqrt)),
+        };
+        for (kp, row) in grid.iter().zip(samples.chunks_exact_mut(c)) {
+            local::sample_bilinear(&desc_map, c, h, w, kp.x, kp.y, row);
+            if let Some([s2, s3]) = b2_scale {
+                let (b2, b3) = row.split_at_mut(c2_channels);
+                b2.iter_mut().for_each(|v| *v *= s2);
+                b3.iter_mut().for_each(|v| *v *= s3);
+            }
+            local::normalize(row);
+        }
+        let map = TeacherMap { data: desc_map, channels: c, height: h, width: w };
+        match config.descriptor {
+            LocalHead::Teacher => Ok((samples, c, map)),
+            LocalHead::Student => {
+                let student = &self.heads()?.student;
+                let out = match grid.len() {
+                    0 => Vec::new(),
+                    n => {
+                        let rows = Tensor::<2>::from_data(TensorData::new(samples, [n, c]), &self.device);
+                        readback::floats(student.describe(rows, config.block_weights())).await?
+                    }
+                };
+                Ok((out, student.dim(), map))
+            }
+        }
     }
 
     /// Mutual-nearest-neighbour matches of `a` and `b`, refined on their dense maps when both
@@ -387,33 +400,12 @@ impl Ur2kid {
         let mut dst: Vec<_> = points1.iter().map(|&q| to64(q)).collect();
         let ransac = config.ransac();
         let mut fit = ransac.fit(&src, &dst);
-        // Guided pass: refine the inliers and near misses again with A's patches mapped onto B
-        // by the local affine map of their inlier neighbours, which lines the patches up under
-        // rotation and zoom; then fit again.
         if let (Some(cfg), Some(first)) = (refine, &fit)
             && cfg.guided
             && first.num_inliers >= GUIDED_MIN_INLIERS
         {
-            let (in_src, in_dst): (Vec<_>, Vec<_>) =
-                (0..src.len()).filter(|&k| first.inliers[k]).map(|k| (src[k], dst[k])).unzip();
-            let reach = GUIDED_REACH * ransac.threshold_px;
-            let again: Vec<Option<[f32; 2]>> = (0..corr.pairs.len())
-                .into_par_iter()
-                .map(|k| {
-                    if ransac.model.error(&first.model, src[k], dst[k]) > reach {
-                        return None;
-                    }
-                    let m = local_affine(&in_src, &in_dst, src[k], LOCAL_AFFINE_NEIGHBOURS)?;
-                    let i = corr.pairs[k][0] as usize;
-                    Some(refine_point(&a.dense, sa.keypoints[i], &b.dense, points1[k], cfg, Some(m)))
-                })
-                .collect();
-            for (k, q) in again.into_iter().enumerate() {
-                if let Some(q) = q {
-                    points1[k] = q;
-                    dst[k] = to64(q);
-                }
-            }
+            let pass = Guided { a, b, pairs: &corr.pairs, src: &src, first, cfg, ransac: &ransac };
+            guided_pass(&pass, &mut points1, &mut dst);
             fit = ransac.fit(&src, &dst);
         }
         let t2 = now_ms();
@@ -554,4 +546,79 @@ fn check_finite(values: &[f32]) -> Result<()> {
 pub fn grid_to_original(input: &NetInput, kp: &GridKeypoint, stride: usize) -> [f64; 2] {
     let s = stride as f64;
     input.to_original(s * kp.x as f64 + s - 1.0, s * kp.y as f64 + s - 1.0)
+}
+
+/// A first fit's matches for the guided pass.
+struct Guided<'a> {
+    a: &'a Features,
+    b: &'a Features,
+    pairs: &'a [[u32; 2]],
+    src: &'a [[f64; 2]],
+    first: &'a RansacResult,
+    cfg: &'a RefineConfig,
+    ransac: &'a Ransac,
+}
+
+/// The guided pass: the inliers and near misses refined again with A's patches mapped onto B
+/// by the local affine map of their inlier neighbours, which lines the patches up under
+/// rotation and zoom.
+fn guided_pass(pass: &Guided, points1: &mut [[f32; 2]], dst: &mut [[f64; 2]]) {
+    let Guided { a, b, pairs, src, first, cfg, ransac } = *pass;
+    let (in_src, in_dst): (Vec<_>, Vec<_>) =
+        (0..src.len()).filter(|&k| first.inliers[k]).map(|k| (src[k], dst[k])).unzip();
+    let reach = GUIDED_REACH * ransac.threshold_px;
+    let again: Vec<Option<[f32; 2]>> = (0..pairs.len())
+        .into_par_iter()
+        .map(|k| {
+            if ransac.model.error(&first.model, src[k], dst[k]) > reach {
+                return None;
+            }
+            let m = local_affine(&in_src, &in_dst, src[k], LOCAL_AFFINE_NEIGHBOURS)?;
+            let i = pairs[k][0] as usize;
+            Some(refine_point(&a.dense, a.sparse.keypoints[i], &b.dense, points1[k], cfg, Some(m)))
+        })
+        .collect();
+    for (k, q) in again.into_iter().enumerate() {
+        if let Some(q) = q {
+            points1[k] = q;
+            dst[k] = [q[0] as f64, q[1] as f64];
+        }
+    }
+}
+
+/// The teacher's map at the stride, channels last and unit length per block.
+struct TeacherMap {
+    data: Vec<f32>,
+    channels: usize,
+    height: usize,
+    width: usize,
+}
+
+impl TeacherMap {
+    fn with_scale(self, stride: usize, scale: [f64; 2]) -> FineMap {
+        let TeacherMap { data, channels, height, width } = self;
+        FineMap { data, channels, height, width, stride, scale }
+    }
+}
+
+/// The keypoints on the grid and the map they were detected on (as read back, where the
+/// detector read it whole).
+struct DetectedOn {
+    keypoints: Vec<GridKeypoint>,
+    map: Tensor<4>,
+    read: Option<Vec<f32>>,
+}
+
+impl DetectedOn {
+    /// D2-Net's soft detection score of each keypoint, for training.
+    async fn soft_scores(self) -> Result<Vec<f32>> {
+        let [_, _, h, w] = self.map.dims();
+        let data = match self.read {
+            Some(data) => data,
+            None => readback::floats(self.map).await?,
+        };
+        let n = data.len() / (h * w);
+        let cells: Vec<[f32; 2]> = self.keypoints.iter().map(|k| [k.x, k.y]).collect();
+        Ok(detect::soft_detection_scores(&Planes { data: &data, n, h, w }, &cells))
+    }
 }

@@ -6,7 +6,7 @@
 use std::fmt::Write;
 
 use ::image::RgbImage;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor};
 
 use crate::error::{Error, Result};
 use crate::image::NetInput;
@@ -45,50 +45,9 @@ pub struct LayerTable {
 pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerTable> {
     let runs = runs.max(1);
     let device = model.device();
-    let sync = || device.sync().map_err(|e| Error::Backend(format!("{e:?}")));
-    let own = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
-    // `run` on its own copies of `x` and `skip` each time, made before the clock starts.
-    type Run<'a> = &'a dyn Fn(Tensor<4>, Option<Tensor<4>>) -> Tensor<4>;
-    let time = |x: &Tensor<4>, skip: Option<&Tensor<4>>, run: Run| -> Result<(Tensor<4>, f64)> {
-        let mut out = run(own(x), skip.map(own));
-        let mut ms = Vec::with_capacity(runs);
-        for _ in 0..runs {
-            let (input, skip) = (own(x), skip.map(own));
-            sync()?;
-            let t = now_ms();
-            out = run(input, skip);
-            sync()?;
-            ms.push(now_ms() - t);
-        }
-        Ok((out, median(ms)))
-    };
     let ops = Ops::for_device(device);
-    let n = 1024;
-    let (a, b) = (Tensor::<2>::ones([n, n], device), Tensor::<2>::ones([n, n], device));
-    let (_, matmul_ms) =
-        time(&Tensor::zeros([1, 1, 1, 1], device), None, &|_, _| a.clone().matmul(b.clone()).reshape([1, 1, n, n]))?;
-    let pointwise = ConvBn::zeros(n, n, 1, 1, device);
-    // The same MACs as a 1x1 layer, in the form the network runs it.
-    let as_layer = |x: Tensor<4>, _| match ops.rust_kernels() {
-        true => {
-            let dims = x.dims();
-            pointwise.product_on(&x.into_data(), dims, Vec::new(), device)
-        }
-        false => pointwise.forward(x, 1, 1, ops),
-    };
-    let (_, conv_ms) = time(&Tensor::ones([1, n, 32, 32], device), None, &as_layer)?;
-    let giga = |ms: f64| (n * n * n) as f64 / ms / 1e6;
-    let floats = 1 << 24;
-    let (from, mut to) = (vec![1f32; floats], vec![0f32; floats]);
-    let mut copies = Vec::with_capacity(runs);
-    for _ in 0..runs {
-        let t = now_ms();
-        to.copy_from_slice(&from);
-        std::hint::black_box(&to);
-        copies.push(now_ms() - t);
-    }
-    let copy_gbs = 2.0 * 4.0 * floats as f64 / median(copies) / 1e6;
-
+    let time = |x: &Tensor<4>, skip: Option<&Tensor<4>>, run: Run| timed(device, runs, x, skip, run);
+    let (matmul_gmacs, conv_gmacs, copy_gbs) = peaks(device, ops, runs)?;
     let input = NetInput::new(img, model.config().max_size);
     let net = model.backbone();
     let mut rows = Vec::new();
@@ -123,7 +82,57 @@ pub fn layer_table(model: &Ur2kid, img: &RgbImage, runs: usize) -> Result<LayerT
         let name = format!("block {i} project 1x1{}", if block.residual { " + residual" } else { "" });
         h = conv(name, &block.project, h, skip.as_ref(), &|h, skip| block.project_stage(h, skip, ops))?;
     }
-    Ok(LayerTable { matmul_gmacs: giga(matmul_ms), conv_gmacs: giga(conv_ms), copy_gbs, input: [width, height], rows })
+    Ok(LayerTable { matmul_gmacs, conv_gmacs, copy_gbs, input: [width, height], rows })
+}
+
+/// A layer run on its input and the residual it adds, if any.
+type Run<'a> = &'a dyn Fn(Tensor<4>, Option<Tensor<4>>) -> Tensor<4>;
+
+/// `run`'s output and median time over `runs` runs after a warm-up, each on its own copies of
+/// `x` and `skip`, made before the clock starts.
+fn timed(device: &Device, runs: usize, x: &Tensor<4>, skip: Option<&Tensor<4>>, run: Run) -> Result<(Tensor<4>, f64)> {
+    let sync = || device.sync().map_err(|e| Error::Backend(format!("{e:?}")));
+    let own = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
+    let mut out = run(own(x), skip.map(own));
+    let mut ms = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let (input, skip) = (own(x), skip.map(own));
+        sync()?;
+        let t = now_ms();
+        out = run(input, skip);
+        sync()?;
+        ms.push(now_ms() - t);
+    }
+    Ok((out, median(ms)))
+}
+
+/// What the machine does at best: GMAC/s of a 1024² matrix product and of the same MACs as a
+/// 1x1 layer in the form the network runs it, and GB/s of a memory copy.
+fn peaks(device: &Device, ops: Ops, runs: usize) -> Result<(f64, f64, f64)> {
+    let n = 1024;
+    let (a, b) = (Tensor::<2>::ones([n, n], device), Tensor::<2>::ones([n, n], device));
+    let product = |_, _| a.clone().matmul(b.clone()).reshape([1, 1, n, n]);
+    let (_, matmul_ms) = timed(device, runs, &Tensor::zeros([1, 1, 1, 1], device), None, &product)?;
+    let pointwise = ConvBn::zeros(n, n, 1, 1, device);
+    let as_layer = |x: Tensor<4>, _| match ops.rust_kernels() {
+        true => {
+            let dims = x.dims();
+            pointwise.product_on(&x.into_data(), dims, Vec::new(), device)
+        }
+        false => pointwise.forward(x, 1, 1, ops),
+    };
+    let (_, conv_ms) = timed(device, runs, &Tensor::ones([1, n, 32, 32], device), None, &as_layer)?;
+    let giga = |ms: f64| (n * n * n) as f64 / ms / 1e6;
+    let floats = 1 << 24;
+    let (from, mut to) = (vec![1f32; floats], vec![0f32; floats]);
+    let mut copies = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = now_ms();
+        to.copy_from_slice(&from);
+        std::hint::black_box(&to);
+        copies.push(now_ms() - t);
+    }
+    Ok((giga(matmul_ms), giga(conv_ms), 2.0 * 4.0 * floats as f64 / median(copies) / 1e6))
 }
 
 impl LayerTable {

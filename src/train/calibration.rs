@@ -88,30 +88,8 @@ pub(super) fn calibrate_verdicts(
     let mut needed: Vec<usize> = same.iter().chain(&other).flat_map(|&(i, j)| [i, j]).collect();
     needed.sort();
     needed.dedup();
-    // The library's default settings, as the verdict will be given with them.
-    let gem_config = Config { global: GlobalHead::Gem, ..Config::default() };
-    model.set_config(Config { global: GlobalHead::Fpn, ..Config::default() })?;
-    let t = Instant::now();
-    let mut features = std::collections::HashMap::new();
-    for (k, &i) in needed.iter().enumerate() {
-        let img = crate::image::open(&photos[i].path)?;
-        let f = pollster::block_on(model.extract(&img))?;
-        let gem = pollster::block_on(model.extract_with(&img, &gem_config))?.sparse.global;
-        features.insert(i, (f, gem));
-        progress("calibration features", k + 1, needed.len(), "", t);
-    }
-    // Each photo's place, and its half: each place's photos alternate between the halves, so
-    // both halves hold every place.
-    let mut groups: Vec<String> = places.iter().map(|&i| photos[i].group()).collect();
-    groups.sort();
-    groups.dedup();
-    let mut seen = vec![0; groups.len()];
-    let mut place_and_half = std::collections::HashMap::new();
-    for &i in &places {
-        let place = groups.binary_search(&photos[i].group()).expect("a held-out place");
-        place_and_half.insert(i, (place, seen[place] % 2));
-        seen[place] += 1;
-    }
+    let features = calibration_features(model, photos, &needed)?;
+    let place_and_half = places_and_halves(photos, &places);
     let t = Instant::now();
     let (mut fpn_pairs, mut gem_pairs) = (Vec::new(), Vec::new());
     let mut csv = String::from("photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches\n");
@@ -164,6 +142,43 @@ pub(super) fn calibrate_verdicts(
         score_alone(&gem_pairs)
     );
     Ok((fpn, gem, report))
+}
+
+/// Each photo's features with the library's default settings (the pyramid's global
+/// descriptor), and its GeM descriptor: the verdict will be given with these settings.
+fn calibration_features(
+    model: &mut Ur2kid,
+    photos: &[Photo],
+    needed: &[usize],
+) -> Result<std::collections::HashMap<usize, (crate::types::Features, Vec<f32>)>> {
+    let gem_config = Config { global: GlobalHead::Gem, ..Config::default() };
+    model.set_config(Config { global: GlobalHead::Fpn, ..Config::default() })?;
+    let t = Instant::now();
+    let mut features = std::collections::HashMap::new();
+    for (k, &i) in needed.iter().enumerate() {
+        let img = crate::image::open(&photos[i].path)?;
+        let f = pollster::block_on(model.extract(&img))?;
+        let gem = pollster::block_on(model.extract_with(&img, &gem_config))?.sparse.global;
+        features.insert(i, (f, gem));
+        progress("calibration features", k + 1, needed.len(), "", t);
+    }
+    Ok(features)
+}
+
+/// Each photo's place, and its half: each place's photos alternate between the halves, so
+/// both halves hold every place.
+fn places_and_halves(photos: &[Photo], places: &[usize]) -> std::collections::HashMap<usize, (usize, usize)> {
+    let mut groups: Vec<String> = places.iter().map(|&i| photos[i].group()).collect();
+    groups.sort();
+    groups.dedup();
+    let mut seen = vec![0; groups.len()];
+    let mut place_and_half = std::collections::HashMap::new();
+    for &i in places {
+        let place = groups.binary_search(&photos[i].group()).expect("a held-out place");
+        place_and_half.insert(i, (place, seen[place] % 2));
+        seen[place] += 1;
+    }
+    place_and_half
 }
 
 /// `ur2kid calibrate`: the verdict of a heads file fitted again on the photos it held out

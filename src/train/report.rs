@@ -105,5 +105,5 @@ pub(super) fn write_logs(dir: &Path, history: &[EpochLog], baseline: &Baseline) 
     ];
     let img = plot::chart(&[("losses by epoch", &losses[..]), ("validation by epoch", &figures[..])]);
     let path = dir.join("training.png");
-    img.save(&path).map_err(|e| Error::InvalidArgument(format!("{}: {e}", path.display())))
+    img.save(&path).map_err(|e| Error::write(&path, std::io::Error::other(e)))
 }

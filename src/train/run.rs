@@ -32,7 +32,7 @@ struct Run<'a> {
 
 /// The backbone's features of the training and held-out photos (indexed like the photos), and
 /// the held-out photos' warped copies.
-struct Features {
+struct Cache {
     cached: Vec<Cached>,
     sets: ValidationSets,
     warps: Vec<WarpCheck>,
@@ -97,7 +97,7 @@ impl<'a> Run<'a> {
 
     /// The frozen backbone's features, once (computed or read from the cache); held-out place
     /// photos' warped copies under known homographies.
-    fn cache_features(&self) -> Result<Features> {
+    fn cache_features(&self) -> Result<Cache> {
         let (config, photos) = (self.config, &self.photos);
         let t = Instant::now();
         let used: Vec<usize> = self.split.train.iter().chain(&self.split.val).copied().collect();
@@ -128,7 +128,7 @@ impl<'a> Run<'a> {
             warps.push(WarpCheck { photo: i, homography: hom, warped: c });
             progress("warped copies", k + 1, sets.places.len().min(config.warp_photos), "", t);
         }
-        Ok(Features { cached, sets, warps, seconds: t.elapsed().as_secs_f64() })
+        Ok(Cache { cached, sets, warps, seconds: t.elapsed().as_secs_f64() })
     }
 
     /// Positives verified by matching, kept in a file keyed by everything they depend on.
@@ -183,7 +183,7 @@ impl<'a> Run<'a> {
     }
 
     /// Validation tuples, fixed and mined by the untrained GeM, and the untrained baselines.
-    fn validation(&self, features: &Features, positives: &Positives) -> Result<Validation> {
+    fn validation(&self, features: &Cache, positives: &Positives) -> Result<Validation> {
         let (cached, val) = (&features.cached, &self.split.val);
         let gem = |i: usize| cached[i].teacher.global.clone();
         let mut rng = Rng(self.config.seed);
@@ -213,7 +213,7 @@ impl<'a> Run<'a> {
     fn validate(
         &self,
         trainer: &Trainer,
-        (features, validation): (&Features, &Validation),
+        (features, validation): (&Cache, &Validation),
         (epoch, lr, train, seconds): (usize, f64, Losses, f64),
     ) -> EpochLog {
         let (cached, val, baseline) = (&features.cached, &self.split.val, &validation.baseline);
@@ -252,7 +252,7 @@ impl<'a> Run<'a> {
 
     /// The epochs (or what a checkpoint left of them): mining with the current pyramid, Adam
     /// steps, validation, and the best student and pyramid kept apart.
-    fn epochs(&self, features: &Features, positives: &Positives, validation: &Validation) -> Result<Epochs> {
+    fn epochs(&self, features: &Cache, positives: &Positives, validation: &Validation) -> Result<Epochs> {
         let (config, cached) = (self.config, &features.cached);
         let variant = self.model.variant();
         let heads_config =

@@ -50,9 +50,19 @@ pub(super) fn coarse_size(max_size: u32) -> u32 {
     (max_size / 2).max(COARSE_SIZE).min(max_size)
 }
 
+fn confident(r: &MatchResult) -> bool {
+    r.num_inliers >= CONFIDENT_INLIERS
+}
+
 /// Whether the views started at `t0` have spent `config.views_budget`.
 pub(super) fn out_of_time(config: &Config, t0: f64) -> bool {
     config.views_budget > 0.0 && now_ms() - t0 >= config.views_budget * 1e3
+}
+
+/// The views still to try, and whether the default schedule grows zoomed turns as they go.
+struct Planned {
+    views: Vec<View>,
+    adaptive: bool,
 }
 
 impl Ur2kid {
@@ -69,33 +79,7 @@ impl Ur2kid {
             self.densify_view(&mut vm, a, b, config);
             Ok(vm)
         };
-        let first = self.match_with(a, b, config).await?;
-        let confident = |r: &MatchResult| r.num_inliers >= CONFIDENT_INLIERS;
-        let b_size = [b_image.width(), b_image.height()];
-        let undoing = |r: &MatchResult, a: &SparseFeatures, view: Option<&View>| {
-            view_undoing_match(r, a, b_size, config.max_size, view)
-        };
-        let undo = match config.views {
-            ViewMode::Fast => None,
-            _ => undoing(&first, &a.sparse, None),
-        };
-        let mut wanted = match config.views {
-            ViewMode::Fast => false,
-            ViewMode::Auto => !confident(&first) || undo.is_some(),
-            ViewMode::Thorough => true,
-        };
-        // A match judged the same place with a fair share of inliers that guided matching
-        // makes confident needs no views in `auto` (sacre_coeur, day and night: 33 inliers,
-        // then 127).
-        let mut first = first;
-        let densifiable = config.densify && first.same_place && first.num_inliers >= ALIGN_MIN_INLIERS;
-        if wanted && config.views == ViewMode::Auto && undo.is_none() && densifiable {
-            let mut densified = first.clone();
-            self.densify((&a.sparse, &a.dense), (&b.sparse, &b.dense), &mut densified, config);
-            if confident(&densified) {
-                (first, wanted) = (densified, false);
-            }
-        }
+        let (first, undo, wanted) = self.first_match(a, b, b_image, config).await?;
         let (score, verdict) = (first.retrieval_score, first.same_place);
         let adopt = |mut vm: ViewMatch| {
             vm.result.retrieval_score = score;
@@ -116,31 +100,9 @@ impl Ur2kid {
         let photo_a = Photo { features: a, source: a_image.map(|img| ViewSource::new(img, config.max_size)) };
         let photo_b = Photo { features: b, source: Some(ViewSource::new(b_image, config.max_size)) };
         let pass = Pass { a: &photo_a, b: &photo_b, config, t0 };
-        // A schedule given is tried as it is; the default one grows zoomed turns.
-        let mut views = config.views_schedule.clone().unwrap_or_else(schedule);
-        let mut adaptive = config.views_schedule.is_none();
-        let coarse_size = coarse_size(config.max_size);
-        // Only a schedule longer than the views taken on at full size has something to screen,
-        // and only photos larger than the coarse size would shrink (one alone would change the
-        // scale between them).
-        let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
-        let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
-        if config.views == ViewMode::Thorough && a_image.is_some_and(larger) && screened {
-            // Counting inliers needs no refinement of the matched points, and the views that
-            // fail, most of them, spend RANSAC's iterations to the last.
-            let coarse = Config {
-                max_size: coarse_size,
-                refine: false,
-                guided: false,
-                ransac_iterations: COARSE_RANSAC_ITERATIONS,
-                ..config.clone()
-            };
-            let ranked = self.coarse_pass(&pass, &coarse, views, adaptive, &mut best, &mut on_view).await?;
-            views = ranked.into_iter().take(FULL_SIZE_VIEWS).collect();
-            adaptive = false;
-        }
+        let mut planned = self.planned_views(&pass, a_image, b_image, &mut best, &mut on_view).await?;
         if undo.is_some() {
-            best = self.align(best, as_is, &pass, views.len(), &mut on_view, &adopt).await?;
+            best = self.align(best, as_is, &pass, planned.views.len(), &mut on_view, &adopt).await?;
         }
         if best.aligned && config.views == ViewMode::Auto {
             best.views_ms = now_ms() - t0;
@@ -148,15 +110,107 @@ impl Ur2kid {
         }
         if let Some(view) = undo.filter(|_| !best.aligned) {
             // First; `auto` stops after it, the first match being confident already.
-            views.retain(|v| *v != view);
-            views.insert(0, view);
+            planned.views.retain(|v| *v != view);
+            planned.views.insert(0, view);
         }
+        best = self.try_views(&pass, planned, as_is, best, &mut on_view, &adopt).await?;
+        best.views_ms = now_ms() - t0;
+        done(best)
+    }
+
+    /// The first match of the photos as they are; the view that would undo a turn or a zoom
+    /// it shows; and whether views are wanted after it.
+    async fn first_match(
+        &self,
+        a: &Features,
+        b: &Features,
+        b_image: &RgbImage,
+        config: &Config,
+    ) -> Result<(MatchResult, Option<View>, bool)> {
+        let mut first = self.match_with(a, b, config).await?;
+        let b_size = [b_image.width(), b_image.height()];
+        let undo = match config.views {
+            ViewMode::Fast => None,
+            _ => view_undoing_match(&first, &a.sparse, b_size, config.max_size, None),
+        };
+        let mut wanted = match config.views {
+            ViewMode::Fast => false,
+            ViewMode::Auto => !confident(&first) || undo.is_some(),
+            ViewMode::Thorough => true,
+        };
+        // A match judged the same place with a fair share of inliers that guided matching
+        // makes confident needs no views in `auto` (sacre_coeur, day and night: 33 inliers,
+        // then 127).
+        let densifiable = config.densify && first.same_place && first.num_inliers >= ALIGN_MIN_INLIERS;
+        if wanted && config.views == ViewMode::Auto && undo.is_none() && densifiable {
+            let mut densified = first.clone();
+            self.densify((&a.sparse, &a.dense), (&b.sparse, &b.dense), &mut densified, config);
+            if confident(&densified) {
+                (first, wanted) = (densified, false);
+            }
+        }
+        Ok((first, undo, wanted))
+    }
+
+    /// The schedule to try: the one given as it is, or the default one; in `thorough`, with
+    /// photos larger than the coarse size, only the best views of a coarse pass over it.
+    async fn planned_views(
+        &self,
+        pass: &Pass<'_>,
+        a_image: Option<&RgbImage>,
+        b_image: &RgbImage,
+        best: &mut ViewMatch,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+    ) -> Result<Planned> {
+        let config = pass.config;
+        // A schedule given is tried as it is; the default one grows zoomed turns.
+        let views = config.views_schedule.clone().unwrap_or_else(schedule);
+        let adaptive = config.views_schedule.is_none();
+        let coarse_size = coarse_size(config.max_size);
+        // Only a schedule longer than the views taken on at full size has something to screen,
+        // and only photos larger than the coarse size would shrink (one alone would change the
+        // scale between them).
+        let larger = |img: &RgbImage| img.width().max(img.height()).min(config.max_size) > coarse_size;
+        let screened = config.views_coarse && views.len() > FULL_SIZE_VIEWS && larger(b_image);
+        if config.views != ViewMode::Thorough || !a_image.is_some_and(larger) || !screened {
+            return Ok(Planned { views, adaptive });
+        }
+        // Counting inliers needs no refinement of the matched points, and the views that
+        // fail, most of them, spend RANSAC's iterations to the last.
+        let coarse = Config {
+            max_size: coarse_size,
+            refine: false,
+            guided: false,
+            ransac_iterations: COARSE_RANSAC_ITERATIONS,
+            ..config.clone()
+        };
+        let ranked = self.coarse_pass(pass, &coarse, views, adaptive, best, on_view).await?;
+        Ok(Planned { views: ranked.into_iter().take(FULL_SIZE_VIEWS).collect(), adaptive: false })
+    }
+
+    /// Each planned view matched against the other photo until the time, the schedule or (in
+    /// `auto`) a confident match ends it; a view with more inliers becomes `best`, is aligned,
+    /// and the view that undoes what it leaves comes next.
+    async fn try_views(
+        &self,
+        pass: &Pass<'_>,
+        Planned { mut views, adaptive }: Planned,
+        as_is: usize,
+        mut best: ViewMatch,
+        on_view: &mut impl FnMut(&ViewProgress) -> Result<()>,
+        adopt: &impl Fn(ViewMatch) -> ViewMatch,
+    ) -> Result<ViewMatch> {
+        let Pass { a: photo_a, b: photo_b, config, t0 } = *pass;
+        let (a, b) = (photo_a.features, photo_b.features);
+        let b_size = [b.sparse.width, b.sparse.height];
         // Inliers of each turn at zoom 1 (0: B as it is), for the zoomed turns; at every turn
         // when zoom-ins are made of A, at a quarter of an extraction.
         let mut turns = vec![(0.0, best.result.num_inliers)];
         let zoom_in = View::Zoom { factor: 2.0, degrees: 0.0 };
-        let zoom_ins_of_a = photo_a.source.is_some()
-            && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&zoom_in, config.max_size));
+        let of_a = |view: &View| {
+            photo_a.source.is_some() && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(view, config.max_size))
+        };
+        let zoom_ins_of_a = of_a(&zoom_in);
         let mut k = 0;
         while let Some(&view) = views.get(k) {
             k += 1;
@@ -164,9 +218,7 @@ impl Ur2kid {
                 break;
             }
             on_view(&ViewProgress::next(Some(view), false, &best, views.len() - k, t0))?;
-            let of_a = photo_a.source.is_some()
-                && photo_b.source.as_ref().is_some_and(|s| s.better_of_a(&view, config.max_size));
-            let tried = self.try_view(&view, &photo_a, &photo_b, of_a, config, None).await?;
+            let tried = self.try_view(&view, photo_a, photo_b, of_a(&view), config, None).await?;
             best.views_tried += 1;
             if adaptive {
                 grow_zoomed_turns(&mut views, k, &view, tried.result.num_inliers, &mut turns, zoom_ins_of_a);
@@ -174,12 +226,12 @@ impl Ur2kid {
             if tried.result.num_inliers > best.result.num_inliers {
                 best = adopt(carry_back(tried, Some(view), a, b, best)?);
                 let planned = views.len() - k;
-                best = self.align(best, as_is, &pass, planned, &mut on_view, &adopt).await?;
+                best = self.align(best, as_is, pass, planned, on_view, adopt).await?;
                 // A confident view can still leave B turned (a photo turned 180° against
                 // another keeps 100-170 inliers): unless aligned, the view that undoes the
                 // rest comes next.
-                let next =
-                    undoing(&best.result, &best.a, Some(&view)).filter(|v| !best.aligned && !views[..k].contains(v));
+                let next = view_undoing_match(&best.result, &best.a, b_size, config.max_size, Some(&view))
+                    .filter(|v| !best.aligned && !views[..k].contains(v));
                 if let Some(next) = next {
                     views.retain(|v| *v != next);
                     views.insert(k, next);
@@ -190,8 +242,7 @@ impl Ur2kid {
                 break;
             }
         }
-        best.views_ms = now_ms() - t0;
-        done(best)
+        Ok(best)
     }
 
     /// `best` aligned (see [`alignment`]) where it promises enough and time is left, if that

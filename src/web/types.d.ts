@@ -99,25 +99,36 @@ export interface ViewProgress {
   bestInliers: number;
   elapsedMs: number;
 }
+/** The match of a pair (`Matcher.match`). */
 export interface MatchResult {
-  width0: number; height0: number; width1: number; height1: number;
+  /** The first photo's size in pixels. */
+  width0: number;
+  height0: number;
+  /** The second photo's size in pixels. */
+  width1: number;
+  height1: number;
+  /** x,y per keypoint of the first photo (the JSON: [x, y] pairs), in its own pixels. */
   keypoints0: Float32Array;
+  /** x,y per keypoint of the second photo, in its own pixels (the winning view's keypoints, mapped back, where the view was made of it). */
   keypoints1: Float32Array;
-  /** i0,j0,i1,j1,...: indices into keypoints0 and keypoints1. */
+  /** i0,j0,i1,j1,...: indices into keypoints0 and keypoints1 (the JSON: [i, j] pairs). */
   matches: Uint32Array;
-  /** x,y per match: where it lands in the second image after refinement. */
+  /** x,y per match: where it lands in the second photo after refinement; the model is fitted to these. */
   points1: Float32Array;
+  /** Descriptor similarity per match. */
   similarity: Float32Array;
-  /** 1 for the matches the model accepts. */
+  /** 1 for the matches the model accepts (the JSON: booleans). */
   inliers: Uint8Array;
   numInliers: number;
   /** Inliers among the mutual nearest neighbours alone: the verdict's evidence. `numInliers` also counts the matches that `densify` found where the model puts them. */
   mutualInliers: number;
+  /** Row-major 3x3 homography (first -> second) or fundamental matrix (x1ᵀ F x0 = 0); null when RANSAC found none (the JSON: `model_kind` and `model`, the 9 numbers or null). */
   model: { kind: "fundamental" | "homography"; matrix: Float64Array } | null;
   /** Cosine similarity of the global descriptors. */
   retrievalScore: number;
   /** Same place or not, from the retrieval score and the inliers together (calibrated with the heads). */
   samePlace: boolean;
+  /** Milliseconds; a photo's extraction is null when it came as features (the JSON: `extract_ms`, the two totals). */
   timings: { extract0: ExtractTimings | null; extract1: ExtractTimings | null; matchMs: number; verifyMs: number; viewsMs: number };
   /** The view of the second photo that won (`null`: the photo as it is); keypoints1, points1 and the model are in its own pixels either way. */
   view: View | null;

@@ -2,9 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
 use serde_json::Value;
 use ur2kid::model::Variant;
+use ur2kid::output::MatchFile;
 use ur2kid::types::FeaturesFile;
 use ur2kid::views::{ViewMatch, ViewProgress};
 use ur2kid::{Error, Features, Result, Ur2kid, weights};
@@ -139,21 +139,6 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> 
     Ok(bad)
 }
 
-#[derive(Serialize)]
-struct MatchJson<'a> {
-    keypoints0: &'a [[f32; 2]],
-    keypoints1: &'a [[f32; 2]],
-    #[serde(flatten)]
-    result: &'a ur2kid::MatchResult,
-    extract_ms: [f64; 2],
-    /// The synthesised view of the second photo that won (`null`: the photo as it is).
-    view: Option<ur2kid::config::View>,
-    /// Whether the first photo was then warped onto the second by that view's match.
-    aligned: bool,
-    views_tried: usize,
-    views_ms: f64,
-}
-
 /// `extract --out-dir DIR IMG...`; returns how many photos were bad.
 pub fn extract_batch(cli: &Cli, pairs: &Pairs, paths: &[PathBuf], dir: &Path) -> Result<usize> {
     let outputs = batch_outputs(paths, dir)?;
@@ -214,16 +199,7 @@ pub fn match_pair(
     let vm = pollster::block_on(model.match_pair(&fa, ia.as_ref(), &fb, ib.as_ref(), model.config(), report))?;
     print_match(&vm, [&fa, &fb]);
     if let Some(path) = json {
-        let out = MatchJson {
-            keypoints0: &vm.a.keypoints,
-            keypoints1: &vm.b.keypoints,
-            result: &vm.result,
-            extract_ms: [fa.timings.total_ms, fb.timings.total_ms],
-            view: vm.view,
-            aligned: vm.aligned,
-            views_tried: vm.views_tried,
-            views_ms: vm.views_ms,
-        };
+        let out = MatchFile::new(&vm, [&fa, &fb]);
         write_json(path, &out)?;
     }
     if let Some(path) = viz {
