@@ -154,7 +154,10 @@ impl Ur2kid {
     }
 
     fn heads(&self) -> Result<&Heads> {
-        self.heads.as_ref().map(|h| &h.0).ok_or_else(|| Error::Weights("no trained heads loaded (the student and the pyramid need them)".into()))
+        self.heads
+            .as_ref()
+            .map(|h| &h.0)
+            .ok_or_else(|| Error::Weights("no trained heads loaded (the student and the pyramid need them)".into()))
     }
 
     /// Network input tensor [1,3,H,W].

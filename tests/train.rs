@@ -23,6 +23,12 @@ fn config(args: &[&str]) -> TrainConfig {
     Args::parse_from(std::iter::once("train").chain(args.iter().copied())).train
 }
 
+/// The largest difference between two students' descriptors of the same random teacher rows.
+fn student_difference(a: &Heads, b: &Heads, device: &Device) -> f32 {
+    let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), device);
+    (a.student.describe(x.clone(), [0.1, 0.9]) - b.student.describe(x, [0.1, 0.9])).abs().max().into_scalar()
+}
+
 #[test]
 fn a_few_steps_lower_the_loss() {
     let model = common::model();
@@ -151,12 +157,7 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
     assert!(rule.accuracy_new_places.is_some_and(|a| (0.0..=1.0).contains(&a)), "{rule:?}");
     assert!(back_info.training.ends_with("(ur2kid calibrate)"), "{}", back_info.training);
     assert_eq!(back_info.config, info.config);
-    let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-    let diff: f32 = (heads.student.describe(x.clone(), [0.1, 0.9]) - back.student.describe(x, [0.1, 0.9]))
-        .abs()
-        .max()
-        .into_scalar();
-    assert_eq!(diff, 0.0, "the heads themselves are not touched");
+    assert_eq!(student_difference(&heads, &back, &device), 0.0, "the heads themselves are not touched");
     let csv = std::fs::read_to_string(dir.join("logs/verdict-pairs.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches");
@@ -257,11 +258,6 @@ fn a_tiny_run_trains_calibrates_and_writes_heads_that_load() {
     let resumed = [&args[..], &["--resume"]].concat();
     ur2kid::train::run(&config(&resumed), &device, weights).unwrap();
     let (again, _) = Heads::from_bytes(&std::fs::read(&out).unwrap(), &device).unwrap();
-    let x = Tensor::<2>::random([5, 152], burn::tensor::Distribution::Normal(0.0, 1.0), &device);
-    let diff: f32 = (heads.student.describe(x.clone(), [0.1, 0.9]) - again.student.describe(x, [0.1, 0.9]))
-        .abs()
-        .max()
-        .into_scalar();
-    assert_eq!(diff, 0.0, "resumed after the last epoch: the same best student");
+    assert_eq!(student_difference(&heads, &again, &device), 0.0, "resumed after the last epoch: the same best student");
     let _ = std::fs::remove_dir_all(&dir);
 }
