@@ -175,6 +175,11 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     // Nothing changed: only the file that is not a photo is tried again.
     let again = ur2kid(&args);
     assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 0 bad, 1 not photos)"), "{again:?}");
+    // The same folder named another way: the same ids, nothing indexed again.
+    let other_name = dir.join("more/..");
+    let renamed = [&["index", other_name.to_str().unwrap()][..], &args[2..]].concat();
+    let again = ur2kid(&renamed);
+    assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 0 bad, 1 not photos)"), "{again:?}");
 
     let json = tmp("search.json");
     let query = common::data("pairs/sacre_coeur1.jpg");
@@ -196,6 +201,8 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     let results = v["results"].as_array().unwrap();
     assert_eq!(results.len(), 2);
     assert!(results[0]["path"].as_str().unwrap().ends_with("sacre_coeur2.jpg"), "{v}");
+    // Ids are relative to the index's folder, so the two can move together.
+    assert_eq!(results[0]["id"], "collection/sacre_coeur2.jpg", "{v}");
     assert!(results.iter().all(|r| r["reranked"] == true && r["inliers"].is_u64()), "{v}");
 
     // Another block weight makes other features: the index is built again, and a search with

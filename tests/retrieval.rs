@@ -53,22 +53,27 @@ fn add_search_remove_save_load() {
     assert_eq!(loaded.to_bytes(), bytes);
     let query = features(4, 1).global;
     assert_eq!(loaded.search(&query, 5).unwrap(), index.search(&query, 5).unwrap());
-    // 8-bit descriptors: unit length, within rounding of what was added.
+    // Strongest first; positions within a 65,536th of the side, descriptors of unit length
+    // within the default bits' rounding of what was added.
     let back = loaded.features("photo4.jpg").unwrap();
     let original = features(4, 7);
-    assert_eq!(back.keypoints, original.keypoints);
-    assert!(back.scores.iter().zip(&original.scores).all(|(a, b)| (a - b).abs() <= 1e-3 * b));
-    for (a, b) in back.descriptors.chunks(8).zip(original.descriptors.chunks(8)) {
+    assert_eq!(back.len(), 7);
+    assert!(back.scores.windows(2).all(|w| w[0] >= w[1]), "{:?}", back.scores);
+    for (k, i) in (0..7).rev().enumerate() {
+        let ([x, y], [bx, by]) = (original.keypoints[i], back.keypoints[k]);
+        assert!((x - bx).abs() < 0.01 && (y - by).abs() < 0.01, "{:?} {:?}", original.keypoints[i], back.keypoints[k]);
+        assert!((back.scores[k] - original.scores[i]).abs() <= 1e-3 * original.scores[i]);
+        let (a, b) = (back.descriptor(k), original.descriptor(i));
         let norm: f32 = a.iter().map(|x| x * x).sum();
-        assert!((norm - 1.0).abs() < 1e-5 && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 0.01), "{a:?} {b:?}");
+        assert!((norm - 1.0).abs() < 1e-5 && cosine(a, b) > 0.97, "{a:?} {b:?}");
     }
 }
 
 #[test]
 fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     let config = Config::default();
-    let (mut eight, mut four) = (Index::new(), Index::with_descriptor_bits(4).unwrap());
-    assert!(Index::with_descriptor_bits(5).is_err());
+    let (mut eight, mut four) = (Index::with_descriptor_bits(8).unwrap(), Index::with_descriptor_bits(4).unwrap());
+    assert!(Index::with_descriptor_bits(5).is_err() && Index::with_descriptor_bits(3).is_err());
     // An odd dimension: the last byte of a row holds one component.
     let mut odd = features(1, 40);
     odd.descriptor_dim = 5;
@@ -80,9 +85,10 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     let loaded = Index::from_bytes(&b4).unwrap();
     assert_eq!((loaded.descriptor_bits(), loaded.to_bytes()), (4, b4));
     let back = loaded.features("a").unwrap();
-    for (a, b) in back.descriptors.chunks(5).zip(odd.descriptors.chunks(5)) {
-        let cos = cosine(a, b);
-        assert!(cos > 0.98, "{a:?} {b:?}");
+    // Strongest first: the last added comes back first.
+    for k in 0..40 {
+        let (a, b) = (back.descriptor(k), odd.descriptor(39 - k));
+        assert!(cosine(a, b) > 0.98, "{a:?} {b:?}");
     }
 }
 
@@ -125,11 +131,72 @@ fn other_versions_and_cut_files_are_clear_errors() {
     assert!(Index::from_bytes(&longer).is_err());
     assert!(Index::from_bytes(b"GIF89a not an index").err().unwrap().to_string().contains("not a ur2kid index"));
     // A count that promises more than the file holds is refused before allocating it.
-    let mut huge = bytes.clone();
     let header_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
-    let n_at = 16 + header_len + 4 + 1 + 8 + 8;
-    huge[n_at..n_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[16..16 + header_len]).unwrap();
+    header["photos"] = serde_json::json!(u32::MAX);
+    let header = serde_json::to_vec(&header).unwrap();
+    let mut huge = bytes[..12].to_vec();
+    huge.extend_from_slice(&(header.len() as u32).to_le_bytes());
+    huge.extend_from_slice(&header);
+    huge.extend_from_slice(&bytes[16 + header_len..]);
     assert!(Index::from_bytes(&huge).err().unwrap().to_string().contains("truncated"));
+    // A record that does not match its hash names its photo.
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x40;
+    let e = Index::from_bytes(&flipped).err().unwrap().to_string();
+    assert!(e.contains("\"a\"") && e.contains("hash"), "{e}");
+}
+
+/// An index file of format version 2 (ur2kid before the packed records): per photo id, stamp,
+/// size, f32 keypoints, f16 scores, 8-bit descriptors, f32 global descriptor.
+fn version_2_file(photos: &[(&str, SparseFeatures)]) -> Vec<u8> {
+    let settings = serde_json::json!({
+        "descriptor_dim": photos[0].1.descriptor_dim,
+        "global_dim": photos[0].1.global.len(),
+        "extraction": "test",
+        "features": "test",
+    });
+    let header =
+        serde_json::to_vec(&serde_json::json!({ "settings": settings, "descriptor_bits": 8, "photos": photos.len() }))
+            .unwrap();
+    let mut out = b"UR2KIDIX".to_vec();
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+    out.extend_from_slice(&header);
+    for (id, f) in photos {
+        out.extend_from_slice(&(id.len() as u32).to_le_bytes());
+        out.extend_from_slice(id.as_bytes());
+        out.extend_from_slice(&7u64.to_le_bytes());
+        for v in [f.width, f.height, f.len() as u32] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend(f.keypoints.iter().flatten().flat_map(|v| v.to_le_bytes()));
+        out.extend(f.scores.iter().flat_map(|&v| half::f16::from_f32(v).to_bits().to_le_bytes()));
+        for row in f.descriptors.chunks(f.descriptor_dim) {
+            let max = row.iter().fold(0f32, |m, v| m.max(v.abs()));
+            out.extend(row.iter().map(|v| (v * 127.0 / max).round() as i8 as u8));
+        }
+        out.extend(f.global.iter().flat_map(|v| v.to_le_bytes()));
+    }
+    out
+}
+
+#[test]
+fn a_version_2_file_is_read_and_converted() {
+    let photos: Vec<(&str, SparseFeatures)> = vec![("a.jpg", features(0, 30)), ("b.jpg", features(3, 12))];
+    let old = version_2_file(&photos);
+    let index = Index::from_bytes(&old).unwrap();
+    assert_eq!((index.read_version(), index.len(), index.stamp("b.jpg")), (Some(2), 2, Some(7)));
+    assert_eq!(index.search(&photos[1].1.global, 1).unwrap()[0].id, "b.jpg");
+    let back = index.features("a.jpg").unwrap();
+    assert_eq!(back.len(), 30);
+    assert!(cosine(back.descriptor(0), photos[0].1.descriptor(29)) > 0.97, "the strongest first");
+    let again = Index::from_bytes(&index.to_bytes()).unwrap();
+    assert_eq!(again.read_version(), Some(FORMAT_VERSION));
+    assert_eq!(again.to_bytes(), index.to_bytes());
+    let e = Index::from_bytes(&old[..old.len() - 3]).err().unwrap().to_string();
+    assert!(e.contains("truncated"), "{e}");
 }
 
 #[test]

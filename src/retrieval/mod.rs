@@ -2,15 +2,20 @@
 //! matches (the paper's protocol 2). One code path for native and wasm.
 //!
 //! Per photo the index keeps an id, a stamp (what the CLI uses to skip unchanged files), the
-//! global descriptor and the sparse features: keypoints in f32, scores in f16 and local
-//! descriptors as 8-bit directions (or 4-bit, two to a byte), 10 B a keypoint plus 1 B (or
-//! half a byte) a descriptor dimension. A photo of 2048 keypoints costs about 330 KB with the
-//! 152-d teacher descriptor at 8 bits, 178 KB at 4 bits.
+//! global descriptor and its sparse features packed for re-ranking ([`packed`]): the strongest
+//! keypoints, positions in 16 bits, scores in f16, descriptors in a few bits a component.
+//! [`file`] is its versioned binary form, which a page can also read over HTTP.
+
+pub mod file;
+pub mod packed;
+
+pub use file::FORMAT_VERSION;
 
 use std::collections::HashMap;
 
-use half::f16;
 use serde::{Deserialize, Serialize};
+
+use self::packed::Packing;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -18,13 +23,9 @@ use crate::geometry::GeometryModel;
 use crate::pipeline::Ur2kid;
 use crate::types::{Features, SparseFeatures};
 
-const MAGIC: &[u8; 8] = b"UR2KIDIX";
 /// What `search` returns and re-ranks unless told otherwise (the CLI's and JavaScript's defaults).
 pub const DEFAULT_TOP: usize = 10;
 pub const DEFAULT_RERANK: usize = 20;
-/// Bumped whenever the layout changes, so an older file is refused by name, not misread.
-/// Version 1 kept descriptors in f16 and scores in f32.
-pub const FORMAT_VERSION: u32 = 2;
 
 /// What the features of an index were extracted with; a query must share it.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -39,57 +40,11 @@ pub struct IndexSettings {
     pub features: String,
 }
 
-/// The header: the settings, the bits a descriptor component is kept in, the photo count.
-#[derive(Serialize, Deserialize)]
-struct Header {
-    settings: IndexSettings,
-    descriptor_bits: u8,
-    photos: usize,
-}
-
+/// A photo of the index: its id, its stamp, and its packed sparse features.
 struct Entry {
     id: String,
     stamp: u64,
-    width: u32,
-    height: u32,
-    keypoints: Vec<[f32; 2]>,
-    scores: Vec<f16>,
-    /// Row-major, [`quantise`]d.
-    descriptors: Vec<u8>,
-}
-
-/// Bytes a descriptor of `dim` components takes at `bits` (8, or 4: two to a byte).
-fn row_bytes(dim: usize, bits: u8) -> usize {
-    if bits == 4 { dim.div_ceil(2) } else { dim }
-}
-
-/// A descriptor as a direction in `bits` bits: scaled so that its largest component is ±127
-/// (±7 at 4 bits, stored offset by 8, two to a byte). Matching compares unit-length
-/// descriptors, so the scale is not kept; [`dequantise`] normalises.
-fn quantise(row: &[f32], bits: u8, out: &mut Vec<u8>) {
-    let top = if bits == 4 { 7.0 } else { 127.0 };
-    let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let scale = if max > 0.0 { top / max } else { 0.0 };
-    let q = |v: f32| (v * scale).round() as i8;
-    if bits == 4 {
-        let nibble = |v: Option<&f32>| v.map_or(8, |&v| (q(v) + 8) as u8);
-        out.extend(row.chunks(2).map(|p| nibble(p.first()) | nibble(p.get(1)) << 4));
-    } else {
-        out.extend(row.iter().map(|&v| q(v) as u8));
-    }
-}
-
-fn dequantise(row: &[u8], dim: usize, bits: u8, out: &mut Vec<f32>) {
-    let start = out.len();
-    if bits == 4 {
-        out.extend(row.iter().flat_map(|&b| [(b & 15) as f32 - 8.0, (b >> 4) as f32 - 8.0]).take(dim));
-    } else {
-        out.extend(row.iter().map(|&b| b as i8 as f32));
-    }
-    let q = &mut out[start..];
-    let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
-    let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
-    q.iter_mut().for_each(|v| *v *= inv);
+    record: Vec<u8>,
 }
 
 /// One search result.
@@ -111,6 +66,12 @@ pub struct Shortlist {
 }
 
 impl Shortlist {
+    /// `hits` of a global search, best first, and the sparse features of the first of them,
+    /// to be re-ranked; `top` hits are kept.
+    pub fn new(hits: Vec<Hit>, candidates: Vec<SparseFeatures>, top: usize) -> Self {
+        Shortlist { hits, candidates, top }
+    }
+
     /// Matches the query with each candidate (mutual nearest neighbours, RANSAC fundamental
     /// matrix, no refinement) and orders them by what the same-place verdict weighs,
     /// `score + w ln(1 + inliers)` with the calibrated `w` (inliers alone without trained
@@ -139,47 +100,59 @@ impl Shortlist {
 
 pub struct Index {
     settings: Option<IndexSettings>,
-    descriptor_bits: u8,
+    packing: Packing,
     entries: Vec<Entry>,
-    /// Row-major, one global descriptor per entry: search is one pass over contiguous memory.
+    /// Row-major, one global descriptor per entry, as stored (rounded to the file's bits):
+    /// search is one pass over contiguous memory.
     globals: Vec<f32>,
     positions: HashMap<String, usize>,
+    /// The format version the index was read from, if it was.
+    read_version: Option<u32>,
 }
 
 impl Default for Index {
     fn default() -> Self {
-        Index {
-            settings: None,
-            descriptor_bits: 8,
-            entries: Vec::new(),
-            globals: Vec::new(),
-            positions: HashMap::new(),
-        }
+        Index::with_packing(Packing::DEFAULT).expect("the default packing")
     }
 }
 
 impl Index {
-    /// An empty index keeping descriptors in 8 bits.
+    /// An empty index that packs features as [`Packing::DEFAULT`] does.
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// An empty index keeping descriptor components in `bits` bits: 8, or 4 (half the size;
-    /// re-ranking the held-out places 0.947 against 0.949 mAP, docs/benchmarks.md).
-    pub fn with_descriptor_bits(bits: u8) -> Result<Self> {
-        Self::check_bits(bits)?;
-        Ok(Index { descriptor_bits: bits, ..Self::default() })
+    /// An empty index that packs features with `packing`.
+    pub fn with_packing(packing: Packing) -> Result<Self> {
+        packing.check()?;
+        Ok(Index {
+            settings: None,
+            packing,
+            entries: Vec::new(),
+            globals: Vec::new(),
+            positions: HashMap::new(),
+            read_version: None,
+        })
     }
 
-    fn check_bits(bits: u8) -> Result<()> {
-        match bits {
-            4 | 8 => Ok(()),
-            _ => Err(Error::InvalidArgument(format!("descriptor bits must be 4 or 8, not {bits}"))),
-        }
+    /// An empty index keeping descriptor components in `bits` bits (8, 4, 2 or 1) and the
+    /// default number of keypoints.
+    pub fn with_descriptor_bits(bits: u8) -> Result<Self> {
+        Self::with_packing(Packing { descriptor_bits: bits, ..Packing::DEFAULT })
+    }
+
+    pub fn packing(&self) -> Packing {
+        self.packing
     }
 
     pub fn descriptor_bits(&self) -> u8 {
-        self.descriptor_bits
+        self.packing.descriptor_bits
+    }
+
+    /// The format version of the file this index was read from (`None`: made here); older
+    /// than [`file::FORMAT_VERSION`] means it was converted as it was read.
+    pub fn read_version(&self) -> Option<u32> {
+        self.read_version
     }
 
     pub fn len(&self) -> usize {
@@ -222,32 +195,17 @@ impl Index {
         };
         features.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
         self.check(&settings)?;
-        let mut descriptors = Vec::with_capacity(features.descriptors.len());
-        for row in features.descriptors.chunks_exact(features.descriptor_dim) {
-            quantise(row, self.descriptor_bits, &mut descriptors);
-        }
-        let entry = Entry {
-            id: id.to_string(),
-            stamp,
-            width: features.width,
-            height: features.height,
-            keypoints: features.keypoints.clone(),
-            scores: features
-                .scores
-                .iter()
-                .map(|&v| f16::from_f32(v.clamp(-f16::MAX.to_f32(), f16::MAX.to_f32())))
-                .collect(),
-            descriptors,
-        };
+        let entry = Entry { id: id.to_string(), stamp, record: packed::pack(features, &self.packing) };
+        let global = file::stored_global(&features.global);
         self.settings.get_or_insert(settings);
         match self.position(id) {
             Some(i) => {
                 let g = self.global_dim();
-                self.globals[i * g..(i + 1) * g].copy_from_slice(&features.global);
+                self.globals[i * g..(i + 1) * g].copy_from_slice(&global);
                 self.entries[i] = entry;
             }
             None => {
-                self.globals.extend_from_slice(&features.global);
+                self.globals.extend_from_slice(&global);
                 self.positions.insert(entry.id.clone(), self.entries.len());
                 self.entries.push(entry);
             }
@@ -284,6 +242,17 @@ impl Index {
 
     fn global_dim(&self) -> usize {
         self.settings.as_ref().map_or(0, |s| s.global_dim)
+    }
+
+    /// Gives photo `from` the id `to`, unless `to` is taken; returns whether it did.
+    pub fn rename(&mut self, from: &str, to: &str) -> bool {
+        if self.positions.contains_key(to) {
+            return false;
+        }
+        let Some(i) = self.positions.remove(from) else { return false };
+        self.entries[i].id = to.to_string();
+        self.positions.insert(to.to_string(), i);
+        true
     }
 
     pub fn remove(&mut self, id: &str) -> bool {
@@ -326,24 +295,14 @@ impl Index {
             .collect())
     }
 
-    /// The sparse features of a photo, back in f32 (descriptors of unit length).
+    /// The sparse features of a photo as stored, back in f32 (descriptors of unit length).
     pub fn features(&self, id: &str) -> Option<SparseFeatures> {
         let i = self.position(id)?;
-        let (e, g) = (&self.entries[i], self.global_dim());
-        let descriptor_dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
-        let mut descriptors = Vec::with_capacity(e.descriptors.len());
-        for row in e.descriptors.chunks_exact(row_bytes(descriptor_dim, self.descriptor_bits).max(1)) {
-            dequantise(row, descriptor_dim, self.descriptor_bits, &mut descriptors);
-        }
-        Some(SparseFeatures {
-            width: e.width,
-            height: e.height,
-            keypoints: e.keypoints.clone(),
-            scores: e.scores.iter().map(|v| v.to_f32()).collect(),
-            descriptors,
-            descriptor_dim,
-            global: self.globals[i * g..(i + 1) * g].to_vec(),
-        })
+        let g = self.global_dim();
+        let dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
+        let global = self.globals[i * g..(i + 1) * g].to_vec();
+        // Records are checked as they are added or read: unpacking them again cannot fail.
+        packed::unpack(&self.entries[i].record, dim, &self.packing, global).ok()
     }
 
     /// Global search, then the first `rerank` hits re-ranked by verified local matches
@@ -368,127 +327,5 @@ impl Index {
             .map(|h| self.features(&h.id).expect("a hit is in the index"))
             .collect();
         Ok(Shortlist { hits, candidates, top })
-    }
-
-    /// The versioned binary form: magic, format version, a JSON header, then per photo its
-    /// id, stamp, size, f32 keypoints, f16 scores, 8- or 4-bit descriptors and the f32 global
-    /// descriptor (little endian).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let settings = self.settings.clone().unwrap_or(IndexSettings {
-            descriptor_dim: 0,
-            global_dim: 0,
-            extraction: String::new(),
-            features: String::new(),
-        });
-        let header =
-            serde_json::to_vec(&Header { settings, descriptor_bits: self.descriptor_bits, photos: self.len() })
-                .expect("plain header");
-        let mut out = Vec::new();
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
-        let g = self.global_dim();
-        for (i, e) in self.entries.iter().enumerate() {
-            out.extend_from_slice(&(e.id.len() as u32).to_le_bytes());
-            out.extend_from_slice(e.id.as_bytes());
-            out.extend_from_slice(&e.stamp.to_le_bytes());
-            for v in [e.width, e.height, e.keypoints.len() as u32] {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-            for v in e.keypoints.iter().flatten() {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-            for v in &e.scores {
-                out.extend_from_slice(&v.to_bits().to_le_bytes());
-            }
-            out.extend_from_slice(&e.descriptors);
-            for v in &self.globals[i * g..(i + 1) * g] {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        out
-    }
-
-    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let mut r = Reader { bytes, at: 0 };
-        if r.take(8)? != MAGIC {
-            return Err(Error::Damaged("not a ur2kid index file".into()));
-        }
-        let version = r.u32()?;
-        if version != FORMAT_VERSION {
-            return Err(Error::Damaged(format!(
-                "index format version {version}; this build reads version {FORMAT_VERSION} (rebuild the index)"
-            )));
-        }
-        let header_len = r.u32()? as usize;
-        let header: Header =
-            serde_json::from_slice(r.take(header_len)?).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
-        Self::check_bits(header.descriptor_bits).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
-        let bits = header.descriptor_bits;
-        let (d, g) = (header.settings.descriptor_dim, header.settings.global_dim);
-        let row = row_bytes(d, bits);
-        let mut index = Index {
-            settings: (header.photos > 0).then_some(header.settings),
-            descriptor_bits: bits,
-            entries: Vec::new(),
-            globals: Vec::new(),
-            positions: HashMap::new(),
-        };
-        for _ in 0..header.photos {
-            let id_len = r.u32()? as usize;
-            let id = String::from_utf8(r.take(id_len)?.to_vec())
-                .map_err(|_| Error::Damaged("index: a photo id is not UTF-8".into()))?;
-            let stamp = u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"));
-            let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
-            // Sizes are checked against what is left before anything is allocated.
-            r.ensure(n.saturating_mul(10 + row).saturating_add(4 * g))?;
-            let keypoints = r.f32s(2 * n)?.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
-            let scores =
-                r.take(2 * n)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]]))).collect();
-            let descriptors = r.take(n * row)?.to_vec();
-            index.globals.extend(r.f32s(g)?);
-            if index.positions.insert(id.clone(), index.entries.len()).is_some() {
-                return Err(Error::Damaged(format!("index: photo {id:?} twice")));
-            }
-            index.entries.push(Entry { id, stamp, width, height, keypoints, scores, descriptors });
-        }
-        if r.at != bytes.len() {
-            return Err(Error::Damaged(format!("index: {} bytes after the last photo", bytes.len() - r.at)));
-        }
-        Ok(index)
-    }
-}
-
-struct Reader<'a> {
-    bytes: &'a [u8],
-    at: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn ensure(&self, n: usize) -> Result<()> {
-        if self.bytes.len() - self.at < n {
-            return Err(Error::Damaged(format!(
-                "index file truncated: {} bytes, more than {} expected",
-                self.bytes.len(),
-                self.at.saturating_add(n)
-            )));
-        }
-        Ok(())
-    }
-
-    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
-        self.ensure(n)?;
-        let out = &self.bytes[self.at..self.at + n];
-        self.at += n;
-        Ok(out)
-    }
-
-    fn u32(&mut self) -> Result<u32> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
-    }
-
-    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
-        Ok(self.take(4 * n)?.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
     }
 }

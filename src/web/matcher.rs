@@ -132,14 +132,14 @@ impl Matcher {
 
 #[wasm_bindgen]
 impl Matcher {
-    /// An empty photo collection searched with this matcher's features;
-    /// `{ descriptorBits: 4 }` keeps descriptors in half the space (default 8).
+    /// An empty photo collection searched with this matcher's features; `IndexOptions` say
+    /// how much of each photo's features it keeps.
     #[wasm_bindgen(js_name = "createIndex")]
     pub fn create_index(
         &self,
         #[wasm_bindgen(unchecked_optional_param_type = "IndexOptions")] options: JsValue,
     ) -> std::result::Result<Index, JsValue> {
-        let mut bits = 8;
+        let mut packing = retrieval::packed::Packing::DEFAULT;
         let pairs = if options.is_undefined() || options.is_null() {
             Vec::new()
         } else {
@@ -147,15 +147,16 @@ impl Matcher {
         };
         for (key, value) in pairs {
             match (key.as_str(), value.as_u64()) {
-                ("descriptorBits", Some(b)) if b <= 255 => bits = b as u8,
+                ("descriptorBits", Some(b)) if b <= 255 => packing.descriptor_bits = b as u8,
+                ("keypoints", Some(k)) if k <= u32::MAX as u64 => packing.keypoints = k as usize,
                 _ => {
                     return Err(js_error(Error::InvalidArgument(format!(
-                        "createIndex: unknown or bad option `{key}`"
+                        "createIndex: unknown or bad option `{key}` (keypoints, descriptorBits)"
                     ))));
                 }
             }
         }
-        let index = retrieval::Index::with_descriptor_bits(bits).map_err(js_error)?;
+        let index = retrieval::Index::with_packing(packing).map_err(js_error)?;
         Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone() })
     }
 }

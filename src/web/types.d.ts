@@ -137,8 +137,10 @@ export interface MatchResult {
   viewsTried: number;
 }
 export interface IndexOptions {
-  /** Bits a descriptor component is kept in: 8 (default) or 4 (half the size, re-ranking a little worse). */
-  descriptorBits?: 4 | 8;
+  /** The strongest keypoints of each photo kept for re-ranking (default 1024). */
+  keypoints?: number;
+  /** Bits a descriptor component is kept in: 8, 4, 2 or 1 (its sign; default 1). */
+  descriptorBits?: 1 | 2 | 4 | 8;
 }
 export interface SearchOptions {
   /** Hits returned, best first (default 10). */

@@ -73,9 +73,12 @@ pub enum Command {
         dirs: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
-        /// Bits a descriptor component is kept in: 8, or 4 (half the size); a new index only.
+        /// Bits a descriptor component is kept in: 8, 4, 2 or 1 (its sign); a new index only.
         #[arg(long)]
         descriptor_bits: Option<u8>,
+        /// The strongest keypoints of each photo kept for re-ranking; a new index only.
+        #[arg(long)]
+        keypoints_kept: Option<usize>,
     },
     /// Search an index with a photo: global descriptor, then the best hits re-ranked by
     /// verified local matches.

@@ -75,23 +75,76 @@ pub fn features_of(model: &Ur2kid, path: &Path) -> Result<(Features, Option<imag
     extract(model, path).map(|(f, img)| (f, Some(img)))
 }
 
-pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> Result<usize> {
+/// The folder an index's ids are relative to: the one that holds the index file.
+fn index_root(out: &Path) -> Result<PathBuf> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    parent.canonicalize().map_err(|e| Error::io(parent, e))
+}
+
+/// A photo's id in an index whose folder is `root`: its path relative to `root` where it lies
+/// below it, else its canonical path; the same however the folder was named on the command
+/// line, and the same after the folder and its index move together.
+fn photo_id(path: &Path, root: &Path) -> String {
+    let canonical = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    canonical.strip_prefix(root).unwrap_or(&canonical).display().to_string()
+}
+
+/// Ids of an index written before ids were stable (paths as typed, relative to where it ran)
+/// renamed to [`photo_id`] where the file they name is still there; returns how many.
+fn rename_to_stable_ids(index: &mut ur2kid::retrieval::Index, root: &Path) -> usize {
+    let ids: Vec<String> = index.ids().map(String::from).collect();
+    let mut renamed = 0;
+    for id in ids {
+        let path = Path::new(&id);
+        // A stable id relative to the root names a file there; an old one, relative to the
+        // working folder or absolute, names the file where it stands.
+        if root.join(path).exists() && path.is_relative() {
+            continue;
+        }
+        let stable = photo_id(path, root);
+        if stable != id && path.exists() && index.rename(&id, &stable) {
+            renamed += 1;
+        }
+    }
+    renamed
+}
+
+/// `index DIR... --out FILE`; `packing`: the descriptor bits and keypoints kept asked for.
+pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>, Option<usize>)) -> Result<usize> {
     use ur2kid::retrieval::Index;
+    use ur2kid::retrieval::packed::Packing;
+    let asked = |p: Packing| Packing {
+        descriptor_bits: packing.0.unwrap_or(p.descriptor_bits),
+        keypoints: packing.1.unwrap_or(p.keypoints),
+    };
     let mut index = match out.exists() {
         true => Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?,
-        false => Index::with_descriptor_bits(bits.unwrap_or(8))?,
+        false => Index::with_packing(asked(Packing::DEFAULT))?,
     };
+    if let Some(version) = index.read_version().filter(|&v| v < ur2kid::retrieval::FORMAT_VERSION) {
+        let p = index.packing();
+        eprintln!(
+            "{}: index format version {version}, converted to version {} (each photo's {} strongest keypoints, \
+             {}-bit descriptors); written at the end",
+            out.display(),
+            ur2kid::retrieval::FORMAT_VERSION,
+            p.keypoints,
+            p.descriptor_bits
+        );
+    }
     // Features of other weights or heads would not compare with new ones: start afresh.
     let features_id = model.features_id(model.config());
     if let Err(e) = index.expect_features(&features_id) {
         eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
-        index = Index::with_descriptor_bits(index.descriptor_bits())?;
+        index = Index::with_packing(index.packing())?;
     }
-    if let Some(bits) = bits.filter(|&b| b != index.descriptor_bits()) {
+    if asked(index.packing()) != index.packing() {
+        let p = index.packing();
         return Err(Error::InvalidArgument(format!(
-            "{} keeps {}-bit descriptors, not {bits}: write a new index to change them",
+            "{} keeps {} keypoints a photo with {}-bit descriptors: write a new index to change them",
             out.display(),
-            index.descriptor_bits()
+            p.keypoints,
+            p.descriptor_bits
         )));
     }
     let mut files = Vec::new();
@@ -100,20 +153,26 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, bits: Option<u8>) -> 
     }
     let own = out.canonicalize().ok();
     files.retain(|p| p.canonicalize().ok() != own);
-    let todo: Vec<(PathBuf, u64)> = files
+    let root = index_root(out)?;
+    let renamed = rename_to_stable_ids(&mut index, &root);
+    if renamed > 0 {
+        eprintln!("{}: {renamed} photos renamed to ids relative to {}", out.display(), root.display());
+    }
+    let todo: Vec<(PathBuf, String, u64)> = files
         .into_iter()
         .filter_map(|p| {
             let s = stamp(&std::fs::metadata(&p).ok()?);
-            (index.stamp(&p.display().to_string()) != Some(s)).then_some((p, s))
+            let id = photo_id(&p, &root);
+            (index.stamp(&id) != Some(s)).then_some((p, id, s))
         })
         .collect();
     eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
     let started = std::time::Instant::now();
     let (mut added, mut passed, mut bad) = (0, 0, 0);
-    for (k, (path, s)) in todo.iter().enumerate() {
+    for (k, (path, id, s)) in todo.iter().enumerate() {
         match extract(model, path) {
             Ok((f, _)) => {
-                index.add(&path.display().to_string(), &f.sparse, *s, model.config(), &features_id)?;
+                index.add(id, &f.sparse, *s, model.config(), &features_id)?;
                 added += 1;
             }
             Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
@@ -267,6 +326,7 @@ pub fn search(
     if let Some(out) = json {
         check_output(out, &[index, query])?;
     }
+    let root = index_root(index)?;
     let index = ur2kid::retrieval::Index::from_bytes(&read(index)?).map_err(|e| e.in_file(index))?;
     let model = load(cli, pairs)?;
     let (q, _) = extract(&model, query)?;
@@ -274,9 +334,11 @@ pub fn search(
     let mut results = Vec::new();
     for (rank, h) in hits.iter().enumerate() {
         let inliers = h.inliers.map_or("-".to_string(), |n| n.to_string());
-        println!("{:>3}  {:.3}  {inliers:>5}  {}", rank + 1, h.score, h.id);
+        // Ids are relative to the index's folder: the path is where the photo is now.
+        let path = root.join(&h.id).display().to_string();
+        println!("{:>3}  {:.3}  {inliers:>5}  {path}", rank + 1, h.score);
         results.push(serde_json::json!({
-            "path": h.id, "score": h.score, "inliers": h.inliers, "reranked": h.inliers.is_some(),
+            "id": h.id, "path": path, "score": h.score, "inliers": h.inliers, "reranked": h.inliers.is_some(),
         }));
     }
     if let Some(path) = json {

@@ -68,8 +68,8 @@ fn run(cli: Cli, pairs: &Pairs) -> Result<usize> {
         Command::Match { a, b, json, viz } => {
             commands::match_pair(&cli, pairs, (a, b), json.as_deref(), viz.as_deref())
         }
-        Command::Index { dirs, out, descriptor_bits } => {
-            commands::index(&commands::load(&cli, pairs)?, dirs, out, *descriptor_bits)
+        Command::Index { dirs, out, descriptor_bits, keypoints_kept } => {
+            commands::index(&commands::load(&cli, pairs)?, dirs, out, (*descriptor_bits, *keypoints_kept))
         }
         Command::Search { index, query, top, rerank, json } => {
             commands::search(&cli, pairs, (index, query), (*top, *rerank), json.as_deref())

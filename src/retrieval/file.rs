@@ -1,0 +1,317 @@
+//! The index's versioned binary form (little endian):
+//!
+//! | part | bytes |
+//! |---|---|
+//! | magic `UR2KIDIX`, format version (u32), header length (u32) | 16 |
+//! | header (JSON: settings, packing, photo count, ids' length) | header length |
+//! | per photo: id length (u32), id (UTF-8), stamp (u64) | `ids_bytes` |
+//! | global descriptors, f16, contiguous | photos x global dim x 2 |
+//! | per photo: its record's offset in the records (u64), length (u32), FNV-1a (u32) | photos x 16 |
+//! | records ([`packed::pack`]) | the rest |
+//!
+//! A reader that has the first parts (one request for a page over HTTP) can search, and needs
+//! a photo's record only to re-rank it; the hash tells a wrong or damaged record.
+//! Version 2 files (the whole features per photo, descriptors at 8 or 4 bits) are read and
+//! converted; version 1 is refused.
+
+use half::f16;
+use serde::{Deserialize, Serialize};
+
+use super::packed::{self, Packing};
+use super::{Entry, Index, IndexSettings};
+use crate::error::{Error, Result};
+use crate::types::SparseFeatures;
+
+const MAGIC: &[u8; 8] = b"UR2KIDIX";
+/// Bumped whenever the layout changes, so an older file is converted or refused by name, not
+/// misread. Version 1 kept descriptors in f16 and scores in f32; version 2 every keypoint, in
+/// f32, with 8- or 4-bit descriptors.
+pub const FORMAT_VERSION: u32 = 3;
+/// Bytes of a record's entry in the table: offset, length, hash.
+pub const TABLE_ENTRY: usize = 16;
+
+/// What a file says of itself before its photos.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Header {
+    pub settings: IndexSettings,
+    pub packing: Packing,
+    pub photos: usize,
+    /// Bytes of the ids' part, so that a reader knows where the global descriptors start.
+    pub ids_bytes: usize,
+}
+
+impl Header {
+    /// Where each part starts, from the start of the file, given the header's own length.
+    pub fn layout(&self, header_len: usize) -> Layout {
+        let ids = 16 + header_len;
+        let globals = ids + self.ids_bytes;
+        let table = globals + self.photos * self.settings.global_dim * 2;
+        let records = table + self.photos * TABLE_ENTRY;
+        Layout { ids, globals, table, records }
+    }
+}
+
+/// Offsets of a file's parts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layout {
+    pub ids: usize,
+    pub globals: usize,
+    pub table: usize,
+    pub records: usize,
+}
+
+/// A global descriptor as the file keeps it (f16), back at unit length: what an index searches
+/// is what it stores.
+pub fn stored_global(g: &[f32]) -> Vec<f32> {
+    let mut bytes = Vec::with_capacity(2 * g.len());
+    packed::pack_global(g, 16, &mut bytes);
+    packed::unpack_global(&bytes, g.len(), 16)
+}
+
+/// A record's hash, as the table keeps it.
+pub fn record_hash(record: &[u8]) -> u32 {
+    let h = crate::weights::fnv1a_extend(crate::weights::FNV1A_START, record);
+    (h ^ (h >> 32)) as u32
+}
+
+impl Index {
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let settings = self.settings.clone().unwrap_or(IndexSettings {
+            descriptor_dim: 0,
+            global_dim: 0,
+            extraction: String::new(),
+            features: String::new(),
+        });
+        let mut ids = Vec::new();
+        for e in &self.entries {
+            ids.extend_from_slice(&(e.id.len() as u32).to_le_bytes());
+            ids.extend_from_slice(e.id.as_bytes());
+            ids.extend_from_slice(&e.stamp.to_le_bytes());
+        }
+        let header = Header { settings, packing: self.packing, photos: self.len(), ids_bytes: ids.len() };
+        let header = serde_json::to_vec(&header).expect("plain header");
+        let records: usize = self.entries.iter().map(|e| e.record.len()).sum();
+        let mut out =
+            Vec::with_capacity(16 + header.len() + ids.len() + 2 * self.globals.len() + 16 * self.len() + records);
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        out.extend_from_slice(&ids);
+        packed::pack_global(&self.globals, 16, &mut out);
+        let mut offset = 0u64;
+        for e in &self.entries {
+            out.extend_from_slice(&offset.to_le_bytes());
+            out.extend_from_slice(&(e.record.len() as u32).to_le_bytes());
+            out.extend_from_slice(&record_hash(&e.record).to_le_bytes());
+            offset += e.record.len() as u64;
+        }
+        for e in &self.entries {
+            out.extend_from_slice(&e.record);
+        }
+        out
+    }
+
+    /// Reads a file of this format version, or converts one of version 2 (with the default
+    /// packing for its descriptor bits; [`Index::read_version`] then says 2).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let (version, header, mut r) = open(bytes)?;
+        if version == 2 {
+            return read_version_2(header, &mut r);
+        }
+        let header: Header =
+            serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+        header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+        let mut index = Index::with_packing(header.packing)?;
+        let (d, g, n) = (header.settings.descriptor_dim, header.settings.global_dim, header.photos);
+        let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
+        r.ensure(n.saturating_mul(2 * g + TABLE_ENTRY))?;
+        let globals = r.take(2 * g * n)?;
+        index.globals =
+            globals.chunks_exact((2 * g).max(1)).flat_map(|row| packed::unpack_global(row, g, 16)).collect();
+        let table = r.take(TABLE_ENTRY * n)?;
+        let records = r.rest();
+        for (k, (id, stamp)) in ids.into_iter().enumerate() {
+            let record = table_record(records, &table[TABLE_ENTRY * k..TABLE_ENTRY * (k + 1)])
+                .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
+            let global = index.globals[k * g..(k + 1) * g].to_vec();
+            packed::unpack(record, d, &header.packing, global)
+                .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
+            index.insert(Entry { id, stamp, record: record.to_vec() })?;
+        }
+        let end = table_end(table, n);
+        if end != records.len() {
+            return Err(Error::Damaged(format!("index: {} bytes after the last photo", records.len() - end)));
+        }
+        index.settings = (n > 0).then_some(header.settings);
+        index.read_version = Some(version);
+        Ok(index)
+    }
+
+    /// Appends an entry read from a file, refusing an id seen before.
+    fn insert(&mut self, entry: Entry) -> Result<()> {
+        if self.positions.insert(entry.id.clone(), self.entries.len()).is_some() {
+            return Err(Error::Damaged(format!("index: photo {:?} twice", entry.id)));
+        }
+        self.entries.push(entry);
+        Ok(())
+    }
+}
+
+/// The magic, the version (2 or this one) and the header's bytes, and a reader after them.
+fn open(bytes: &[u8]) -> Result<(u32, &[u8], Reader<'_>)> {
+    let mut r = Reader { bytes, at: 0 };
+    if r.take(8).ok() != Some(&MAGIC[..]) {
+        return Err(Error::Damaged("not a ur2kid index file".into()));
+    }
+    let version = r.u32()?;
+    if version != FORMAT_VERSION && version != 2 {
+        return Err(Error::Damaged(format!(
+            "index format version {version}; this build reads versions 2 and {FORMAT_VERSION} (rebuild the index)"
+        )));
+    }
+    let header_len = r.u32()? as usize;
+    let header = r.take(header_len)?;
+    Ok((version, header, r))
+}
+
+/// Ids and stamps of `n` photos.
+fn read_ids(r: &mut Reader, n: usize) -> Result<Vec<(String, u64)>> {
+    let mut ids = Vec::with_capacity(n.min(r.bytes.len() / 12));
+    for _ in 0..n {
+        let len = r.u32()? as usize;
+        let id = String::from_utf8(r.take(len)?.to_vec())
+            .map_err(|_| Error::Damaged("index: a photo id is not UTF-8".into()))?;
+        ids.push((id, u64::from_le_bytes(r.take(8)?.try_into().expect("8 bytes"))));
+    }
+    if r.at != r.bytes.len() {
+        return Err(Error::Damaged("index: the ids' part is longer than its photos".into()));
+    }
+    Ok(ids)
+}
+
+/// A record as the table's entry places it in `records`, checked against its hash.
+pub fn table_record<'a>(records: &'a [u8], entry: &[u8]) -> std::result::Result<&'a [u8], String> {
+    let offset = u64::from_le_bytes(entry[0..8].try_into().expect("8 bytes"));
+    let len = u32::from_le_bytes(entry[8..12].try_into().expect("4 bytes")) as u64;
+    let hash = u32::from_le_bytes(entry[12..16].try_into().expect("4 bytes"));
+    let record = usize::try_from(offset + len)
+        .ok()
+        .and_then(|end| records.get(offset as usize..end))
+        .ok_or_else(|| format!("its record ({len} bytes at {offset}) is past the end (the file is truncated)"))?;
+    if record_hash(record) != hash {
+        return Err("its record does not match its hash (damaged)".into());
+    }
+    Ok(record)
+}
+
+/// Where the last record of a table of `n` ends.
+fn table_end(table: &[u8], n: usize) -> usize {
+    (0..n)
+        .map(|k| {
+            let e = &table[TABLE_ENTRY * k..];
+            u64::from_le_bytes(e[0..8].try_into().expect("8 bytes")) as usize
+                + u32::from_le_bytes(e[8..12].try_into().expect("4 bytes")) as usize
+        })
+        .max()
+        .unwrap_or(0)
+}
+
+/// Version 2's header: the settings, the bits a descriptor component is kept in, the photos.
+#[derive(Deserialize)]
+struct HeaderV2 {
+    settings: IndexSettings,
+    descriptor_bits: u8,
+    photos: usize,
+}
+
+/// A version 2 file (per photo: id, stamp, size, f32 keypoints, f16 scores, 8- or 4-bit
+/// descriptors, f32 global descriptor), each photo's features packed anew.
+fn read_version_2(header: &[u8], r: &mut Reader) -> Result<Index> {
+    let header: HeaderV2 = serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    let bits = header.descriptor_bits;
+    if bits != 4 && bits != 8 {
+        return Err(Error::Damaged(format!("index header: descriptor bits {bits}")));
+    }
+    let mut index = Index::with_descriptor_bits(bits)?;
+    let (d, g) = (header.settings.descriptor_dim, header.settings.global_dim);
+    let row = (d * bits as usize).div_ceil(8);
+    for _ in 0..header.photos {
+        let (id, stamp) = read_ids(&mut r.entry()?, 1)?.pop().expect("one id");
+        let (width, height, n) = (r.u32()?, r.u32()?, r.u32()? as usize);
+        // Sizes are checked against what is left before anything is allocated.
+        r.ensure(n.saturating_mul(10 + row).saturating_add(4 * g))?;
+        let keypoints = r.f32s(2 * n)?.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+        let scores =
+            r.take(2 * n)?.chunks_exact(2).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32()).collect();
+        let descriptors = packed::dequantise_rows(r.take(n * row)?, d, bits);
+        let global = r.f32s(g)?;
+        let features = SparseFeatures { width, height, keypoints, scores, descriptors, descriptor_dim: d, global };
+        features.check().map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
+        let record = packed::pack(&features, &index.packing);
+        index.globals.extend(stored_global(&features.global));
+        index.insert(Entry { id, stamp, record })?;
+    }
+    if r.at != r.bytes.len() {
+        return Err(Error::Damaged(format!("index: {} bytes after the last photo", r.bytes.len() - r.at)));
+    }
+    index.settings = (header.photos > 0).then_some(header.settings);
+    index.read_version = Some(2);
+    Ok(index)
+}
+
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn ensure(&self, n: usize) -> Result<()> {
+        if self.bytes.len() - self.at < n {
+            return Err(Error::Damaged(format!(
+                "index file truncated: {} bytes, more than {} expected",
+                self.bytes.len(),
+                self.at.saturating_add(n)
+            )));
+        }
+        Ok(())
+    }
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        self.ensure(n)?;
+        let out = &self.bytes[self.at..self.at + n];
+        self.at += n;
+        Ok(out)
+    }
+
+    /// A reader of the next `n` bytes alone.
+    fn sub(&mut self, n: usize) -> Result<Reader<'a>> {
+        Ok(Reader { bytes: self.take(n)?, at: 0 })
+    }
+
+    /// A reader of one version 2 id and stamp.
+    fn entry(&mut self) -> Result<Reader<'a>> {
+        let len = u32::from_le_bytes(
+            self.bytes.get(self.at..self.at + 4).ok_or_else(|| self.short())?.try_into().expect("4 bytes"),
+        );
+        self.sub(4 + len as usize + 8)
+    }
+
+    fn short(&self) -> Error {
+        Error::Damaged(format!("index file truncated: {} bytes", self.bytes.len()))
+    }
+
+    fn rest(&mut self) -> &'a [u8] {
+        let out = &self.bytes[self.at..];
+        self.at = self.bytes.len();
+        out
+    }
+
+    fn u32(&mut self) -> Result<u32> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+    }
+
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        Ok(self.take(4 * n)?.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect())
+    }
+}
