@@ -32,7 +32,8 @@ fn features(axis: usize, n: usize) -> SparseFeatures {
 #[test]
 fn add_search_remove_save_load() {
     let config = Config::default();
-    let mut index = Index::new();
+    // 8-bit descriptors, to compare with what was added (the default 1 bit keeps their signs).
+    let mut index = Index::with_descriptor_bits(8).unwrap();
     for axis in 0..6 {
         index.add(&format!("photo{axis}.jpg"), &features(axis, 3 + axis), axis as u64, &config, "test").unwrap();
     }
@@ -40,7 +41,7 @@ fn add_search_remove_save_load() {
     let hits = index.search(&features(2, 1).global, 3).unwrap();
     assert_eq!(hits.len(), 3);
     assert_eq!(hits[0].id, "photo2.jpg");
-    assert!((hits[0].score - 1.0).abs() < 1e-5 && hits[0].score >= hits[1].score && hits[1].score >= hits[2].score);
+    assert!((hits[0].score - 1.0).abs() < 1e-3 && hits[0].score >= hits[1].score && hits[1].score >= hits[2].score);
 
     // Replacing keeps one entry per id; removing takes it out of the search.
     index.add("photo2.jpg", &features(2, 4), 99, &config, "test").unwrap();
@@ -54,7 +55,7 @@ fn add_search_remove_save_load() {
     let query = features(4, 1).global;
     assert_eq!(loaded.search(&query, 5).unwrap(), index.search(&query, 5).unwrap());
     // Strongest first; positions within a 65,536th of the side, descriptors of unit length
-    // within the default bits' rounding of what was added.
+    // within 8 bits' rounding of what was added.
     let back = loaded.features("photo4.jpg").unwrap();
     let original = features(4, 7);
     assert_eq!(back.len(), 7);

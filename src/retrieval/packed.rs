@@ -197,7 +197,7 @@ pub(super) fn dequantise_rows(bytes: &[u8], dim: usize, bits: u8) -> Vec<f32> {
 }
 
 /// A global descriptor in 16 bits a component (f16) or 8 (a direction, scaled so that its
-/// largest component is ±127); [`unpack_global`] gives it back at unit length.
+/// largest component is ±127); [`unpack_global`] gives it back (at unit length from 8 bits).
 pub fn pack_global(g: &[f32], bits: u8, out: &mut Vec<u8>) {
     match bits {
         16 => out.extend(g.iter().flat_map(|&v| f16::from_f32(v).to_bits().to_le_bytes())),
@@ -208,14 +208,10 @@ pub fn pack_global(g: &[f32], bits: u8, out: &mut Vec<u8>) {
 pub fn unpack_global(bytes: &[u8], dim: usize, bits: u8) -> Vec<f32> {
     let mut out = Vec::with_capacity(dim);
     match bits {
-        16 => {
-            out.extend(
-                bytes.chunks_exact(2).take(dim).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32()),
-            );
-            let norm = out.iter().map(|v| v * v).sum::<f32>().sqrt();
-            let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
-            out.iter_mut().for_each(|v| *v *= inv);
-        }
+        // As stored, not normalised again: f16 of these values gives back the same bits, so a
+        // file read and written again is the same file.
+        16 => out
+            .extend(bytes.chunks_exact(2).take(dim).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32())),
         _ => dequantise(bytes, dim, 8, &mut out),
     }
     out
