@@ -84,7 +84,7 @@ async fn cpu_matcher_matches_the_pair() {
     assert!(inliers >= MIN_INLIERS, "{inliers} inliers < {MIN_INLIERS}");
     assert!(score >= MIN_RETRIEVAL, "retrieval score {score}");
     assert_eq!(field(&r, "samePlace").as_bool(), Some(true), "the verdict on the sample pair");
-    let keys: Vec<String> = js_sys::Object::keys(r.unchecked_ref()).iter().filter_map(|k| k.as_string()).collect();
+    let keys: Vec<String> = Object::keys(r.unchecked_ref::<Object>()).iter().filter_map(|k| k.as_string()).collect();
     let listed: Vec<&str> = ur2kid::output::MATCH_FIELDS.iter().map(|f| f.js).collect();
     assert_eq!(keys, listed, "the object's fields are the table's (output::MATCH_FIELDS), in its order");
 
