@@ -56,15 +56,10 @@ fn main() {
         ("held-out places", &places, Box::new(|a, b| photos[a].may_overlap(&photos[b]))),
     ];
     println!(
-        "ur2kid {} on {adapter}, {}; the first {depth} global hits re-ranked",
+        "ur2kid {} on {adapter}, {}; the first {depth} global hits re-ranked\n",
         model.variant().name(),
         base.summary()
     );
-    println!(
-        "\n| descriptor | keypoints kept | bits | B a keypoint | KB a photo (sparse) | {} |",
-        sets.iter().map(|s| s.0).collect::<Vec<_>>().join(" | ")
-    );
-    println!("|---|---:|---:|---:|---:|{}", "---:|".repeat(sets.len()));
     for &descriptor in &descriptors {
         let model = common::model(ur2kid::Config { descriptor, ..base.clone() }).0;
         let extracted: Vec<Vec<SparseFeatures>> = sets

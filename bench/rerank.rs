@@ -3,7 +3,8 @@
 //! alone and with the first K hits re-ranked by verified sparse matches, on UKBench-56 and on
 //! the place photos held out when the heads were trained. Milliseconds per query.
 //!
-//! cargo bench --bench rerank -- [OPTIONS] [--rerank 10,20,50] [--descriptor-bits 8|4]
+//! cargo bench --bench rerank -- [OPTIONS] [--rerank 10,20,50] [--descriptor-bits 8|4|2|1]
+//!     [--keypoints-kept N]   (default: the index's default packing)
 //! OPTIONS: any option of `ur2kid::Config` as `--name value`.
 
 #[path = "common.rs"]
@@ -30,13 +31,23 @@ fn main() {
         .map(|s| s.trim().parse().expect("--rerank"))
         .collect();
     let deepest = depths.iter().copied().max().unwrap_or(0);
-    let bits: u8 = common::value(&rest, "--descriptor-bits").unwrap_or(8);
+    let default = ur2kid::retrieval::packed::Packing::DEFAULT;
+    let packing = ur2kid::retrieval::packed::Packing {
+        descriptor_bits: common::value(&rest, "--descriptor-bits").unwrap_or(default.descriptor_bits),
+        keypoints: common::value(&rest, "--keypoints-kept").unwrap_or(default.keypoints),
+    };
     let (model, adapter) = common::model(base);
     let (photos, split) = common::held_out(&model);
     let places: Vec<usize> =
         split.val.iter().copied().filter(|&i| matches!(photos[i].label, Label::Place(_))).collect();
     let ukbench = common::ukbench();
-    println!("ur2kid {} on {adapter}, {}", model.variant().name(), model.config().summary());
+    println!(
+        "ur2kid {} on {adapter}, {}; the index keeps {} keypoints a photo at {} bits",
+        model.variant().name(),
+        model.config().summary(),
+        packing.keypoints,
+        packing.descriptor_bits
+    );
     println!("\n| set | re-ranked | queries | mAP | recall@1 | recall@5 | recall@10 | ms per query |");
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
 
@@ -51,7 +62,7 @@ fn main() {
     ];
     let mut sizes = Vec::new();
     for Set { name, photos: set, relevant } in &sets {
-        let mut index = Index::with_descriptor_bits(bits).unwrap_or_else(|e| panic!("{e}"));
+        let mut index = Index::with_packing(packing).unwrap_or_else(|e| panic!("{e}"));
         let mut queries = Vec::new();
         for (k, (path, _)) in set.iter().enumerate() {
             let img = ur2kid::image::open(path).unwrap_or_else(|e| panic!("{e}"));
@@ -59,7 +70,7 @@ fn main() {
             index.add(&k.to_string(), &f, 0, model.config(), &model.features_id(model.config())).expect("add");
             queries.push(f);
         }
-        let keypoints: usize = queries.iter().map(|f| f.len()).sum();
+        let keypoints: usize = queries.iter().map(|f| f.len().min(packing.keypoints)).sum();
         sizes.push((name, index.to_bytes().len(), set.len(), keypoints));
         let label = |hit: &Hit| set[hit.id.parse::<usize>().expect("ids are positions")].1;
         // Each query once, re-ranked as deep as the deepest row; shallower rows re-sort the
@@ -126,7 +137,7 @@ fn main() {
     }
     for (name, bytes, photos, keypoints) in sizes {
         println!(
-            "\nindex of {name}: {:.1} KB a photo ({:.0} keypoints on average), {:.1} B a keypoint",
+            "\nindex of {name}: {:.1} KB a photo ({:.0} keypoints kept on average), {:.1} B a keypoint kept",
             bytes as f64 / photos as f64 / 1e3,
             keypoints as f64 / photos as f64,
             bytes as f64 / keypoints as f64

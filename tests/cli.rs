@@ -171,6 +171,7 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     let stderr = String::from_utf8_lossy(&first.stderr);
     assert!(first.status.success(), "{stderr}");
     assert!(stderr.contains("skipped, not a photo: ") && stderr.contains("notes.txt"), "{stderr}");
+    assert!(stderr.contains("\n4 files in ") && stderr.contains(" left)") && stderr.contains(" photos/s)"), "{stderr}");
     assert!(String::from_utf8_lossy(&first.stdout).contains("3 photos (3 added, 0 bad, 1 not photos)"));
     // Nothing changed: only the file that is not a photo is tried again.
     let again = ur2kid(&args);

@@ -75,6 +75,34 @@ pub fn features_of(model: &Ur2kid, path: &Path) -> Result<(Features, Option<imag
     extract(model, path).map(|(f, img)| (f, Some(img)))
 }
 
+/// Seconds as people read them: `42 s`, `7 min 5 s`, `2 h 13 min`.
+fn duration(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..60 => format!("{s} s"),
+        60..3600 => format!("{} min {} s", s / 60, s % 60),
+        _ => format!("{} h {} min", s / 3600, s % 3600 / 60),
+    }
+}
+
+/// Writes the index, unless it has grown past what `search` and `index` read back: the file
+/// already there is then kept, and the error says so.
+fn write_index(out: &Path, index: &ur2kid::retrieval::Index) -> Result<()> {
+    let bytes = index.to_bytes();
+    let max = ur2kid::image::MAX_FILE_BYTES;
+    if bytes.len() as u64 > max {
+        return Err(Error::InvalidArgument(format!(
+            "{}: {} photos make {} MB, more than the {} MB an index file is read up to; not written (the file \
+             there is as it was): index the photos into more than one file",
+            out.display(),
+            index.len(),
+            bytes.len() >> 20,
+            max >> 20
+        )));
+    }
+    write_file(out, &bytes)
+}
+
 /// The folder an index's ids are relative to: the one that holds the index file.
 fn index_root(out: &Path) -> Result<PathBuf> {
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
@@ -109,8 +137,10 @@ fn rename_to_stable_ids(index: &mut ur2kid::retrieval::Index, root: &Path) -> us
     renamed
 }
 
-/// `index DIR... --out FILE`; `packing`: the descriptor bits and keypoints kept asked for.
-pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>, Option<usize>)) -> Result<usize> {
+/// The index at `out` (converted if it is of an older format; emptied if its features are of
+/// another extraction than `features_id`), or a new one; `packing`: the descriptor bits and
+/// keypoints kept asked for, which an existing index must already have.
+fn open_index(out: &Path, features_id: &str, packing: (Option<u8>, Option<usize>)) -> Result<ur2kid::retrieval::Index> {
     use ur2kid::retrieval::Index;
     use ur2kid::retrieval::packed::Packing;
     let asked = |p: Packing| Packing {
@@ -133,8 +163,7 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
         );
     }
     // Features of other weights or heads would not compare with new ones: start afresh.
-    let features_id = model.features_id(model.config());
-    if let Err(e) = index.expect_features(&features_id) {
+    if let Err(e) = index.expect_features(features_id) {
         eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
         index = Index::with_packing(index.packing())?;
     }
@@ -147,6 +176,13 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
             p.descriptor_bits
         )));
     }
+    Ok(index)
+}
+
+/// `index DIR... --out FILE`; `packing`: the descriptor bits and keypoints kept asked for.
+pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>, Option<usize>)) -> Result<usize> {
+    let features_id = model.features_id(model.config());
+    let mut index = open_index(out, &features_id, packing)?;
     let mut files = Vec::new();
     for dir in dirs {
         photos_under(dir, &mut files)?;
@@ -186,14 +222,18 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
             Err(e) => return Err(e),
         }
         let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
-        eprint!("\rindexing {}/{} ({rate:.1} photos/s)   ", k + 1, todo.len());
+        let left = (todo.len() - k - 1) as f64 / rate;
+        eprint!("\rindexing {}/{} ({rate:.1} photos/s, {} left)   ", k + 1, todo.len(), duration(left));
         // Written as it goes, so that an interrupted run resumes where it stopped.
         if (k + 1) % 50 == 0 {
-            write_file(out, &index.to_bytes())?;
+            write_index(out, &index)?;
         }
     }
-    write_file(out, &index.to_bytes())?;
-    eprintln!();
+    write_index(out, &index)?;
+    let seconds = started.elapsed().as_secs_f64();
+    if !todo.is_empty() {
+        eprintln!("\n{} files in {} ({:.1} photos/s)", todo.len(), duration(seconds), todo.len() as f64 / seconds);
+    }
     println!("{}: {} photos ({added} added, {bad} bad, {passed} not photos)", out.display(), index.len());
     Ok(bad)
 }
