@@ -5,7 +5,7 @@
 //! | magic `UR2KIDIX`, format version (u32), header length (u32) | 16 |
 //! | header (JSON: settings, packing, photo count, ids' length) | header length |
 //! | per photo: id length (u32), id (UTF-8), stamp (u64) | `ids_bytes` |
-//! | global descriptors, f16, contiguous | photos x global dim x 2 |
+//! | global descriptors, 8 bits a component ([`super::globals`]), contiguous | photos x global dim |
 //! | per photo: its record's offset in the records (u64), length (u32), FNV-1a (u32) | photos x 16 |
 //! | records ([`packed::pack`]) | the rest |
 //!
@@ -17,6 +17,7 @@
 use half::f16;
 use serde::{Deserialize, Serialize};
 
+use super::globals::Globals;
 use super::packed::{self, Packing};
 use super::{Entry, Index, IndexSettings};
 use crate::error::{Error, Result};
@@ -45,7 +46,7 @@ impl Header {
     pub fn layout(&self, header_len: usize) -> Layout {
         let ids = 16 + header_len;
         let globals = ids + self.ids_bytes;
-        let table = globals + self.photos * self.settings.global_dim * 2;
+        let table = globals + self.photos * self.settings.global_dim;
         let records = table + self.photos * TABLE_ENTRY;
         Layout { ids, globals, table, records }
     }
@@ -58,14 +59,6 @@ pub struct Layout {
     pub globals: usize,
     pub table: usize,
     pub records: usize,
-}
-
-/// A global descriptor as the file keeps it (f16), back at unit length: what an index searches
-/// is what it stores.
-pub fn stored_global(g: &[f32]) -> Vec<f32> {
-    let mut bytes = Vec::with_capacity(2 * g.len());
-    packed::pack_global(g, 16, &mut bytes);
-    packed::unpack_global(&bytes, g.len(), 16)
 }
 
 /// A record's hash, as the table keeps it.
@@ -91,14 +84,15 @@ impl Index {
         let header = Header { settings, packing: self.packing, photos: self.len(), ids_bytes: ids.len() };
         let header = serde_json::to_vec(&header).expect("plain header");
         let records: usize = self.entries.iter().map(|e| e.record.len()).sum();
-        let mut out =
-            Vec::with_capacity(16 + header.len() + ids.len() + 2 * self.globals.len() + 16 * self.len() + records);
+        let mut out = Vec::with_capacity(
+            16 + header.len() + ids.len() + self.globals.len() * self.globals.dim() + 16 * self.len() + records,
+        );
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
         out.extend_from_slice(&(header.len() as u32).to_le_bytes());
         out.extend_from_slice(&header);
         out.extend_from_slice(&ids);
-        packed::pack_global(&self.globals, 16, &mut out);
+        out.extend(self.globals.as_bytes());
         let mut offset = 0u64;
         for e in &self.entries {
             out.extend_from_slice(&offset.to_le_bytes());
@@ -125,16 +119,14 @@ impl Index {
         let mut index = Index::with_packing(header.packing)?;
         let (d, g, n) = (header.settings.descriptor_dim, header.settings.global_dim, header.photos);
         let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
-        r.ensure(n.saturating_mul(2 * g + TABLE_ENTRY))?;
-        let globals = r.take(2 * g * n)?;
-        index.globals =
-            globals.chunks_exact((2 * g).max(1)).flat_map(|row| packed::unpack_global(row, g, 16)).collect();
+        r.ensure(n.saturating_mul(g + TABLE_ENTRY))?;
+        index.globals = Globals::from_bytes(g, r.take(g * n)?);
         let table = r.take(TABLE_ENTRY * n)?;
         let records = r.rest();
         for (k, (id, stamp)) in ids.into_iter().enumerate() {
             let record = table_record(records, &table[TABLE_ENTRY * k..TABLE_ENTRY * (k + 1)])
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
-            let global = index.globals[k * g..(k + 1) * g].to_vec();
+            let global = index.globals.row(k);
             packed::unpack(record, d, &header.packing, global)
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
             index.insert(Entry { id, stamp, record: record.to_vec() })?;
@@ -249,7 +241,10 @@ fn read_version_2(header: &[u8], r: &mut Reader) -> Result<Index> {
         let features = SparseFeatures { width, height, keypoints, scores, descriptors, descriptor_dim: d, global };
         features.check().map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
         let record = packed::pack(&features, &index.packing);
-        index.globals.extend(stored_global(&features.global));
+        if index.globals.is_empty() {
+            index.globals = Globals::new(g);
+        }
+        index.globals.push(&features.global);
         index.insert(Entry { id, stamp, record })?;
     }
     if r.at != r.bytes.len() {

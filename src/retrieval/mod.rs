@@ -7,6 +7,7 @@
 //! [`file`] is its versioned binary form, which a page can also read over HTTP.
 
 pub mod file;
+pub mod globals;
 pub mod packed;
 
 pub use file::FORMAT_VERSION;
@@ -15,6 +16,7 @@ use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
 
+use self::globals::Globals;
 use self::packed::Packing;
 
 use crate::config::Config;
@@ -102,9 +104,8 @@ pub struct Index {
     settings: Option<IndexSettings>,
     packing: Packing,
     entries: Vec<Entry>,
-    /// Row-major, one global descriptor per entry, as stored (rounded to the file's bits):
-    /// search is one pass over contiguous memory.
-    globals: Vec<f32>,
+    /// One global descriptor per entry, as stored.
+    globals: Globals,
     positions: HashMap<String, usize>,
     /// The format version the index was read from, if it was.
     read_version: Option<u32>,
@@ -129,7 +130,7 @@ impl Index {
             settings: None,
             packing,
             entries: Vec::new(),
-            globals: Vec::new(),
+            globals: Globals::default(),
             positions: HashMap::new(),
             read_version: None,
         })
@@ -196,16 +197,17 @@ impl Index {
         features.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
         self.check(&settings)?;
         let entry = Entry { id: id.to_string(), stamp, record: packed::pack(features, &self.packing) };
-        let global = file::stored_global(&features.global);
         self.settings.get_or_insert(settings);
+        if self.globals.is_empty() {
+            self.globals = Globals::new(features.global.len());
+        }
         match self.position(id) {
             Some(i) => {
-                let g = self.global_dim();
-                self.globals[i * g..(i + 1) * g].copy_from_slice(&global);
+                self.globals.set(i, &features.global);
                 self.entries[i] = entry;
             }
             None => {
-                self.globals.extend_from_slice(&global);
+                self.globals.push(&features.global);
                 self.positions.insert(entry.id.clone(), self.entries.len());
                 self.entries.push(entry);
             }
@@ -257,9 +259,8 @@ impl Index {
 
     pub fn remove(&mut self, id: &str) -> bool {
         let Some(i) = self.position(id) else { return false };
-        let g = self.global_dim();
         self.entries.remove(i);
-        self.globals.drain(i * g..(i + 1) * g);
+        self.globals.remove(i);
         self.positions.remove(id);
         for (k, e) in self.entries.iter().enumerate().skip(i) {
             self.positions.insert(e.id.clone(), k);
@@ -267,8 +268,8 @@ impl Index {
         true
     }
 
-    /// The `k` photos whose global descriptors are most similar to `global` (exact cosine:
-    /// descriptors are unit length), best first.
+    /// The `k` photos whose global descriptors are most similar to `global` (exact cosine
+    /// over the stored 8-bit descriptors, [`globals`]), best first.
     pub fn search(&self, global: &[f32], k: usize) -> Result<Vec<Hit>> {
         let g = self.global_dim();
         if self.is_empty() || k == 0 {
@@ -280,15 +281,7 @@ impl Index {
                 global.len()
             )));
         }
-        let mut scored: Vec<(f32, usize)> =
-            self.globals.chunks_exact(g).map(|row| crate::features::local::dot(row, global)).zip(0..).collect();
-        let k = k.min(scored.len());
-        let order = |a: &(f32, usize), b: &(f32, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
-        if k < scored.len() {
-            scored.select_nth_unstable_by(k - 1, order);
-            scored.truncate(k);
-        }
-        scored.sort_unstable_by(order);
+        let scored = self.globals.top(global, k);
         Ok(scored
             .into_iter()
             .map(|(score, i)| Hit { id: self.entries[i].id.clone(), score, inliers: None, same_place: None })
@@ -298,9 +291,8 @@ impl Index {
     /// The sparse features of a photo as stored, back in f32 (descriptors of unit length).
     pub fn features(&self, id: &str) -> Option<SparseFeatures> {
         let i = self.position(id)?;
-        let g = self.global_dim();
         let dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
-        let global = self.globals[i * g..(i + 1) * g].to_vec();
+        let global = self.globals.row(i);
         // Records are checked as they are added or read: unpacking them again cannot fail.
         packed::unpack(&self.entries[i].record, dim, &self.packing, global).ok()
     }
