@@ -68,3 +68,34 @@ pub fn held_out(model: &ur2kid::Ur2kid) -> (Vec<ur2kid::train::data::Photo>, ur2
     let split = data::split(&photos, &v.places, v.share, v.seed);
     (photos, split)
 }
+
+/// mAP of each photo of a set as a query (its descriptor in `queries`) against the others
+/// (theirs in `stored`), ranked by cosine; `relevant(a, b)` on positions in the set.
+pub fn global_map(queries: &[Vec<f32>], stored: &[Vec<f32>], relevant: &dyn Fn(usize, usize) -> bool) -> f64 {
+    let mut scores = ur2kid::metrics::RetrievalScores::default();
+    for (q, query) in queries.iter().enumerate() {
+        let mut ranked: Vec<(f32, usize)> = (0..stored.len())
+            .filter(|&j| j != q)
+            .map(|j| (ur2kid::features::global::cosine(query, &stored[j]), j))
+            .collect();
+        ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let rel: Vec<bool> = ranked.iter().map(|&(_, j)| relevant(q, j)).collect();
+        let total = rel.iter().filter(|&&r| r).count();
+        if total > 0 {
+            scores.add(&rel, total);
+        }
+    }
+    scores.map()
+}
+
+/// The mean and the covariance of `rows`.
+pub fn moments(rows: &[Vec<f32>]) -> (nalgebra::DVector<f64>, nalgebra::DMatrix<f64>) {
+    let (d, n) = (rows[0].len(), rows.len() as f64);
+    let mean = nalgebra::DVector::from_fn(d, |k, _| rows.iter().map(|g| g[k] as f64).sum::<f64>() / n);
+    let mut cov = nalgebra::DMatrix::zeros(d, d);
+    for g in rows {
+        let x = nalgebra::DVector::from_fn(d, |k, _| g[k] as f64) - &mean;
+        cov += &x * x.transpose();
+    }
+    (mean, cov / n)
+}

@@ -141,20 +141,9 @@ fn global_table(sets: &[Set], extracted: &[Vec<SparseFeatures>]) {
                     }
                 })
                 .collect();
-            let mut scores = RetrievalScores::default();
-            for (q, f) in features.iter().enumerate() {
-                let mut ranked: Vec<(f32, usize)> = (0..set.len())
-                    .filter(|&j| j != q)
-                    .map(|j| (ur2kid::features::global::cosine(&f.global, &stored[j]), j))
-                    .collect();
-                ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-                let rel: Vec<bool> = ranked.iter().map(|&(_, j)| relevant(set[q].1, set[j].1)).collect();
-                let n = rel.iter().filter(|&&r| r).count();
-                if n > 0 {
-                    scores.add(&rel, n);
-                }
-            }
-            maps.push(format!("{:.3}", scores.map()));
+            let queries: Vec<Vec<f32>> = features.iter().map(|f| f.global.clone()).collect();
+            let map = common::global_map(&queries, &stored, &|a, b| relevant(set[a].1, set[b].1));
+            maps.push(format!("{map:.3}"));
         }
         println!(
             "| {} | {} | {} |",

@@ -40,14 +40,7 @@ fn main() {
     let mut real: Vec<Vec<f32>> = split.train.iter().step_by(step).map(|&i| global(&photos[i].path)).collect();
     real.extend(queries.iter().cloned());
     let d = real[0].len();
-    let n = real.len() as f64;
-    let mean = DVector::from_fn(d, |k, _| real.iter().map(|g| g[k] as f64).sum::<f64>() / n);
-    let mut cov = DMatrix::zeros(d, d);
-    for g in &real {
-        let x = DVector::from_fn(d, |k, _| g[k] as f64) - &mean;
-        cov += &x * x.transpose();
-    }
-    cov /= n;
+    let (mean, mut cov) = common::moments(&real);
     let shrink = 0.05 * cov.trace() / d as f64;
     cov += DMatrix::identity(d, d) * shrink;
     let root = cov.cholesky().expect("a covariance with shrinkage is positive definite").l();

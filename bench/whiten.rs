@@ -11,8 +11,7 @@
 #[path = "common.rs"]
 mod common;
 
-use nalgebra::{DMatrix, DVector, SymmetricEigen};
-use ur2kid::metrics::RetrievalScores;
+use nalgebra::{DVector, SymmetricEigen};
 use ur2kid::train::data::Label;
 
 fn list<T: std::str::FromStr>(rest: &[String], name: &str, default: &str) -> Vec<T> {
@@ -38,14 +37,7 @@ fn main() {
     let step = split.train.len().div_ceil(fit_photos).max(1);
     let fit: Vec<Vec<f32>> = split.train.iter().step_by(step).map(|&i| global(&photos[i].path)).collect();
     let d = fit[0].len();
-    let n = fit.len() as f64;
-    let mean = DVector::from_fn(d, |k, _| fit.iter().map(|g| g[k] as f64).sum::<f64>() / n);
-    let mut cov = DMatrix::zeros(d, d);
-    for g in &fit {
-        let x = DVector::from_fn(d, |k, _| g[k] as f64) - &mean;
-        cov += &x * x.transpose();
-    }
-    cov /= n;
+    let (mean, cov) = common::moments(&fit);
     let eig = SymmetricEigen::new(cov);
     let mut order: Vec<usize> = (0..d).collect();
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
@@ -61,20 +53,7 @@ fn main() {
     println!("|---|---:|---:|---:|---:|");
     let map = |set: &[(Vec<f32>, usize)], relevant: &dyn Fn(usize, usize) -> bool, f: &dyn Fn(&[f32]) -> Vec<f32>| {
         let mapped: Vec<Vec<f32>> = set.iter().map(|(g, _)| f(g)).collect();
-        let mut scores = RetrievalScores::default();
-        for q in 0..set.len() {
-            let mut ranked: Vec<(f32, usize)> = (0..set.len())
-                .filter(|&j| j != q)
-                .map(|j| (ur2kid::features::global::cosine(&mapped[q], &mapped[j]), j))
-                .collect();
-            ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-            let rel: Vec<bool> = ranked.iter().map(|&(_, j)| relevant(set[q].1, set[j].1)).collect();
-            let total = rel.iter().filter(|&&r| r).count();
-            if total > 0 {
-                scores.add(&rel, total);
-            }
-        }
-        scores.map()
+        common::global_map(&mapped, &mapped, &|a, b| relevant(set[a].1, set[b].1))
     };
     let same = |a: usize, b: usize| a == b;
     let overlap = |a: usize, b: usize| photos[a].may_overlap(&photos[b]);
