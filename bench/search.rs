@@ -110,7 +110,7 @@ fn main() {
             ms[ms.len() / 2],
             recall / 21.0,
             vectors.len() as f64 / 1e6,
-            resident_mb() - (vectors.capacity() * 4) as f64 / (1 << 20) as f64
+            resident_mb() - (vectors.len() * 4) as f64 / (1 << 20) as f64
         );
     }
 }
