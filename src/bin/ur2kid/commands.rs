@@ -205,30 +205,45 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
     eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
     let started = std::time::Instant::now();
     let (mut added, mut passed, mut bad) = (0, 0, 0);
-    for (k, (path, id, s)) in todo.iter().enumerate() {
-        match extract(model, path) {
-            Ok((f, _)) => {
-                index.add(id, &f.sparse, *s, model.config(), &features_id)?;
-                added += 1;
+    let max_pixels = model.config().max_pixels;
+    // The next photos are decoded on a thread of their own while the network runs on this
+    // one; at most two wait decoded, so memory stays bounded.
+    std::thread::scope(|scope| -> Result<()> {
+        let (decoded, photos) = std::sync::mpsc::sync_channel(2);
+        let paths = &todo;
+        scope.spawn(move || {
+            for (path, ..) in paths {
+                if decoded.send(ur2kid::image::open_with(path, max_pixels)).is_err() {
+                    break;
+                }
             }
-            Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
-                eprintln!("\rskipped, not a photo: {}", path.display());
-                passed += 1;
+        });
+        for (k, ((path, id, s), img)) in todo.iter().zip(photos).enumerate() {
+            match img.and_then(|img| pollster::block_on(model.extract(&img))) {
+                Ok(f) => {
+                    index.add(id, &f.sparse, *s, model.config(), &features_id)?;
+                    added += 1;
+                }
+                Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
+                    eprintln!("\rskipped, not a photo: {}", path.display());
+                    passed += 1;
+                }
+                Err(e) if is_per_input(&e) => {
+                    eprintln!("\rur2kid: {e}");
+                    bad += 1;
+                }
+                Err(e) => return Err(e),
             }
-            Err(e) if is_per_input(&e) => {
-                eprintln!("\rur2kid: {e}");
-                bad += 1;
+            let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
+            let left = (todo.len() - k - 1) as f64 / rate;
+            eprint!("\rindexing {}/{} ({rate:.1} photos/s, {} left)   ", k + 1, todo.len(), duration(left));
+            // Written as it goes, so that an interrupted run resumes where it stopped.
+            if (k + 1) % 50 == 0 {
+                write_index(out, &index)?;
             }
-            Err(e) => return Err(e),
         }
-        let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
-        let left = (todo.len() - k - 1) as f64 / rate;
-        eprint!("\rindexing {}/{} ({rate:.1} photos/s, {} left)   ", k + 1, todo.len(), duration(left));
-        // Written as it goes, so that an interrupted run resumes where it stopped.
-        if (k + 1) % 50 == 0 {
-            write_index(out, &index)?;
-        }
-    }
+        Ok(())
+    })?;
     write_index(out, &index)?;
     let seconds = started.elapsed().as_secs_f64();
     if !todo.is_empty() {
