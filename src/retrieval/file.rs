@@ -41,26 +41,6 @@ pub struct Header {
     pub ids_bytes: usize,
 }
 
-impl Header {
-    /// Where each part starts, from the start of the file, given the header's own length.
-    pub fn layout(&self, header_len: usize) -> Layout {
-        let ids = 16 + header_len;
-        let globals = ids + self.ids_bytes;
-        let table = globals + self.photos * self.settings.global_dim;
-        let records = table + self.photos * TABLE_ENTRY;
-        Layout { ids, globals, table, records }
-    }
-}
-
-/// Offsets of a file's parts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Layout {
-    pub ids: usize,
-    pub globals: usize,
-    pub table: usize,
-    pub records: usize,
-}
-
 /// A record's hash, as the table keeps it.
 pub fn record_hash(record: &[u8]) -> u32 {
     let h = crate::weights::fnv1a_extend(crate::weights::FNV1A_START, record);
@@ -118,6 +98,9 @@ impl Index {
         header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
         let mut index = Index::with_packing(header.packing)?;
         let (d, g, n) = (header.settings.descriptor_dim, header.settings.global_dim, header.photos);
+        if n > 0 && !(1..=SparseFeatures::MAX_DIM).contains(&g) {
+            return Err(Error::Damaged(format!("index header: global descriptors of {g} components")));
+        }
         let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
         r.ensure(n.saturating_mul(g + TABLE_ENTRY))?;
         index.globals = Globals::from_bytes(g, r.take(g * n)?);
@@ -126,8 +109,7 @@ impl Index {
         for (k, (id, stamp)) in ids.into_iter().enumerate() {
             let record = table_record(records, &table[TABLE_ENTRY * k..TABLE_ENTRY * (k + 1)])
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
-            let global = index.globals.row(k);
-            packed::unpack(record, d, &header.packing, global)
+            packed::check_record(record, d, &header.packing)
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
             index.insert(Entry { id, stamp, record: record.to_vec() })?;
         }

@@ -158,18 +158,35 @@ pub fn pack(f: &SparseFeatures, packing: &Packing) -> Vec<u8> {
     out
 }
 
+/// Checks a [`pack`]ed record of `dim`-d descriptors without decoding it: sizes that fit, a
+/// photo of some size, finite scores (positions and descriptors are finite by their coding).
+/// Returns its keypoint count; [`unpack`] of a record that passes fails only on `global`.
+pub fn check_record(bytes: &[u8], dim: usize, packing: &Packing) -> Result<usize> {
+    let damaged = |what: String| Err(Error::Damaged(format!("packed features: {what}")));
+    if !(1..=SparseFeatures::MAX_DIM).contains(&dim) {
+        return damaged(format!("descriptors of {dim} components"));
+    }
+    let Some(head) = bytes.get(..12) else { return damaged("cut short".into()) };
+    let u32_at = |i: usize| u32::from_le_bytes(head[i..i + 4].try_into().expect("4 bytes"));
+    let (width, height, n) = (u32_at(0), u32_at(4), u32_at(8) as usize);
+    if n > packing.keypoints || bytes.len() as u64 != 12 + n as u64 * packing.keypoint_bytes(dim) as u64 {
+        return damaged(format!("{} bytes for {n} keypoints of {} B", bytes.len(), packing.keypoint_bytes(dim)));
+    }
+    if width == 0 || height == 0 {
+        return damaged(format!("the photo's size is {width}x{height}"));
+    }
+    let scores = &bytes[12 + 4 * n..12 + 6 * n];
+    if scores.chunks_exact(2).any(|b| !f16::from_bits(u16::from_le_bytes([b[0], b[1]])).is_finite()) {
+        return damaged("scores that are not finite numbers".into());
+    }
+    Ok(n)
+}
+
 /// The sparse features of a [`pack`]ed record of `dim`-d descriptors, with `global` beside.
 pub fn unpack(bytes: &[u8], dim: usize, packing: &Packing, global: Vec<f32>) -> Result<SparseFeatures> {
-    let damaged = |what: &str| Error::Damaged(format!("packed features: {what}"));
-    let u32_at = |i: usize| -> Result<u32> {
-        let b = bytes.get(i..i + 4).ok_or_else(|| damaged("cut short"))?;
-        Ok(u32::from_le_bytes(b.try_into().expect("4 bytes")))
-    };
-    let (width, height, n) = (u32_at(0)?, u32_at(4)?, u32_at(8)? as usize);
-    let row = packing.row_bytes(dim);
-    if n > packing.keypoints || bytes.len() != 12 + n * packing.keypoint_bytes(dim) {
-        return Err(damaged(&format!("{} bytes for {n} keypoints of {} B", bytes.len(), packing.keypoint_bytes(dim))));
-    }
+    let n = check_record(bytes, dim, packing)?;
+    let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"));
+    let (width, height) = (u32_at(0), u32_at(4));
     let u16s = |from: usize, count: usize| {
         bytes[from..from + 2 * count].chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]]))
     };
@@ -177,12 +194,11 @@ pub fn unpack(bytes: &[u8], dim: usize, packing: &Packing, global: Vec<f32>) -> 
     let keypoints = positions.chunks_exact(2).map(|p| [coordinate(p[0], width), coordinate(p[1], height)]).collect();
     let scores = u16s(12 + 4 * n, n).map(|b| f16::from_bits(b).to_f32()).collect();
     let mut descriptors = Vec::with_capacity(n * dim);
-    let rows = &bytes[12 + 6 * n..];
-    for r in rows.chunks_exact(row.max(1)).take(n) {
+    for r in bytes[12 + 6 * n..].chunks_exact(packing.row_bytes(dim).max(1)).take(n) {
         dequantise(r, dim, packing.descriptor_bits, &mut descriptors);
     }
     let features = SparseFeatures { width, height, keypoints, scores, descriptors, descriptor_dim: dim, global };
-    features.check().map_err(|e| damaged(&e.to_string()))?;
+    features.check().map_err(|e| Error::Damaged(format!("packed features: {e}")))?;
     Ok(features)
 }
 
@@ -208,8 +224,7 @@ pub fn pack_global(g: &[f32], bits: u8, out: &mut Vec<u8>) {
 pub fn unpack_global(bytes: &[u8], dim: usize, bits: u8) -> Vec<f32> {
     let mut out = Vec::with_capacity(dim);
     match bits {
-        // As stored, not normalised again: f16 of these values gives back the same bits, so a
-        // file read and written again is the same file.
+        // As stored, not normalised again: f16 of these values gives back the same bits.
         16 => out
             .extend(bytes.chunks_exact(2).take(dim).map(|b| f16::from_bits(u16::from_le_bytes([b[0], b[1]])).to_f32())),
         _ => dequantise(bytes, dim, 8, &mut out),
@@ -306,5 +321,10 @@ mod tests {
         more[8] = 200;
         assert!(unpack(&more, 128, &packing, vec![1.0]).is_err());
         assert!(Packing { keypoints: 64, descriptor_bits: 3 }.check().is_err());
+        let mut nan_score = bytes.clone();
+        let at = 12 + 4 * 50;
+        nan_score[at..at + 2].copy_from_slice(&f16::NAN.to_bits().to_le_bytes());
+        assert!(check_record(&nan_score, 128, &packing).is_err());
+        assert_eq!(check_record(&bytes, 128, &packing).unwrap(), 50);
     }
 }
