@@ -71,7 +71,7 @@ fn main() {
             queries.push(f);
         }
         let keypoints: usize = queries.iter().map(|f| f.len().min(packing.keypoints)).sum();
-        sizes.push((name, index.to_bytes().len(), set.len(), keypoints));
+        sizes.push((name, index.to_bytes().unwrap().len(), set.len(), keypoints));
         let label = |hit: &Hit| set[hit.id.parse::<usize>().expect("ids are positions")].1;
         // Each query once, re-ranked as deep as the deepest row; shallower rows re-sort the
         // first K global hits by the same evidence.

@@ -15,9 +15,9 @@ pub fn decode(data: &[u8]) {
 /// The index file format: whatever reads back must write back the same bytes and search.
 pub fn index(data: &[u8]) {
     if let Ok(index) = ur2kid::retrieval::Index::from_bytes(data) {
-        let bytes = index.to_bytes();
+        let bytes = index.to_bytes().unwrap();
         let again = ur2kid::retrieval::Index::from_bytes(&bytes).expect("an index reads back what it wrote");
-        assert_eq!(again.to_bytes(), bytes);
+        assert_eq!(again.to_bytes().unwrap(), bytes);
         if let Some(id) = index.ids().next() {
             let features = index.features(id).expect("listed id");
             let _ = index.search(&features.global, 3);

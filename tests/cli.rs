@@ -173,6 +173,7 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     assert!(stderr.contains("skipped, not a photo: ") && stderr.contains("notes.txt"), "{stderr}");
     assert!(stderr.contains("\n4 files in ") && stderr.contains(" left)") && stderr.contains(" photos/s)"), "{stderr}");
     assert!(String::from_utf8_lossy(&first.stdout).contains("3 photos (3 added, 0 bad, 1 not photos)"));
+    assert!(ur2kid::retrieval::store::is_store(&index), "the index is a store");
     // Nothing changed: only the file that is not a photo is tried again.
     let again = ur2kid(&args);
     assert!(String::from_utf8_lossy(&again.stdout).contains("3 photos (0 added, 0 bad, 1 not photos)"), "{again:?}");
@@ -223,6 +224,87 @@ fn index_skips_what_is_not_a_photo_resumes_and_search_writes_json() {
     let broken = ur2kid(&["search", index.to_str().unwrap(), query.to_str().unwrap()]);
     assert_clean_failure(&broken, "truncated index");
     assert!(String::from_utf8_lossy(&broken.stderr).contains("truncated"));
+}
+
+/// `ur2kid index` killed (SIGKILL) at several points of a run: the store opens each time, keeps
+/// every photo committed before, and the next run indexes only the rest.
+#[cfg(unix)]
+#[test]
+fn a_killed_index_run_resumes_and_an_index_file_is_converted_and_exported() {
+    use std::io::Read;
+    let dir = tmp("killed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut photos: Vec<PathBuf> = std::fs::read_dir(common::data("train/places/british-museum"))
+        .unwrap()
+        .chain(std::fs::read_dir(common::data("train/places/cyprus-ruins")).unwrap())
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    photos.sort();
+    photos.truncate(20);
+    assert_eq!(photos.len(), 20, "20 training photos");
+    for (k, p) in photos.iter().enumerate() {
+        std::fs::copy(p, dir.join(format!("{k:02}.jpg"))).unwrap();
+    }
+    let store = tmp("killed.idx");
+    let _ = std::fs::remove_file(&store);
+    let weights = common::weights_dir().join("ur2kid-lite0.bpk");
+    let args = ["index", dir.to_str().unwrap(), "--out", store.to_str().unwrap(), "--weights", weights.to_str().unwrap()];
+    let mut done = 0;
+    for kill_after in [1, 4, 9] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ur2kid"))
+            .args(args)
+            .stderr(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        // Killed as soon as the run says it has done `kill_after` photos in all.
+        let (mut stderr, mut seen) = (child.stderr.take().unwrap(), String::new());
+        let mut buf = [0u8; 256];
+        let mark = format!("indexing {}/", kill_after - done);
+        while !seen.contains(&mark) {
+            let n = stderr.read(&mut buf).unwrap();
+            assert!(n > 0, "the run ended before {mark:?}: {seen}");
+            seen.push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+        child.kill().unwrap(); // SIGKILL on Unix
+        child.wait().unwrap();
+        let opened = ur2kid::retrieval::store::Store::open(&store).expect("the killed run's store opens");
+        let n = opened.index().len();
+        assert!(n >= kill_after && n <= 20, "killed after {kill_after}: {n} photos kept");
+        for id in opened.index().ids().collect::<Vec<_>>() {
+            opened.record(id).expect("every kept photo has its whole record");
+        }
+        done = n;
+    }
+    let last = ur2kid(&args[..4]);
+    let stderr = String::from_utf8_lossy(&last.stderr);
+    assert!(stderr.contains(&format!("{done} photos in the index, {} new or changed files", 20 - done)), "{stderr}");
+    assert!(String::from_utf8_lossy(&last.stdout).contains(&format!("20 photos ({} added", 20 - done)), "{stderr}");
+
+    // Exported as the file a page opens; that file given to `index` becomes a store again,
+    // kept beside; both search alike.
+    let file = tmp("killed.ur2kid");
+    let export = ur2kid(&["export", store.to_str().unwrap(), "--out", file.to_str().unwrap()]);
+    assert!(export.status.success(), "{}", String::from_utf8_lossy(&export.stderr));
+    let bytes = std::fs::read(&file).unwrap();
+    assert_eq!(ur2kid::retrieval::Index::from_bytes(&bytes).unwrap().len(), 20);
+    let query = dir.join("03.jpg");
+    let search = |index: &Path| {
+        let out = ur2kid(&["search", index.to_str().unwrap(), query.to_str().unwrap(), "--top", "3"]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let from_store = search(&store);
+    assert!(from_store.lines().next().unwrap().ends_with("03.jpg"), "{from_store}");
+    assert_eq!(search(&file), from_store);
+    let converted = ur2kid(&["index", dir.to_str().unwrap(), "--out", file.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&converted.stderr);
+    assert!(stderr.contains("format version 3, converted to a store of 20 photos"), "{stderr}");
+    assert!(String::from_utf8_lossy(&converted.stdout).contains("20 photos (0 added"), "{stderr}");
+    assert_eq!(std::fs::read(tmp("killed.ur2kid.v3")).unwrap(), bytes, "the old file kept");
+    assert!(ur2kid::retrieval::store::is_store(&file));
+    assert_eq!(search(&file), from_store);
 }
 
 #[test]

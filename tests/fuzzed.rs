@@ -57,7 +57,7 @@ fn the_index_reader_takes_damaged_files() {
         let mut index = ur2kid::retrieval::Index::with_descriptor_bits(bits).unwrap();
         index.add("a.jpg", &features(5, 16), 1, &ur2kid::Config::default(), "test").unwrap();
         index.add("b/c.png", &features(3, 16), 2, &ur2kid::Config::default(), "test").unwrap();
-        let bytes = index.to_bytes();
+        let bytes = index.to_bytes().unwrap();
         inputs::index(&bytes);
         damaged(&bytes).iter().for_each(|d| inputs::index(d));
     }

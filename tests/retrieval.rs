@@ -49,9 +49,9 @@ fn add_search_remove_save_load() {
     assert!(index.remove("photo2.jpg") && !index.remove("photo2.jpg"));
     assert!(index.search(&features(2, 1).global, 6).unwrap().iter().all(|h| h.id != "photo2.jpg"));
 
-    let bytes = index.to_bytes();
+    let bytes = index.to_bytes().unwrap();
     let loaded = Index::from_bytes(&bytes).unwrap();
-    assert_eq!(loaded.to_bytes(), bytes);
+    assert_eq!(loaded.to_bytes().unwrap(), bytes);
     let query = features(4, 1).global;
     assert_eq!(loaded.search(&query, 5).unwrap(), index.search(&query, 5).unwrap());
     // Strongest first; positions within a 65,536th of the side, descriptors of unit length
@@ -81,10 +81,10 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     odd.descriptors = (0..40).flat_map(|k| unit((0..5).map(|j| ((k + 2 * j) % 6) as f32 - 2.5).collect())).collect();
     eight.add("a", &odd, 1, &config, "test").unwrap();
     four.add("a", &odd, 1, &config, "test").unwrap();
-    let (b8, b4) = (eight.to_bytes(), four.to_bytes());
+    let (b8, b4) = (eight.to_bytes().unwrap(), four.to_bytes().unwrap());
     assert_eq!(b8.len() - b4.len(), 40 * 2, "5 bytes a keypoint against 3");
     let loaded = Index::from_bytes(&b4).unwrap();
-    assert_eq!((loaded.descriptor_bits(), loaded.to_bytes()), (4, b4));
+    assert_eq!((loaded.descriptor_bits(), loaded.to_bytes().unwrap()), (4, b4));
     let back = loaded.features("a").unwrap();
     // Strongest first: the last added comes back first.
     for k in 0..40 {
@@ -99,7 +99,7 @@ fn a_failing_add_leaves_the_index_unchanged() {
     let mut index = Index::new();
     index.add("a", &features(0, 5), 1, &config, "test").unwrap();
     index.add("b", &features(1, 5), 2, &config, "test").unwrap();
-    let before = index.to_bytes();
+    let before = index.to_bytes().unwrap();
     let mut other_dims = features(2, 5);
     other_dims.global.truncate(8);
     let e = index.add("c", &other_dims, 3, &config, "test").unwrap_err().to_string();
@@ -110,7 +110,7 @@ fn a_failing_add_leaves_the_index_unchanged() {
     let mut nan = features(0, 5);
     nan.global[0] = f32::NAN;
     assert!(index.add("d", &nan, 5, &config, "test").is_err());
-    assert_eq!(index.to_bytes(), before);
+    assert_eq!(index.to_bytes().unwrap(), before);
     assert!(index.search(&[1.0; 3], 2).is_err(), "a query of the wrong size");
 }
 
@@ -118,7 +118,7 @@ fn a_failing_add_leaves_the_index_unchanged() {
 fn other_versions_and_cut_files_are_clear_errors() {
     let mut index = Index::new();
     index.add("a", &features(0, 50), 1, &Config::default(), "test").unwrap();
-    let bytes = index.to_bytes();
+    let bytes = index.to_bytes().unwrap();
     let mut newer = bytes.clone();
     newer[8..12].copy_from_slice(&(FORMAT_VERSION + 1).to_le_bytes());
     let e = Index::from_bytes(&newer).err().unwrap().to_string();
@@ -193,9 +193,9 @@ fn a_version_2_file_is_read_and_converted() {
     let back = index.features("a.jpg").unwrap();
     assert_eq!(back.len(), 30);
     assert!(cosine(back.descriptor(0), photos[0].1.descriptor(29)) > 0.97, "the strongest first");
-    let again = Index::from_bytes(&index.to_bytes()).unwrap();
+    let again = Index::from_bytes(&index.to_bytes().unwrap()).unwrap();
     assert_eq!(again.read_version(), Some(FORMAT_VERSION));
-    assert_eq!(again.to_bytes(), index.to_bytes());
+    assert_eq!(again.to_bytes().unwrap(), index.to_bytes().unwrap());
     let e = Index::from_bytes(&old[..old.len() - 3]).err().unwrap().to_string();
     assert!(e.contains("truncated"), "{e}");
 }
@@ -223,7 +223,7 @@ fn the_same_place_comes_first_after_reranking() {
 
     // Features of other heads, or of another block weight, have the same sizes but do not
     // compare: refused when added and when searched with, and the index kept as it was.
-    let before = index.to_bytes();
+    let before = index.to_bytes().unwrap();
     let shipped = ur2kid::heads::shipped(model.variant()).expect("shipped heads");
     let (heads, info) = ur2kid::heads::Heads::from_bytes(shipped, model.device()).unwrap();
     let retrained = ur2kid::heads::HeadsInfo { training: "another run".into(), ..info };
@@ -239,7 +239,7 @@ fn the_same_place_comes_first_after_reranking() {
         assert!(index.expect_features(&other_id).is_err(), "{what}");
     }
     assert!(pollster::block_on(index.search_and_rerank(&other, &query, 3, 3)).is_err(), "searched with other heads");
-    assert_eq!(index.to_bytes(), before);
+    assert_eq!(index.to_bytes().unwrap(), before);
     let loaded = Index::from_bytes(&before).unwrap();
     assert!(loaded.expect_features(&id).is_ok(), "the id survives the file");
     // The teacher with GeM reads no heads: other heads do not change its features.

@@ -349,18 +349,18 @@ async fn index_adds_searches_reranks_and_round_trips() {
     assert_eq!(field(&other, "samePlace").as_bool(), Some(false));
 
     // A failing add (bad bytes, a bad id) leaves the index as it was.
-    let before = index.to_bytes().to_vec();
+    let before = index.to_bytes().unwrap().to_vec();
     let bad = Uint8Array::from(&b"not a photo at all"[..]).into();
     let e = rejection("bad image", index.add("bad.jpg".into(), bad)).await;
     assert!(e.contains("not a supported image"), "{e}");
     let e = rejection("no id", index.add(JsValue::from(7), a.clone())).await;
     assert!(e.contains("id"), "{e}");
-    assert_eq!(index.to_bytes().to_vec(), before);
+    assert_eq!(index.to_bytes().unwrap().to_vec(), before);
     let e = rejection("bad option", index.search(b.clone(), options(&[("top", (-1).into())]))).await;
     assert!(e.contains("top"), "{e}");
 
     // Saved and loaded, it answers alike; remove takes a photo out.
-    let copy = Index::from_bytes(index.to_bytes().into(), &m).unwrap_or_else(|e| panic!("{}", error_message(e)));
+    let copy = Index::from_bytes(index.to_bytes().unwrap().into(), &m).unwrap_or_else(|e| panic!("{}", error_message(e)));
     assert_eq!(copy.ids(), ["a.jpg", "unrelated.jpg"]);
     let again = JsFuture::from(copy.search(b.clone(), global_only.clone())).await.expect("search the copy");
     let score = |hits: &JsValue, i| num(&js_sys::Array::from(hits).get(i), "score");
@@ -371,7 +371,7 @@ async fn index_adds_searches_reranks_and_round_trips() {
     assert_eq!(ids(&left), ["unrelated.jpg"]);
     assert_eq!(index.size(), 2, "the copy is independent");
 
-    let bytes = index.to_bytes().to_vec();
+    let bytes = index.to_bytes().unwrap().to_vec();
     let truncated = Uint8Array::from(&bytes[..bytes.len() - 9]).into();
     let e = Index::from_bytes(truncated, &m).err().expect("truncated");
     assert_eq!(error_code(&e), "damaged-file");
@@ -381,7 +381,7 @@ async fn index_adds_searches_reranks_and_round_trips() {
     let reweighed =
         options(&[("weights", fixture(fixtures::WEIGHTS)), ("backend", "cpu".into()), ("b2Weight", 0.5.into())]);
     let other = Matcher::create(reweighed).await.expect("create");
-    let e = Index::from_bytes(index.to_bytes().into(), &other).err().expect("other features");
+    let e = Index::from_bytes(index.to_bytes().unwrap().into(), &other).err().expect("other features");
     assert_eq!(error_code(&e), "other-extraction");
     let e = error_message(e);
     assert!(e.contains("another extraction"), "{e}");

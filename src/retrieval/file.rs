@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::globals::Globals;
 use super::packed::{self, Packing};
-use super::{Entry, Index, IndexSettings};
+use super::{Entry, Index, IndexSettings, RecordRef, Stored};
 use crate::error::{Error, Result};
 use crate::types::SparseFeatures;
 
@@ -48,7 +48,23 @@ pub fn record_hash(record: &[u8]) -> u32 {
 }
 
 impl Index {
-    pub fn to_bytes(&self) -> Vec<u8> {
+    /// The file, for photos whose records are all held (not one opened from a server).
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        let elsewhere = |id: &str| {
+            Err(Error::InvalidArgument(format!("photo {id:?}: its features are on the server it was opened from")))
+        };
+        self.write_to(&mut out, elsewhere).map_err(|e| e.into_inner())?;
+        Ok(out)
+    }
+
+    /// Writes the file to `out` record after record; `elsewhere` gives the records the index
+    /// does not hold (a store's), by id.
+    pub fn write_to<W: std::io::Write>(
+        &self,
+        out: &mut W,
+        mut elsewhere: impl FnMut(&str) -> Result<Vec<u8>>,
+    ) -> std::result::Result<(), WriteError> {
         let settings = self.settings.clone().unwrap_or(IndexSettings {
             descriptor_dim: 0,
             global_dim: 0,
@@ -63,27 +79,36 @@ impl Index {
         }
         let header = Header { settings, packing: self.packing, photos: self.len(), ids_bytes: ids.len() };
         let header = serde_json::to_vec(&header).expect("plain header");
-        let records: usize = self.entries.iter().map(|e| e.record.len()).sum();
-        let mut out = Vec::with_capacity(
-            16 + header.len() + ids.len() + self.globals.len() * self.globals.dim() + 16 * self.len() + records,
-        );
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-        out.extend_from_slice(&header);
-        out.extend_from_slice(&ids);
-        out.extend(self.globals.as_bytes());
+        let mut prefix = Vec::with_capacity(16 + header.len() + ids.len() + (self.globals.dim() + 16) * self.len());
+        prefix.extend_from_slice(MAGIC);
+        prefix.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        prefix.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        prefix.extend_from_slice(&header);
+        prefix.extend_from_slice(&ids);
+        prefix.extend(self.globals.as_bytes());
         let mut offset = 0u64;
         for e in &self.entries {
-            out.extend_from_slice(&offset.to_le_bytes());
-            out.extend_from_slice(&(e.record.len() as u32).to_le_bytes());
-            out.extend_from_slice(&record_hash(&e.record).to_le_bytes());
-            offset += e.record.len() as u64;
+            let r = e.reference(offset);
+            prefix.extend_from_slice(&offset.to_le_bytes());
+            prefix.extend_from_slice(&r.len.to_le_bytes());
+            prefix.extend_from_slice(&r.hash.to_le_bytes());
+            offset += r.len as u64;
         }
+        out.write_all(&prefix).map_err(WriteError::Io)?;
         for e in &self.entries {
-            out.extend_from_slice(&e.record);
+            match &e.record {
+                Stored::Held(r) => out.write_all(r).map_err(WriteError::Io)?,
+                Stored::Elsewhere(reference) => {
+                    let r = elsewhere(&e.id).map_err(WriteError::Record)?;
+                    if r.len() != reference.len as usize || record_hash(&r) != reference.hash {
+                        let what = format!("photo {:?}: its record does not match its hash (damaged)", e.id);
+                        return Err(WriteError::Record(Error::Damaged(what)));
+                    }
+                    out.write_all(&r).map_err(WriteError::Io)?;
+                }
+            }
         }
-        out
+        Ok(())
     }
 
     /// Reads a file of this format version, or converts one of version 2 (with the default
@@ -93,43 +118,124 @@ impl Index {
         if version == 2 {
             return read_version_2(header, &mut r);
         }
-        let header: Header =
-            serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
-        header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
-        let mut index = Index::with_packing(header.packing)?;
-        let (d, g, n) = (header.settings.descriptor_dim, header.settings.global_dim, header.photos);
-        if n > 0 && !(1..=SparseFeatures::MAX_DIM).contains(&g) {
-            return Err(Error::Damaged(format!("index header: global descriptors of {g} components")));
-        }
-        let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
-        r.ensure(n.saturating_mul(g + TABLE_ENTRY))?;
-        index.globals = Globals::from_bytes(g, r.take(g * n)?);
-        let table = r.take(TABLE_ENTRY * n)?;
+        let (mut index, ids, table) = read_prefix(header, &mut r)?;
+        let d = index.descriptor_dim();
         let records = r.rest();
         for (k, (id, stamp)) in ids.into_iter().enumerate() {
             let record = table_record(records, &table[TABLE_ENTRY * k..TABLE_ENTRY * (k + 1)])
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
-            packed::check_record(record, d, &header.packing)
+            packed::check_record(record, d, &index.packing)
                 .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))?;
-            index.insert(Entry { id, stamp, record: record.to_vec() })?;
+            index.insert(Entry { id, stamp, record: Stored::Held(record.to_vec()) })?;
         }
-        let end = table_end(table, n);
-        if end != records.len() {
-            return Err(Error::Damaged(format!("index: {} bytes after the last photo", records.len() - end)));
+        let end = table_end(table, table.len() / TABLE_ENTRY);
+        if end != records.len() as u64 {
+            return Err(Error::Damaged(format!("index: {} bytes after the last photo", records.len() as u64 - end)));
         }
-        index.settings = (n > 0).then_some(header.settings);
+        index.read_version = Some(version);
+        Ok(index)
+    }
+
+    /// An index of the first parts of a file (up to its records, [`prefix_len`] bytes) whose
+    /// records are kept where the file is, `records_len` bytes of them when known (a server's
+    /// size of the file, less the prefix): search runs on it, and re-ranking asks for the
+    /// records of its hits ([`super::Shortlist::wanted`]; offsets from the records' start).
+    pub fn from_prefix(prefix: &[u8], records_len: Option<u64>) -> Result<Self> {
+        let (version, header, mut r) = open(prefix)?;
+        if version == 2 {
+            return Err(Error::Damaged(format!(
+                "index format version 2 is read whole, not by parts: convert it with `ur2kid index` (version {FORMAT_VERSION})"
+            )));
+        }
+        let (mut index, ids, table) = read_prefix(header, &mut r)?;
+        let n = ids.len();
+        if let Some(len) = records_len.filter(|&len| table_end(table, n) > len) {
+            return Err(Error::Damaged(format!("index: its records end past the file's {len} bytes (truncated)")));
+        }
+        for (k, (id, stamp)) in ids.into_iter().enumerate() {
+            let e = &table[TABLE_ENTRY * k..];
+            let reference = RecordRef {
+                offset: u64::from_le_bytes(e[0..8].try_into().expect("8 bytes")),
+                len: u32::from_le_bytes(e[8..12].try_into().expect("4 bytes")),
+                hash: u32::from_le_bytes(e[12..16].try_into().expect("4 bytes")),
+            };
+            index.insert(Entry { id, stamp, record: Stored::Elsewhere(reference) })?;
+        }
         index.read_version = Some(version);
         Ok(index)
     }
 
     /// Appends an entry read from a file, refusing an id seen before.
-    fn insert(&mut self, entry: Entry) -> Result<()> {
+    pub(super) fn insert(&mut self, entry: Entry) -> Result<()> {
         if self.positions.insert(entry.id.clone(), self.entries.len()).is_some() {
             return Err(Error::Damaged(format!("index: photo {:?} twice", entry.id)));
         }
         self.entries.push(entry);
         Ok(())
     }
+}
+
+/// Writing a file failed on the way out, or a record kept elsewhere could not be had.
+#[derive(Debug)]
+pub enum WriteError {
+    Io(std::io::Error),
+    Record(Error),
+}
+
+impl WriteError {
+    /// The record's error (writing to memory cannot fail otherwise).
+    fn into_inner(self) -> Error {
+        match self {
+            WriteError::Record(e) => e,
+            WriteError::Io(e) => Error::InvalidArgument(format!("writing an index: {e}")),
+        }
+    }
+}
+
+/// The bytes of a file before its records, from its first 16 bytes and header (`None`: the
+/// header is longer than `start`, which needs to hold at least 16 + its length).
+pub fn prefix_len(start: &[u8]) -> Result<Option<usize>> {
+    if start.len() < 16 {
+        return Ok(None);
+    }
+    let header_len = u32::from_le_bytes(start[12..16].try_into().expect("4 bytes")) as usize;
+    if start.len() < 16 + header_len {
+        return Ok(None);
+    }
+    let (version, header, _) = open(start)?;
+    if version == 2 {
+        return Err(Error::Damaged("index format version 2 is read whole, not by parts".into()));
+    }
+    let header: Header =
+        serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    let (g, n) = (header.settings.global_dim as u64, header.photos as u64);
+    let len = 16 + header_len as u64 + header.ids_bytes as u64 + n.saturating_mul(g + TABLE_ENTRY as u64);
+    usize::try_from(len).map(Some).map_err(|_| Error::Damaged(format!("index header: {len} bytes before its records")))
+}
+
+/// Photos' ids and stamps, in a file's order.
+type Ids = Vec<(String, u64)>;
+
+/// The settings, ids, global descriptors and record table of a version 3 file, `r` left at
+/// its records.
+fn read_prefix<'a>(header: &[u8], r: &mut Reader<'a>) -> Result<(Index, Ids, &'a [u8])> {
+    let header: Header =
+        serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    let mut index = Index::with_packing(header.packing)?;
+    let (g, n) = (header.settings.global_dim, header.photos);
+    if n > 0 && !(1..=SparseFeatures::MAX_DIM).contains(&g) {
+        return Err(Error::Damaged(format!("index header: global descriptors of {g} components")));
+    }
+    if n > 0 && !(1..=SparseFeatures::MAX_DIM).contains(&header.settings.descriptor_dim) {
+        return Err(Error::Damaged(format!("index header: descriptors of {} components", header.settings.descriptor_dim)));
+    }
+    let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
+    r.ensure(n.saturating_mul(g + TABLE_ENTRY))?;
+    index.globals = Globals::from_bytes(g, r.take(g * n)?);
+    let table = r.take(TABLE_ENTRY * n)?;
+    index.settings = (n > 0).then_some(header.settings);
+    Ok((index, ids, table))
 }
 
 /// The magic, the version (2 or this one) and the header's bytes, and a reader after them.
@@ -150,7 +256,7 @@ fn open(bytes: &[u8]) -> Result<(u32, &[u8], Reader<'_>)> {
 }
 
 /// Ids and stamps of `n` photos.
-fn read_ids(r: &mut Reader, n: usize) -> Result<Vec<(String, u64)>> {
+fn read_ids(r: &mut Reader, n: usize) -> Result<Ids> {
     let mut ids = Vec::with_capacity(n.min(r.bytes.len() / 12));
     for _ in 0..n {
         let len = r.u32()? as usize;
@@ -180,12 +286,12 @@ pub fn table_record<'a>(records: &'a [u8], entry: &[u8]) -> std::result::Result<
 }
 
 /// Where the last record of a table of `n` ends.
-fn table_end(table: &[u8], n: usize) -> usize {
+fn table_end(table: &[u8], n: usize) -> u64 {
     (0..n)
         .map(|k| {
             let e = &table[TABLE_ENTRY * k..];
-            u64::from_le_bytes(e[0..8].try_into().expect("8 bytes")) as usize
-                + u32::from_le_bytes(e[8..12].try_into().expect("4 bytes")) as usize
+            u64::from_le_bytes(e[0..8].try_into().expect("8 bytes"))
+                .saturating_add(u32::from_le_bytes(e[8..12].try_into().expect("4 bytes")) as u64)
         })
         .max()
         .unwrap_or(0)
@@ -227,7 +333,7 @@ fn read_version_2(header: &[u8], r: &mut Reader) -> Result<Index> {
             index.globals = Globals::new(g);
         }
         index.globals.push(&features.global);
-        index.insert(Entry { id, stamp, record })?;
+        index.insert(Entry { id, stamp, record: Stored::Held(record) })?;
     }
     if r.at != r.bytes.len() {
         return Err(Error::Damaged(format!("index: {} bytes after the last photo", r.bytes.len() - r.at)));

@@ -57,6 +57,20 @@ impl Globals {
         self.rows.extend(row);
     }
 
+    /// Appends a row as [`Globals::as_bytes`] gives it (`dim` bytes).
+    pub fn push_bytes(&mut self, row: &[u8]) {
+        let row: Vec<i8> = row.iter().map(|&b| b as i8).collect();
+        self.scales.push(inverse_length(&row));
+        self.rows.extend(row);
+    }
+
+    /// Row `i` as stored.
+    pub fn row_bytes(&self, i: usize) -> &[u8] {
+        let row = &self.rows[i * self.dim..(i + 1) * self.dim];
+        // SAFETY: i8 and u8 have the same size and alignment, and every bit pattern is both.
+        unsafe { std::slice::from_raw_parts(row.as_ptr().cast::<u8>(), row.len()) }
+    }
+
     pub fn set(&mut self, i: usize, g: &[f32]) {
         let row = self.quantised(g);
         self.scales[i] = inverse_length(&row);

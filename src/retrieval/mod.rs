@@ -4,11 +4,16 @@
 //! Per photo the index keeps an id, a stamp (what the CLI uses to skip unchanged files), the
 //! global descriptor and its sparse features packed for re-ranking ([`packed`]): the strongest
 //! keypoints, positions in 16 bits, scores in f16, descriptors in a few bits a component.
-//! [`file`] is its versioned binary form, which a page can also read over HTTP.
+//! [`file`] is its versioned binary form, which a page can also read over HTTP; [`store`]
+//! keeps one natively, each photo's record written on its own. A photo's record may be held
+//! in memory or kept elsewhere (the store, a server): search needs only the global
+//! descriptors, re-ranking the records of its first hits ([`Shortlist::wanted`]).
 
 pub mod file;
 pub mod globals;
 pub mod packed;
+#[cfg(feature = "native")]
+pub mod store;
 
 pub use file::FORMAT_VERSION;
 
@@ -46,7 +51,30 @@ pub struct IndexSettings {
 struct Entry {
     id: String,
     stamp: u64,
-    record: Vec<u8>,
+    record: Stored,
+}
+
+enum Stored {
+    Held(Vec<u8>),
+    Elsewhere(RecordRef),
+}
+
+/// Where a record kept out of memory is, and what it must be: `offset` into a file's records
+/// (0 in a store, which finds it by id), its length and [`file::record_hash`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RecordRef {
+    pub offset: u64,
+    pub len: u32,
+    pub hash: u32,
+}
+
+impl Entry {
+    fn reference(&self, offset: u64) -> RecordRef {
+        match &self.record {
+            Stored::Held(r) => RecordRef { offset, len: r.len() as u32, hash: file::record_hash(r) },
+            Stored::Elsewhere(r) => *r,
+        }
+    }
 }
 
 /// One search result.
@@ -63,15 +91,62 @@ pub struct Hit {
 /// Hits of a global search, the first of them waiting to be re-ranked.
 pub struct Shortlist {
     hits: Vec<Hit>,
-    candidates: Vec<SparseFeatures>,
+    candidates: Vec<Candidate>,
     top: usize,
+    /// How the wanted records are unpacked: descriptor dimension and packing.
+    unpacking: (usize, Packing),
+}
+
+enum Candidate {
+    Ready(SparseFeatures),
+    /// A record that could not be had or was damaged: the hit keeps its global rank.
+    Skipped,
+    /// A record still to be fetched, and the photo's global descriptor to unpack it with.
+    Wanted(RecordRef, Vec<f32>),
 }
 
 impl Shortlist {
     /// `hits` of a global search, best first, and the sparse features of the first of them,
     /// to be re-ranked; `top` hits are kept.
     pub fn new(hits: Vec<Hit>, candidates: Vec<SparseFeatures>, top: usize) -> Self {
-        Shortlist { hits, candidates, top }
+        let candidates = candidates.into_iter().map(Candidate::Ready).collect();
+        Shortlist { hits, candidates, top, unpacking: (0, Packing::DEFAULT) }
+    }
+
+    /// The hits to re-rank whose records are kept elsewhere: their ids and where the records are.
+    pub fn wanted(&self) -> Vec<(String, RecordRef)> {
+        let wanted = self.hits.iter().zip(&self.candidates);
+        wanted.filter_map(|(h, c)| if let Candidate::Wanted(r, _) = c { Some((h.id.clone(), *r)) } else { None }).collect()
+    }
+
+    /// Leaves hit `id` out of the re-ranking (its record could not be had), in its global rank.
+    pub fn skip(&mut self, id: &str) {
+        if let Some(k) = self.hits.iter().take(self.candidates.len()).position(|h| h.id == id) {
+            self.candidates[k] = Candidate::Skipped;
+        }
+    }
+
+    /// Gives the record of hit `id` that [`Shortlist::wanted`] asked for, refused unless it is
+    /// the record the index knows (length and hash) and unpacks.
+    pub fn supply(&mut self, id: &str, record: &[u8]) -> Result<()> {
+        let k = self.hits.iter().take(self.candidates.len()).position(|h| h.id == id);
+        let Some(slot) = k.map(|k| &mut self.candidates[k]) else {
+            return Err(Error::InvalidArgument(format!("{id:?} is not a hit waiting to be re-ranked")));
+        };
+        let Candidate::Wanted(reference, global) = slot else { return Ok(()) };
+        let damaged = |what: String| Error::Damaged(format!("index: photo {id:?}: {what}"));
+        if record.len() != reference.len as usize || file::record_hash(record) != reference.hash {
+            return Err(damaged(format!(
+                "its record ({} bytes) is not the one the index knows ({} bytes of another hash): damaged, or the \
+                 wrong bytes",
+                record.len(),
+                reference.len
+            )));
+        }
+        let (dim, packing) = self.unpacking;
+        let features = packed::unpack(record, dim, &packing, std::mem::take(global)).map_err(|e| damaged(e.to_string()))?;
+        *slot = Candidate::Ready(features);
+        Ok(())
     }
 
     /// Matches the query with each candidate (mutual nearest neighbours, RANSAC fundamental
@@ -80,21 +155,32 @@ impl Shortlist {
     /// heads), ties by the global score; the rest follow in global order. Each re-ranked hit
     /// carries its inliers and the verdict.
     pub async fn rerank(self, model: &Ur2kid, query: &SparseFeatures) -> Result<Vec<Hit>> {
-        let Shortlist { mut hits, candidates, top } = self;
+        let Shortlist { hits, candidates, top, .. } = self;
+        let (mut ready, mut rest) = (Vec::with_capacity(candidates.len()), Vec::new());
+        let mut hits = hits.into_iter();
+        for c in candidates {
+            let hit = hits.next().expect("a hit per candidate");
+            match c {
+                Candidate::Ready(f) => ready.push((hit, f)),
+                Candidate::Skipped => rest.push(hit),
+                Candidate::Wanted(..) => {
+                    return Err(Error::InvalidArgument(format!("re-ranking: the record of {:?} was not given", hit.id)));
+                }
+            }
+        }
         let config =
             Config { refine: false, guided: false, model: GeometryModel::Fundamental, ..model.config().clone() };
         let q = Features::from(query.clone());
-        let mut evidence = Vec::with_capacity(candidates.len());
-        for (hit, candidate) in hits.iter_mut().zip(candidates) {
+        let mut evidence = Vec::with_capacity(ready.len());
+        for (mut hit, candidate) in ready {
             let r = model.match_with(&q, &Features::from(candidate), &config).await?;
             hit.inliers = Some(r.num_inliers);
             hit.same_place = Some(r.same_place);
-            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit.clone()));
+            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit));
         }
         evidence.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.score.total_cmp(&a.1.score)));
-        for (slot, (_, hit)) in hits.iter_mut().zip(evidence) {
-            *slot = hit;
-        }
+        // Re-ranked first, then the skipped and the rest in global order.
+        let mut hits: Vec<Hit> = evidence.into_iter().map(|(_, h)| h).chain(rest).chain(hits).collect();
         hits.truncate(top);
         Ok(hits)
     }
@@ -188,31 +274,57 @@ impl Index {
         extraction: &Config,
         features_id: &str,
     ) -> Result<()> {
+        let record = self.pack_checked(id, features, extraction, features_id)?;
+        self.put(id, stamp, &features.global, Stored::Held(record));
+        Ok(())
+    }
+
+    /// [`Index::add`], the record kept elsewhere: returned, for the caller to store.
+    pub fn add_elsewhere(
+        &mut self,
+        id: &str,
+        features: &SparseFeatures,
+        stamp: u64,
+        extraction: &Config,
+        features_id: &str,
+    ) -> Result<Vec<u8>> {
+        let record = self.pack_checked(id, features, extraction, features_id)?;
+        let reference = RecordRef { offset: 0, len: record.len() as u32, hash: file::record_hash(&record) };
+        self.put(id, stamp, &features.global, Stored::Elsewhere(reference));
+        Ok(record)
+    }
+
+    /// The record of `features` once they are checked against the index (taking its
+    /// settings when it has none yet).
+    fn pack_checked(&mut self, id: &str, f: &SparseFeatures, extraction: &Config, features_id: &str) -> Result<Vec<u8>> {
         let settings = IndexSettings {
-            descriptor_dim: features.descriptor_dim,
-            global_dim: features.global.len(),
+            descriptor_dim: f.descriptor_dim,
+            global_dim: f.global.len(),
             extraction: extraction.summary(),
             features: features_id.to_string(),
         };
-        features.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
+        f.check().map_err(|e| Error::InvalidArgument(format!("{id:?}: {e}")))?;
         self.check(&settings)?;
-        let entry = Entry { id: id.to_string(), stamp, record: packed::pack(features, &self.packing) };
         self.settings.get_or_insert(settings);
         if self.globals.is_empty() {
-            self.globals = Globals::new(features.global.len());
+            self.globals = Globals::new(f.global.len());
         }
+        Ok(packed::pack(f, &self.packing))
+    }
+
+    fn put(&mut self, id: &str, stamp: u64, global: &[f32], record: Stored) {
+        let entry = Entry { id: id.to_string(), stamp, record };
         match self.position(id) {
             Some(i) => {
-                self.globals.set(i, &features.global);
+                self.globals.set(i, global);
                 self.entries[i] = entry;
             }
             None => {
-                self.globals.push(&features.global);
+                self.globals.push(global);
                 self.positions.insert(entry.id.clone(), self.entries.len());
                 self.entries.push(entry);
             }
         }
-        Ok(())
     }
 
     /// Whether `features` fit this index (always, when it is empty).
@@ -288,13 +400,17 @@ impl Index {
             .collect())
     }
 
-    /// The sparse features of a photo as stored, back in f32 (descriptors of unit length).
+    /// The sparse features of a photo as stored, back in f32 (descriptors of unit length);
+    /// `None` for a photo not in the index or whose record is kept elsewhere.
     pub fn features(&self, id: &str) -> Option<SparseFeatures> {
         let i = self.position(id)?;
-        let dim = self.settings.as_ref().map_or(0, |s| s.descriptor_dim);
-        let global = self.globals.row(i);
+        let Stored::Held(record) = &self.entries[i].record else { return None };
         // Records are checked as they are added or read: unpacking them again cannot fail.
-        packed::unpack(&self.entries[i].record, dim, &self.packing, global).ok()
+        packed::unpack(record, self.descriptor_dim(), &self.packing, self.globals.row(i)).ok()
+    }
+
+    fn descriptor_dim(&self) -> usize {
+        self.settings.as_ref().map_or(0, |s| s.descriptor_dim)
     }
 
     /// Global search, then the first `rerank` hits re-ranked by verified local matches
@@ -311,13 +427,20 @@ impl Index {
     }
 
     /// The global search and the sparse features of the hits to re-rank, copied out so that
-    /// the matching does not hold the index (JavaScript may add to it meanwhile).
+    /// the matching does not hold the index (JavaScript may add to it meanwhile); records
+    /// kept elsewhere are left for the caller to [`Shortlist::supply`].
     pub fn shortlist(&self, global: &[f32], top: usize, rerank: usize) -> Result<Shortlist> {
         let hits = self.search(global, top.max(rerank))?;
         let candidates = hits[..rerank.min(hits.len())]
             .iter()
-            .map(|h| self.features(&h.id).expect("a hit is in the index"))
+            .map(|h| {
+                let i = self.position(&h.id).expect("a hit is in the index");
+                match &self.entries[i].record {
+                    Stored::Held(_) => Candidate::Ready(self.features(&h.id).expect("a held record")),
+                    Stored::Elsewhere(r) => Candidate::Wanted(*r, self.globals.row(i)),
+                }
+            })
             .collect();
-        Ok(Shortlist { hits, candidates, top })
+        Ok(Shortlist { hits, candidates, top, unpacking: (self.descriptor_dim(), self.packing) })
     }
 }

@@ -44,8 +44,8 @@ impl Index {
 
     /// The versioned binary form, for `Index.fromBytes`.
     #[wasm_bindgen(js_name = "toBytes")]
-    pub fn to_bytes(&self) -> Uint8Array {
-        Uint8Array::from(&self.index.borrow().to_bytes()[..])
+    pub fn to_bytes(&self) -> std::result::Result<Uint8Array, JsValue> {
+        Ok(Uint8Array::from(&self.index.borrow().to_bytes().map_err(js_error)?[..]))
     }
 
     /// The number of photos.

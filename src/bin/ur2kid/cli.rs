@@ -80,6 +80,13 @@ pub enum Command {
         #[arg(long)]
         keypoints_kept: Option<usize>,
     },
+    /// Write an index as the file a web page opens over HTTP (`Index.open(url)`): the global
+    /// descriptors first, then each photo's record, read by range requests.
+    Export {
+        index: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Search an index with a photo: global descriptor, then the best hits re-ranked by
     /// verified local matches.
     Search {

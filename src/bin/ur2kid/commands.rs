@@ -5,6 +5,9 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 use ur2kid::model::Variant;
 use ur2kid::output::MatchFile;
+use ur2kid::retrieval::packed::Packing;
+use ur2kid::retrieval::store::{self, Store};
+use ur2kid::retrieval::{FORMAT_VERSION, Index};
 use ur2kid::types::FeaturesFile;
 use ur2kid::views::{ViewMatch, ViewProgress};
 use ur2kid::{Error, Features, Result, Ur2kid, weights};
@@ -85,24 +88,6 @@ fn duration(seconds: f64) -> String {
     }
 }
 
-/// Writes the index, unless it has grown past what `search` and `index` read back: the file
-/// already there is then kept, and the error says so.
-fn write_index(out: &Path, index: &ur2kid::retrieval::Index) -> Result<()> {
-    let bytes = index.to_bytes();
-    let max = ur2kid::image::MAX_FILE_BYTES;
-    if bytes.len() as u64 > max {
-        return Err(Error::InvalidArgument(format!(
-            "{}: {} photos make {} MB, more than the {} MB an index file is read up to; not written (the file \
-             there is as it was): index the photos into more than one file",
-            out.display(),
-            index.len(),
-            bytes.len() >> 20,
-            max >> 20
-        )));
-    }
-    write_file(out, &bytes)
-}
-
 /// The folder an index's ids are relative to: the one that holds the index file.
 fn index_root(out: &Path) -> Result<PathBuf> {
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
@@ -119,8 +104,8 @@ fn photo_id(path: &Path, root: &Path) -> String {
 
 /// Ids of an index written before ids were stable (paths as typed, relative to where it ran)
 /// renamed to [`photo_id`] where the file they name is still there; returns how many.
-fn rename_to_stable_ids(index: &mut ur2kid::retrieval::Index, root: &Path) -> usize {
-    let ids: Vec<String> = index.ids().map(String::from).collect();
+fn rename_to_stable_ids(store: &mut Store, root: &Path) -> Result<usize> {
+    let ids: Vec<String> = store.index().ids().map(String::from).collect();
     let mut renamed = 0;
     for id in ids {
         let path = Path::new(&id);
@@ -130,45 +115,34 @@ fn rename_to_stable_ids(index: &mut ur2kid::retrieval::Index, root: &Path) -> us
             continue;
         }
         let stable = photo_id(path, root);
-        if stable != id && path.exists() && index.rename(&id, &stable) {
+        if stable != id && path.exists() && store.rename(&id, &stable)? {
             renamed += 1;
         }
     }
-    renamed
+    Ok(renamed)
 }
 
-/// The index at `out` (converted if it is of an older format; emptied if its features are of
-/// another extraction than `features_id`), or a new one; `packing`: the descriptor bits and
-/// keypoints kept asked for, which an existing index must already have.
-fn open_index(out: &Path, features_id: &str, packing: (Option<u8>, Option<usize>)) -> Result<ur2kid::retrieval::Index> {
-    use ur2kid::retrieval::Index;
-    use ur2kid::retrieval::packed::Packing;
+/// The store at `out` (an index file there is converted into one, the file kept beside;
+/// emptied if its features are of another extraction than `features_id`), or a new one;
+/// `packing`: the descriptor bits and keypoints kept asked for, which an existing index must
+/// already have.
+fn open_store(out: &Path, features_id: &str, packing: (Option<u8>, Option<usize>)) -> Result<Store> {
     let asked = |p: Packing| Packing {
         descriptor_bits: packing.0.unwrap_or(p.descriptor_bits),
         keypoints: packing.1.unwrap_or(p.keypoints),
     };
-    let mut index = match out.exists() {
-        true => Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?,
-        false => Index::with_packing(asked(Packing::DEFAULT))?,
+    let mut store = match (out.exists(), store::is_store(out)) {
+        (true, true) => Store::open(out)?,
+        (true, false) => convert_to_store(out)?,
+        (false, _) => Store::create(out, asked(Packing::DEFAULT))?,
     };
-    if let Some(version) = index.read_version().filter(|&v| v < ur2kid::retrieval::FORMAT_VERSION) {
-        let p = index.packing();
-        eprintln!(
-            "{}: index format version {version}, converted to version {} (each photo's {} strongest keypoints, \
-             {}-bit descriptors); written at the end",
-            out.display(),
-            ur2kid::retrieval::FORMAT_VERSION,
-            p.keypoints,
-            p.descriptor_bits
-        );
-    }
     // Features of other weights or heads would not compare with new ones: start afresh.
-    if let Err(e) = index.expect_features(features_id) {
+    if let Err(e) = store.index().expect_features(features_id) {
         eprintln!("{}: {e} (doing so now: indexing every photo again)", out.display());
-        index = Index::with_packing(index.packing())?;
+        store.clear()?;
     }
-    if asked(index.packing()) != index.packing() {
-        let p = index.packing();
+    let p = store.index().packing();
+    if asked(p) != p {
         return Err(Error::InvalidArgument(format!(
             "{} keeps {} keypoints a photo with {}-bit descriptors: write a new index to change them",
             out.display(),
@@ -176,13 +150,37 @@ fn open_index(out: &Path, features_id: &str, packing: (Option<u8>, Option<usize>
             p.descriptor_bits
         )));
     }
-    Ok(index)
+    Ok(store)
+}
+
+/// An index file (of any version read) at `out` made into a store at the same path; the file
+/// is kept as `<out>.v<version>`.
+fn convert_to_store(out: &Path) -> Result<Store> {
+    let index = Index::from_bytes(&read(out)?).map_err(|e| e.in_file(out))?;
+    let version = index.read_version().unwrap_or(FORMAT_VERSION);
+    let kept = PathBuf::from(format!("{}.v{version}", out.display()));
+    let fresh = PathBuf::from(format!("{}.converting", out.display()));
+    let _ = std::fs::remove_file(&fresh);
+    Store::from_index(&fresh, &index)?;
+    std::fs::rename(out, &kept).map_err(|e| Error::write(&kept, e))?;
+    std::fs::rename(&fresh, out).map_err(|e| Error::write(out, e))?;
+    let p = index.packing();
+    eprintln!(
+        "{}: an index file of format version {version}, converted to a store of {} photos ({} strongest keypoints, \
+         {}-bit descriptors); the file is kept as {}",
+        out.display(),
+        index.len(),
+        p.keypoints,
+        p.descriptor_bits,
+        kept.display()
+    );
+    Store::open(out)
 }
 
 /// `index DIR... --out FILE`; `packing`: the descriptor bits and keypoints kept asked for.
 pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>, Option<usize>)) -> Result<usize> {
     let features_id = model.features_id(model.config());
-    let mut index = open_index(out, &features_id, packing)?;
+    let mut store = open_store(out, &features_id, packing)?;
     let mut files = Vec::new();
     for dir in dirs {
         photos_under(dir, &mut files)?;
@@ -190,7 +188,7 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
     let own = out.canonicalize().ok();
     files.retain(|p| p.canonicalize().ok() != own);
     let root = index_root(out)?;
-    let renamed = rename_to_stable_ids(&mut index, &root);
+    let renamed = rename_to_stable_ids(&mut store, &root)?;
     if renamed > 0 {
         eprintln!("{}: {renamed} photos renamed to ids relative to {}", out.display(), root.display());
     }
@@ -199,10 +197,10 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
         .filter_map(|p| {
             let s = stamp(&std::fs::metadata(&p).ok()?);
             let id = photo_id(&p, &root);
-            (index.stamp(&id) != Some(s)).then_some((p, id, s))
+            (store.index().stamp(&id) != Some(s)).then_some((p, id, s))
         })
         .collect();
-    eprintln!("{} photos in the index, {} new or changed files", index.len(), todo.len());
+    eprintln!("{} photos in the index, {} new or changed files", store.index().len(), todo.len());
     let started = std::time::Instant::now();
     let (mut added, mut passed, mut bad) = (0, 0, 0);
     let max_pixels = model.config().max_pixels;
@@ -220,8 +218,9 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
         });
         for (k, ((path, id, s), img)) in todo.iter().zip(photos).enumerate() {
             match img.and_then(|img| pollster::block_on(model.extract(&img))) {
+                // Each photo is committed as it is done: an interrupted run resumes after it.
                 Ok(f) => {
-                    index.add(id, &f.sparse, *s, model.config(), &features_id)?;
+                    store.add(&[(id, &f.sparse, *s)], model.config(), &features_id)?;
                     added += 1;
                 }
                 Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
@@ -237,20 +236,42 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
             let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
             let left = (todo.len() - k - 1) as f64 / rate;
             eprint!("\rindexing {}/{} ({rate:.1} photos/s, {} left)   ", k + 1, todo.len(), duration(left));
-            // Written as it goes, so that an interrupted run resumes where it stopped.
-            if (k + 1) % 50 == 0 {
-                write_index(out, &index)?;
-            }
         }
         Ok(())
     })?;
-    write_index(out, &index)?;
+    if added > 0 {
+        store.compact()?;
+    }
     let seconds = started.elapsed().as_secs_f64();
     if !todo.is_empty() {
         eprintln!("\n{} files in {} ({:.1} photos/s)", todo.len(), duration(seconds), todo.len() as f64 / seconds);
     }
-    println!("{}: {} photos ({added} added, {bad} bad, {passed} not photos)", out.display(), index.len());
+    let n = store.index().len();
+    println!("{}: {n} photos ({added} added, {bad} bad, {passed} not photos)", out.display());
     Ok(bad)
+}
+
+/// `export STORE --out FILE`: the index file a page opens over HTTP (written beside, then
+/// moved into place).
+pub fn export(store: &Path, out: &Path) -> Result<usize> {
+    check_output(out, &[store])?;
+    let store = Store::open(store)?;
+    let partial = out.with_extension("partial");
+    let file = std::fs::File::create(&partial).map_err(|e| Error::write(&partial, e))?;
+    let mut w = std::io::BufWriter::new(file);
+    let written = store.export(&mut w, &partial).and_then(|()| {
+        use std::io::Write;
+        w.flush().map_err(|e| Error::write(&partial, e))
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&partial);
+        return Err(e);
+    }
+    drop(w);
+    std::fs::rename(&partial, out).map_err(|e| Error::write(out, e))?;
+    let bytes = std::fs::metadata(out).map_err(|e| Error::io(out, e))?.len();
+    println!("{}: {} photos, {:.1} MB", out.display(), store.index().len(), bytes as f64 / 1e6);
+    Ok(0)
 }
 
 /// `extract --out-dir DIR IMG...`; returns how many photos were bad.
@@ -382,10 +403,27 @@ pub fn search(
         check_output(out, &[index, query])?;
     }
     let root = index_root(index)?;
-    let index = ur2kid::retrieval::Index::from_bytes(&read(index)?).map_err(|e| e.in_file(index))?;
+    // Opened before the network loads, so that a bad index fails at once.
+    enum Opened {
+        Store(Store),
+        File(Index),
+    }
+    let opened = match store::is_store(index) {
+        true => Opened::Store(Store::open(index)?),
+        false => Opened::File(Index::from_bytes(&read(index)?).map_err(|e| e.in_file(index))?),
+    };
     let model = load(cli, pairs)?;
     let (q, _) = extract(&model, query)?;
-    let hits = pollster::block_on(index.search_and_rerank(&model, &q.sparse, top, rerank))?;
+    let hits = match &opened {
+        Opened::Store(store) => {
+            let (hits, skipped) = pollster::block_on(store.search_and_rerank(&model, &q.sparse, top, rerank))?;
+            for e in skipped {
+                eprintln!("ur2kid: not re-ranked: {e}");
+            }
+            hits
+        }
+        Opened::File(file) => pollster::block_on(file.search_and_rerank(&model, &q.sparse, top, rerank))?,
+    };
     let mut results = Vec::new();
     for (rank, h) in hits.iter().enumerate() {
         let inliers = h.inliers.map_or("-".to_string(), |n| n.to_string());

@@ -19,8 +19,9 @@ const EXIT_SOME_BAD: u8 = 3;
 
 fn main() -> ExitCode {
     ur2kid::backend::retain_freed_memory();
+    // Said once the panic reaches `main`: one the library catches (a damaged store's) is not.
     std::panic::set_hook(Box::new(|info| {
-        eprintln!("ur2kid: internal error: {info}");
+        *LAST_PANIC.lock().unwrap_or_else(|e| e.into_inner()) = info.to_string();
     }));
     let matches = match with_config_flags(<Cli as clap::CommandFactory>::command()).try_get_matches() {
         Ok(m) => m,
@@ -41,9 +42,14 @@ fn main() -> ExitCode {
             eprintln!("ur2kid: {e}");
             ExitCode::from(EXIT_ERROR)
         }
-        Err(_) => ExitCode::from(EXIT_ERROR),
+        Err(_) => {
+            eprintln!("ur2kid: internal error: {}", LAST_PANIC.lock().unwrap_or_else(|e| e.into_inner()));
+            ExitCode::from(EXIT_ERROR)
+        }
     }
 }
+
+static LAST_PANIC: std::sync::Mutex<String> = std::sync::Mutex::new(String::new());
 
 /// Help and version as clap prints them; a wrong command line in one line, not a page of usage.
 fn usage_error(e: clap::Error) -> ExitCode {
@@ -71,6 +77,7 @@ fn run(cli: Cli, pairs: &Pairs) -> Result<usize> {
         Command::Index { dirs, out, descriptor_bits, keypoints_kept } => {
             commands::index(&commands::load(&cli, pairs)?, dirs, out, (*descriptor_bits, *keypoints_kept))
         }
+        Command::Export { index, out } => commands::export(index, out),
         Command::Search { index, query, top, rerank, json } => {
             commands::search(&cli, pairs, (index, query), (*top, *rerank), json.as_deref())
         }
