@@ -249,7 +249,8 @@ fn a_killed_index_run_resumes_and_an_index_file_is_converted_and_exported() {
     let store = tmp("killed.idx");
     let _ = std::fs::remove_file(&store);
     let weights = common::weights_dir().join("ur2kid-lite0.bpk");
-    let args = ["index", dir.to_str().unwrap(), "--out", store.to_str().unwrap(), "--weights", weights.to_str().unwrap()];
+    let args =
+        ["index", dir.to_str().unwrap(), "--out", store.to_str().unwrap(), "--weights", weights.to_str().unwrap()];
     let mut done = 0;
     for kill_after in [1, 4, 9] {
         let mut child = Command::new(env!("CARGO_BIN_EXE_ur2kid"))

@@ -246,9 +246,10 @@ fn index_and_search_go_past_bad_photos() {
     let errors = cases.iter().filter(|c| matches!(c.expect, Expect::Error { .. }) && !c.name.ends_with(".svg")).count();
     assert!(err.matches("ur2kid: ").count() >= errors, "every bad photo reported\n{err}");
     assert!(err.contains("skipped, not a photo") && err.contains("cases.json"), "{err}");
-    let index = ur2kid::retrieval::Index::from_bytes(&std::fs::read(&idx).unwrap()).unwrap();
+    let store = ur2kid::retrieval::store::Store::open(&idx).unwrap();
     let good = cases.iter().filter(|c| matches!(c.expect, Expect::Ok { .. })).count();
-    assert!(index.len() >= good, "{} of {good} good photos indexed", index.len());
+    assert!(store.index().len() >= good, "{} of {good} good photos indexed", store.index().len());
+    drop(store);
 
     for name in ["truncated-50pct-png.png", "bomb-65535-jpg.jpg", "empty.jpg", "tiny-31x33.png", "phone.heic"] {
         let run = ur2kid(&["search".as_ref(), idx.as_os_str(), dir.join(name).as_os_str()]);

@@ -74,7 +74,8 @@ fn a_store_keeps_its_photos_across_opening_and_exports_the_index_file() {
     let mut exported = Vec::new();
     store.export(&mut exported, &path).unwrap();
     assert_eq!(exported, same.to_bytes().unwrap());
-    let (stored, held) = (store.shortlist(&photos[3].1.global, 3, 2).unwrap(), same.shortlist(&photos[3].1.global, 3, 2));
+    let (stored, held) =
+        (store.shortlist(&photos[3].1.global, 3, 2).unwrap(), same.shortlist(&photos[3].1.global, 3, 2));
     assert!(stored.1.is_empty() && stored.0.wanted().is_empty(), "the store supplied its records");
     assert_eq!(held.unwrap().wanted().len(), 0);
 

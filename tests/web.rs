@@ -360,7 +360,8 @@ async fn index_adds_searches_reranks_and_round_trips() {
     assert!(e.contains("top"), "{e}");
 
     // Saved and loaded, it answers alike; remove takes a photo out.
-    let copy = Index::from_bytes(index.to_bytes().unwrap().into(), &m).unwrap_or_else(|e| panic!("{}", error_message(e)));
+    let copy =
+        Index::from_bytes(index.to_bytes().unwrap().into(), &m).unwrap_or_else(|e| panic!("{}", error_message(e)));
     assert_eq!(copy.ids(), ["a.jpg", "unrelated.jpg"]);
     let again = JsFuture::from(copy.search(b.clone(), global_only.clone())).await.expect("search the copy");
     let score = |hits: &JsValue, i| num(&js_sys::Array::from(hits).get(i), "score");

@@ -3,6 +3,9 @@
 // IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
 // offline, finds it again. Photos go to the worker a few at a time (one more than it has
 // extraction workers, so none waits): the page stays responsive and Cancel stops at once.
+// `?index=URL` opens a collection on a web server as well (an index file from `ur2kid
+// export`, read by range requests): searches run on it beside the user's photos, and its
+// photos are shown from beside the index (ids are paths relative to its folder).
 import { $, dropZone, errorText } from "./ui.js";
 
 const TOP = 12;
@@ -68,7 +71,8 @@ export function createGallery({ post, openPair, onChange }) {
     parallel: 1,             // the worker's extraction workers
     batch: null,             // { total, done, skipped, startedAt }
     unsaved: 0,
-    search: null,            // { id, label, query, hits, ms, error, waiting }: waiting until it can run
+    search: null,            // { id, label, query, hits, remote, ms, error, waiting }: waiting until it can run
+    remote: null,            // { url, state: opening | ready | error, size, bytes, ms, error } of ?index=URL
     warnings: [],
     error: null,
   };
@@ -185,7 +189,7 @@ export function createGallery({ post, openPair, onChange }) {
   }
 
   function canSearch(query) {
-    if (g.state !== "ready") return false;
+    if (g.state !== "ready" || g.remote?.state === "opening") return false;
     const indexing = (key) => g.queue.some((q) => q.key === key) || [...g.inflight.values()].some((q) => q.key === key);
     return query.key == null || !indexing(query.key);
   }
@@ -200,9 +204,30 @@ export function createGallery({ post, openPair, onChange }) {
 
   const file = (it) => new File([it.work], it.name, { type: it.work.type || "image/jpeg" });
 
+  const remoteUrl = new URLSearchParams(location.search).get("index");
+
+  function openRemote() {
+    if (!remoteUrl || g.remote?.state === "opening" || g.remote?.state === "ready") return;
+    let url;
+    try {
+      url = new URL(remoteUrl, location.href).href;
+    } catch {
+      g.remote = { url: remoteUrl, state: "error", error: "not a URL" };
+      return;
+    }
+    g.remote = { url, state: "opening" };
+    post({ type: "gallery-open-remote", id: nextId(), url });
+  }
+
   const on = {
+    "gallery-remote-opened"({ url, size, bytes, ms }) {
+      g.remote = { url, state: "ready", size, bytes, ms };
+      runWaitingSearch();
+      render();
+    },
     "gallery-opened"({ ids, workers, warning }) {
       g.state = "ready";
+      openRemote();
       g.parallel = workers;
       if (warning) g.warnings.push(warning);
       const indexed = new Set(ids);
@@ -228,9 +253,9 @@ export function createGallery({ post, openPair, onChange }) {
       if (++g.unsaved >= Math.max(SAVE_EVERY, g.items.size / 4)) save();
       render();
     },
-    "gallery-results"({ id, hits, ms }) {
+    "gallery-results"({ id, hits, remote, ms }) {
       if (g.search?.id !== id) return;
-      Object.assign(g.search, { hits, ms });
+      Object.assign(g.search, { hits, remote, ms });
       renderResults();
       render();
     },
@@ -253,6 +278,8 @@ export function createGallery({ post, openPair, onChange }) {
         pump();
       } else if (op === "gallery-search" && g.search?.id === id) {
         g.search.error = `Search failed: ${message}`;
+      } else if (op === "gallery-open-remote") {
+        g.remote = { ...g.remote, state: "error", error: message };
       } else if (op === "gallery-open") {
         g.state = "error";
         g.error = `The collection could not be opened: ${message}`;
@@ -301,11 +328,25 @@ export function createGallery({ post, openPair, onChange }) {
     $("gallery-count").textContent = String(g.items.size);
     $("gallery-error").textContent = g.search?.error || g.error || "";
     $("gallery-error").hidden = !(g.search?.error || g.error);
+    const r = $("remote-status");
+    r.hidden = !g.remote;
+    r.dataset.state = g.remote?.state ?? "";
+    if (g.remote) r.textContent = remoteText(g.remote);
     const w = $("gallery-warnings");
     w.hidden = !g.warnings.length;
     w.replaceChildren(...g.warnings.slice(-20).map((t) => Object.assign(document.createElement("li"), { textContent: t })));
     onChange?.();
   }
+
+  function remoteText(remote) {
+    const name = remoteName(remote.url);
+    if (remote.state === "opening") return `Opening the collection at ${name}…`;
+    if (remote.state === "error") return `The collection at ${remote.url} could not be opened: ${remote.error}`;
+    const kb = (remote.bytes / 1e3).toFixed(0);
+    return `Also searching the collection at ${name}: ${remote.size} photos (opened in ${(remote.ms / 1000).toFixed(1)} s, ${kb} KB)`;
+  }
+
+  const remoteName = (url) => { const u = new URL(url); return u.host + u.pathname; };
 
   function tile(it, testid) {
     const el = document.createElement("button");
@@ -336,22 +377,42 @@ export function createGallery({ post, openPair, onChange }) {
     // Hits of photos no longer shown (removed meanwhile) are left out, and said to be.
     const shown = s.hits.filter((h) => g.items.has(h.id));
     const left = s.hits.length - shown.length;
-    const note = !s.hits.length ? ": nothing else in the collection" : left ? ` (${left} since removed, not shown)` : "";
+    const note = !s.hits.length ? (g.items.size ? ": nothing else in the collection" : "")
+      : left ? ` (${left} since removed, not shown)` : "";
     $("results-for").textContent = `${s.label} (${(s.ms / 1000).toFixed(1)} s)${note}`;
+    const query = () => (s.query.key != null ? file(g.items.get(s.query.key)) : s.query.file);
     $("gallery-results").replaceChildren(...shown.map((h) => {
       const it = g.items.get(h.id);
-      const el = tile(it, "gallery-result");
-      el.classList.toggle("same-place", h.samePlace === true);
-      const facts = document.createElement("span");
-      facts.className = "facts";
-      facts.textContent = `score ${h.score.toFixed(3)}${h.reranked ? ` · ${h.inliers} inliers · re-ranked` : ""}`;
-      el.append(facts);
-      el.addEventListener("click", () => {
-        const query = s.query.key != null ? file(g.items.get(s.query.key)) : s.query.file;
-        openPair(query, file(it));
-      });
-      return el;
+      return resultTile(it, h, async () => openPair(query(), file(it)));
     }));
+    const remote = s.remote;
+    $("remote-results-title").hidden = !remote;
+    $("gallery-remote-results").replaceChildren();
+    if (!remote || !g.remote) return;
+    const base = g.remote.url;
+    $("remote-name").textContent = remoteName(base);
+    $("remote-facts").textContent = `(${remote.hits.length} best, ${(remote.bytes / 1e3).toFixed(0)} KB fetched)`;
+    $("gallery-remote-results").replaceChildren(...remote.hits.map((h) => {
+      const url = new URL(h.id, base).href;
+      const it = { key: h.id, name: h.id.split("/").pop(), url };
+      return resultTile(it, h, async () => {
+        const response = await fetch(url);
+        if (!response.ok) throw new Error(`HTTP ${response.status} for ${url}`);
+        openPair(query(), new File([await response.blob()], it.name, { type: response.headers.get("Content-Type") || "image/jpeg" }));
+      }, "gallery-remote-result");
+    }));
+  }
+
+  function resultTile(it, h, open, testid = "gallery-result") {
+    const el = tile(it, testid);
+    el.classList.toggle("same-place", h.samePlace === true);
+    el.dataset.id = h.id;
+    const facts = document.createElement("span");
+    facts.className = "facts";
+    facts.textContent = `score ${h.score.toFixed(3)}${h.reranked ? ` · ${h.inliers} inliers · re-ranked` : ""}`;
+    el.append(facts);
+    el.addEventListener("click", () => open().catch((e) => { g.warnings.push(`${it.key}: ${errorText(e)}`); render(); }));
+    return el;
   }
 
   // Wiring.
@@ -383,6 +444,7 @@ export function createGallery({ post, openPair, onChange }) {
     g.queue.unshift(...g.inflight.values());
     g.inflight.clear();
     g.search = null;
+    g.remote = null;
     g.state = "closed";
     open();
   }

@@ -35,7 +35,8 @@ self.addEventListener("fetch", (event) => {
   if (request.method !== "GET" || new URL(request.url).origin !== self.location.origin) return;
   event.respondWith(fetch(request)
     .then((response) => {
-      if (response.ok) {
+      // Partial answers (a collection's index read by ranges) cannot be cached.
+      if (response.ok && response.status !== 206 && !request.headers.has("range")) {
         const copy = response.clone();
         event.waitUntil(caches.open(CACHE).then((c) => c.put(request, copy)));
       }

@@ -19,8 +19,13 @@
 // Photos are extracted by a pool of extractor.js workers, `workers` of them (one per core, at
 // most four; one on WebGPU), so up to that many adds run at once and may finish out of order;
 // the pool stops when idle, to give back its memory.
-//   { type: "gallery-search", id, query, top, rerank } -> { type: "gallery-results", id, hits, ms }
-//                                                (query: { key } of an indexed photo, or { blob })
+//   { type: "gallery-search", id, query, top, rerank } -> { type: "gallery-results", id, hits, remote?, ms }
+//                                                (query: { key } of an indexed photo, or { blob }; remote:
+//                                                { hits, bytes } of the collection opened from a URL, bytes
+//                                                its requests fetched for this search)
+//   { type: "gallery-open-remote", id, url }  -> { type: "gallery-remote-opened", id, url, size, bytes, ms }
+//                                                (an index file on a web server, `ur2kid export`, searched
+//                                                beside the user's photos; read-only, kept until reopened)
 //   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
 //   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
 // Errors carry the library's `code` (ErrorCode in the package's types) where it has one, and
@@ -47,7 +52,7 @@ const features = {};  // slot -> Features
 const inputs = {};    // slot -> the photo's bytes, for synthesised views
 /** @type {"auto" | "webgpu" | "cpu"} */
 let backendChoice = "auto";
-/** @type {{ matcher: import("./pkg/ur2kid.js").Matcher, index: import("./pkg/ur2kid.js").Index, backend: string, api: import("./pkg/load.js").Build } | null} */
+/** @type {{ matcher: import("./pkg/ur2kid.js").Matcher, index: import("./pkg/ur2kid.js").Index, backend: string, api: import("./pkg/load.js").Build, remote: { url: string, index: import("./pkg/ur2kid.js").Index } | null } | null} */
 let gallery = null;
 const removedSince = new Map();   // key -> when it was last removed
 /** The build in use. @type {import("./pkg/load.js").Build | null} */
@@ -146,10 +151,14 @@ async function openGallery(bytes) {
     index = m.createIndex();
     warning = `the saved index could not be read (${errorText(e)}); the photos are indexed again`;
   }
+  const remoteUrl = gallery?.remote?.url;
+  gallery?.remote?.index.free();
   gallery?.index.free();
   gallery?.matcher.free();
   stopPool();
-  gallery = { matcher: m, index, backend: backendChoice, api };
+  gallery = { matcher: m, index, backend: backendChoice, api, remote: null };
+  // A collection opened from a URL follows the new matcher too.
+  if (remoteUrl) gallery.remote = { url: remoteUrl, index: await api.Index.open(remoteUrl, m) };
   return warning;
 }
 
@@ -269,18 +278,33 @@ const galleryHandlers = {
     }).catch((e) => toGallery({ type: "error", op: "gallery-add", id, code: e?.code, message: errorText(e) }));
   },
   async "gallery-search"({ id, query, top, rerank }) {
-    const { index } = requireGallery();
+    const { index, matcher: m, remote } = requireGallery();
     const t0 = performance.now();
-    let hits;
+    let hits, f;
     if (query.key != null) {
-      const f = index.get(query.key);
+      f = index.get(query.key);
       if (!f) throw new Error(`${query.key} is not in the collection`);
       // One more, as the photo finds itself first.
       hits = (await index.search(f, { top: top + 1, rerank: rerank + 1 })).filter((h) => h.id !== query.key).slice(0, top);
     } else {
-      hits = await withGalleryImage(api, query.blob, (input) => index.search(input, { top, rerank }));
+      f = await withGalleryImage(api, query.blob, (input) => m.extract(input));
+      hits = await index.search(f, { top, rerank });
     }
-    toGallery({ type: "gallery-results", id, hits, ms: performance.now() - t0 });
+    let found;
+    if (remote) {
+      const before = remote.index.bytesFetched;
+      found = { hits: await remote.index.search(f, { top, rerank }), bytes: remote.index.bytesFetched - before };
+    }
+    toGallery({ type: "gallery-results", id, hits, remote: found, ms: performance.now() - t0 });
+  },
+  async "gallery-open-remote"({ id, url }) {
+    const g = requireGallery();
+    const t0 = performance.now();
+    const index = await api.Index.open(url, g.matcher);
+    if (gallery !== g) { index.free(); throw new Error("the gallery was reopened"); }
+    g.remote?.index.free();
+    g.remote = { url, index };
+    toGallery({ type: "gallery-remote-opened", id, url, size: index.size, bytes: index.bytesFetched, ms: performance.now() - t0 });
   },
   async "gallery-remove"({ id, keys }) {
     const { index } = requireGallery();

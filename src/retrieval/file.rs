@@ -206,8 +206,7 @@ pub fn prefix_len(start: &[u8]) -> Result<Option<usize>> {
     if version == 2 {
         return Err(Error::Damaged("index format version 2 is read whole, not by parts".into()));
     }
-    let header: Header =
-        serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    let header: Header = serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
     let (g, n) = (header.settings.global_dim as u64, header.photos as u64);
     let len = 16 + header_len as u64 + header.ids_bytes as u64 + n.saturating_mul(g + TABLE_ENTRY as u64);
     usize::try_from(len).map(Some).map_err(|_| Error::Damaged(format!("index header: {len} bytes before its records")))
@@ -219,8 +218,7 @@ type Ids = Vec<(String, u64)>;
 /// The settings, ids, global descriptors and record table of a version 3 file, `r` left at
 /// its records.
 fn read_prefix<'a>(header: &[u8], r: &mut Reader<'a>) -> Result<(Index, Ids, &'a [u8])> {
-    let header: Header =
-        serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+    let header: Header = serde_json::from_slice(header).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
     header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
     let mut index = Index::with_packing(header.packing)?;
     let (g, n) = (header.settings.global_dim, header.photos);
@@ -228,7 +226,10 @@ fn read_prefix<'a>(header: &[u8], r: &mut Reader<'a>) -> Result<(Index, Ids, &'a
         return Err(Error::Damaged(format!("index header: global descriptors of {g} components")));
     }
     if n > 0 && !(1..=SparseFeatures::MAX_DIM).contains(&header.settings.descriptor_dim) {
-        return Err(Error::Damaged(format!("index header: descriptors of {} components", header.settings.descriptor_dim)));
+        return Err(Error::Damaged(format!(
+            "index header: descriptors of {} components",
+            header.settings.descriptor_dim
+        )));
     }
     let ids = read_ids(&mut r.sub(header.ids_bytes)?, n)?;
     r.ensure(n.saturating_mul(g + TABLE_ENTRY))?;

@@ -116,7 +116,9 @@ impl Shortlist {
     /// The hits to re-rank whose records are kept elsewhere: their ids and where the records are.
     pub fn wanted(&self) -> Vec<(String, RecordRef)> {
         let wanted = self.hits.iter().zip(&self.candidates);
-        wanted.filter_map(|(h, c)| if let Candidate::Wanted(r, _) = c { Some((h.id.clone(), *r)) } else { None }).collect()
+        wanted
+            .filter_map(|(h, c)| if let Candidate::Wanted(r, _) = c { Some((h.id.clone(), *r)) } else { None })
+            .collect()
     }
 
     /// Leaves hit `id` out of the re-ranking (its record could not be had), in its global rank.
@@ -144,7 +146,8 @@ impl Shortlist {
             )));
         }
         let (dim, packing) = self.unpacking;
-        let features = packed::unpack(record, dim, &packing, std::mem::take(global)).map_err(|e| damaged(e.to_string()))?;
+        let features =
+            packed::unpack(record, dim, &packing, std::mem::take(global)).map_err(|e| damaged(e.to_string()))?;
         *slot = Candidate::Ready(features);
         Ok(())
     }
@@ -164,7 +167,10 @@ impl Shortlist {
                 Candidate::Ready(f) => ready.push((hit, f)),
                 Candidate::Skipped => rest.push(hit),
                 Candidate::Wanted(..) => {
-                    return Err(Error::InvalidArgument(format!("re-ranking: the record of {:?} was not given", hit.id)));
+                    return Err(Error::InvalidArgument(format!(
+                        "re-ranking: the record of {:?} was not given",
+                        hit.id
+                    )));
                 }
             }
         }
@@ -296,7 +302,13 @@ impl Index {
 
     /// The record of `features` once they are checked against the index (taking its
     /// settings when it has none yet).
-    fn pack_checked(&mut self, id: &str, f: &SparseFeatures, extraction: &Config, features_id: &str) -> Result<Vec<u8>> {
+    fn pack_checked(
+        &mut self,
+        id: &str,
+        f: &SparseFeatures,
+        extraction: &Config,
+        features_id: &str,
+    ) -> Result<Vec<u8>> {
         let settings = IndexSettings {
             descriptor_dim: f.descriptor_dim,
             global_dim: f.global.len(),

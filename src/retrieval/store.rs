@@ -75,7 +75,10 @@ impl Store {
             let (mut rows, mut records) = (tx.open_table(PHOTOS)?, tx.open_table(RECORDS)?);
             for (i, e) in index.entries.iter().enumerate() {
                 let Stored::Held(record) = &e.record else {
-                    return Err(Failed::Ours(Error::InvalidArgument(format!("photo {:?}: its record is elsewhere", e.id))));
+                    return Err(Failed::Ours(Error::InvalidArgument(format!(
+                        "photo {:?}: its record is elsewhere",
+                        e.id
+                    ))));
                 };
                 let global = index.globals.row_bytes(i);
                 rows.insert(e.id.as_str(), &photo_row(e.stamp, record, global)[..])?;
@@ -115,7 +118,12 @@ impl Store {
 
     /// Adds photos (id, features, stamp), replacing those of the same ids, in one
     /// transaction: all of them or, on an error, none.
-    pub fn add(&mut self, photos: &[(&str, &SparseFeatures, u64)], extraction: &Config, features_id: &str) -> Result<()> {
+    pub fn add(
+        &mut self,
+        photos: &[(&str, &SparseFeatures, u64)],
+        extraction: &Config,
+        features_id: &str,
+    ) -> Result<()> {
         self.commit_changes(|tx, index| {
             let (mut rows, mut records) = (tx.open_table(PHOTOS)?, tx.open_table(RECORDS)?);
             for &(id, f, stamp) in photos {
@@ -194,7 +202,8 @@ impl Store {
             Ok(tx.open_table(RECORDS)?.get(id)?.map(|v| v.value().to_vec()))
         };
         let record = guarded(&self.path, || read().map_err(|e| read_error(&self.path, e)))?;
-        let record = record.ok_or_else(|| Error::Damaged(format!("{}: photo {id:?} has no record", self.path.display())))?;
+        let record =
+            record.ok_or_else(|| Error::Damaged(format!("{}: photo {id:?} has no record", self.path.display())))?;
         Ok(record)
     }
 

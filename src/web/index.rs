@@ -8,6 +8,7 @@ use wasm_bindgen::prelude::*;
 use wasm_bindgen_futures::future_to_promise;
 
 use super::convert::{features_to_js, option_pairs, set, timings_to_js};
+use super::http::{self, Remote};
 use super::input::bytes_of;
 use super::js_error;
 use super::matcher::{Inner, Matcher};
@@ -22,6 +23,8 @@ pub struct Index {
     /// Borrowed only between awaits, so that calls made while another one waits never clash.
     pub(super) index: Rc<RefCell<retrieval::Index>>,
     pub(super) matcher: Rc<Inner>,
+    /// Where the records are of an index opened from a URL by parts.
+    pub(super) remote: Option<Rc<Remote>>,
 }
 
 #[wasm_bindgen]
@@ -39,10 +42,34 @@ impl Index {
         let index = retrieval::Index::from_bytes(&bytes).map_err(js_error)?;
         let engine = &matcher.inner.engine;
         index.expect_features(&engine.features_id(engine.config())).map_err(js_error)?;
-        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: matcher.inner.clone() })
+        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: matcher.inner.clone(), remote: None })
     }
 
-    /// The versioned binary form, for `Index.fromBytes`.
+    /// `await Index.open(url, matcher)`: an index file on a web server (`ur2kid export`),
+    /// read-only. Its first parts (ids, global descriptors) come in one or two range
+    /// requests; a search fetches the records of the hits it re-ranks, a range each. A server
+    /// that ignores ranges sends the whole file, which then serves as well. Cross-origin, the
+    /// server must allow it (CORS) and expose `Content-Range`.
+    #[wasm_bindgen(js_name = "open", unchecked_return_type = "Promise<Index>")]
+    pub fn open(url: String, matcher: &Matcher) -> Promise {
+        let inner = matcher.inner.clone();
+        future_to_promise(async move {
+            let (index, remote) = http::open(&url).await.map_err(js_error)?;
+            let engine = &inner.engine;
+            index.expect_features(&engine.features_id(engine.config())).map_err(js_error)?;
+            let remote = remote.map(Rc::new);
+            Ok(Index { index: Rc::new(RefCell::new(index)), matcher: inner, remote }.into())
+        })
+    }
+
+    /// Bytes this index fetched over HTTP (0 for one made or read here).
+    #[wasm_bindgen(getter, js_name = "bytesFetched")]
+    pub fn bytes_fetched(&self) -> f64 {
+        self.remote.as_ref().map_or(0.0, |r| r.fetched.get() as f64)
+    }
+
+    /// The versioned binary form, for `Index.fromBytes` (not of an index opened from a URL by
+    /// parts: its records are on the server).
     #[wasm_bindgen(js_name = "toBytes")]
     pub fn to_bytes(&self) -> std::result::Result<Uint8Array, JsValue> {
         Ok(Uint8Array::from(&self.index.borrow().to_bytes().map_err(js_error)?[..]))
@@ -64,8 +91,16 @@ impl Index {
     }
 
     /// Removes a photo; false if it was not there.
-    pub fn remove(&self, id: &str) -> bool {
-        self.index.borrow_mut().remove(id)
+    pub fn remove(&self, id: &str) -> std::result::Result<bool, JsValue> {
+        self.writable().map_err(js_error)?;
+        Ok(self.index.borrow_mut().remove(id))
+    }
+
+    fn writable(&self) -> Result<()> {
+        match self.remote {
+            Some(_) => Err(Error::InvalidArgument("an index opened from a URL is read-only".into())),
+            None => Ok(()),
+        }
     }
 
     /// Adds a photo (an image, or features from `extract`) under `id`, replacing one of the
@@ -76,8 +111,9 @@ impl Index {
         #[wasm_bindgen(unchecked_param_type = "string")] id: JsValue,
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] image: JsValue,
     ) -> Promise {
-        let (index, inner) = (self.index.clone(), self.matcher.clone());
+        let (index, inner, writable) = (self.index.clone(), self.matcher.clone(), self.writable());
         future_to_promise(async move {
+            writable.map_err(js_error)?;
             let id = id_of(&id).map_err(js_error)?;
             let config = inner.engine.config();
             let (f, extracted) =
@@ -102,18 +138,22 @@ impl Index {
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] query: JsValue,
         #[wasm_bindgen(unchecked_optional_param_type = "SearchOptions")] options: JsValue,
     ) -> Promise {
-        let (index, inner) = (self.index.clone(), self.matcher.clone());
+        let (index, inner, remote) = (self.index.clone(), self.matcher.clone(), self.remote.clone());
         future_to_promise(async move {
             let (top, rerank) = search_options(&options).map_err(js_error)?;
             index.borrow().expect_features(&inner.engine.features_id(inner.engine.config())).map_err(js_error)?;
             let (q, _) = inner.features(&query, inner.engine.config()).await.map_err(js_error)?;
-            let shortlist = index.borrow().shortlist(&q.sparse.global, top, rerank).map_err(js_error)?;
+            let mut shortlist = index.borrow().shortlist(&q.sparse.global, top, rerank).map_err(js_error)?;
+            if let Some(remote) = remote {
+                remote.supply(&mut shortlist).await.map_err(js_error)?;
+            }
             let hits = shortlist.rerank(&inner.engine, &q.sparse).await.map_err(js_error)?;
             Ok(hits.iter().map(hit_to_js).collect::<Array>().into())
         })
     }
 
-    /// The sparse features of a photo (no dense maps), or undefined.
+    /// The sparse features of a photo (no dense maps), or undefined (also for a photo of an
+    /// index opened from a URL, whose features are on the server).
     #[wasm_bindgen(unchecked_return_type = "Features | undefined")]
     pub fn get(&self, id: &str) -> JsValue {
         match self.index.borrow().features(id) {

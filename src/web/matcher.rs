@@ -157,7 +157,7 @@ impl Matcher {
             }
         }
         let index = retrieval::Index::with_packing(packing).map_err(js_error)?;
-        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone() })
+        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone(), remote: None })
     }
 }
 

@@ -2,10 +2,12 @@
 //! Results are plain objects with typed arrays, so they cross `postMessage` unchanged.
 //!
 //! [`Matcher`] (`matcher`) extracts and matches, [`Index`] (`index`) searches a collection;
-//! `convert` turns results into plain objects and back, `input` reads images and weights; the
+//! `convert` turns results into plain objects and back, `input` reads images and weights,
+//! `http` reads an index file from a server by ranges; the
 //! TypeScript declarations are in `types.d.ts`.
 
 mod convert;
+mod http;
 mod index;
 mod input;
 mod matcher;

@@ -48,3 +48,53 @@ export async function startServer(dir, { isolated = true } = {}) {
   server.kill();
   throw new Error(`the test server did not start on port ${port}: ${stderr.trim()}`);
 }
+
+// A static server as a CDN serves an index file: byte ranges (206), CORS with Content-Range
+// exposed, and resources readable cross-origin (the page is cross-origin isolated). Each
+// top-level folder of the URL picks a behaviour over the same files of `dir`: /ok/ as said,
+// /noranges/ ignores Range (whole files, 200), /corrupt/ flips one byte of each range that does
+// not start at 0 (a record). `server.sent` counts the bytes of index files (not photos) sent
+// per mode; `server.url`.
+export async function startRangeServer(dir) {
+  const http = await import("node:http");
+  const fs = await import("node:fs");
+  const sent = { ok: 0, noranges: 0, corrupt: 0 };
+  const server = http.createServer((req, res) => {
+    const headers = {
+      "Access-Control-Allow-Origin": "*",
+      "Access-Control-Allow-Headers": "Range",
+      "Access-Control-Expose-Headers": "Content-Range, Content-Length",
+      "Cross-Origin-Resource-Policy": "cross-origin",
+    };
+    if (req.method === "OPTIONS") { res.writeHead(204, headers); res.end(); return; }
+    const [, mode, ...rest] = decodeURIComponent(new URL(req.url, "http://x").pathname).split("/");
+    const file = path.join(dir, ...rest);
+    if (!(mode in sent) || !file.startsWith(dir) || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
+      res.writeHead(404, headers); res.end(); return;
+    }
+    const size = fs.statSync(file).size;
+    const type = file.endsWith(".jpg") ? "image/jpeg" : "application/octet-stream";
+    const m = /^bytes=(\d+)-(\d*)$/.exec(req.headers.range ?? "");
+    if (!m || mode === "noranges") {
+      const body = fs.readFileSync(file);
+      if (!file.endsWith(".jpg")) sent[mode] += body.length;
+      res.writeHead(200, { ...headers, "Content-Type": type, "Content-Length": size, "Accept-Ranges": mode === "noranges" ? "none" : "bytes" });
+      res.end(body);
+      return;
+    }
+    const from = Number(m[1]);
+    const to = Math.min(size - 1, m[2] ? Number(m[2]) : size - 1);
+    if (from >= size || to < from) { res.writeHead(416, { ...headers, "Content-Range": `bytes */${size}` }); res.end(); return; }
+    const fd = fs.openSync(file, "r");
+    const body = Buffer.alloc(to - from + 1);
+    fs.readSync(fd, body, 0, body.length, from);
+    fs.closeSync(fd);
+    if (mode === "corrupt" && from > 0) body[body.length >> 1] ^= 0x20;
+    if (!file.endsWith(".jpg")) sent[mode] += body.length;
+    res.writeHead(206, { ...headers, "Content-Type": type, "Content-Length": body.length, "Content-Range": `bytes ${from}-${to}/${size}` });
+    res.end(body);
+  });
+  const port = await freePort();
+  await new Promise((resolve) => server.listen(port, "127.0.0.1", resolve));
+  return Object.assign(server, { url: `http://127.0.0.1:${port}/`, sent });
+}

@@ -203,40 +203,29 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
     eprintln!("{} photos in the index, {} new or changed files", store.index().len(), todo.len());
     let started = std::time::Instant::now();
     let (mut added, mut passed, mut bad) = (0, 0, 0);
-    let max_pixels = model.config().max_pixels;
-    // The next photos are decoded on a thread of their own while the network runs on this
-    // one; at most two wait decoded, so memory stays bounded.
-    std::thread::scope(|scope| -> Result<()> {
-        let (decoded, photos) = std::sync::mpsc::sync_channel(2);
-        let paths = &todo;
-        scope.spawn(move || {
-            for (path, ..) in paths {
-                if decoded.send(ur2kid::image::open_with(path, max_pixels)).is_err() {
-                    break;
-                }
+    let mut k = 0;
+    extract_all(model, &todo, |i, features| {
+        let (path, id, s) = &todo[i];
+        match features {
+            // Each photo is committed as it is done: an interrupted run resumes after it.
+            Ok(f) => {
+                store.add(&[(id, &f.sparse, *s)], model.config(), &features_id)?;
+                added += 1;
             }
-        });
-        for (k, ((path, id, s), img)) in todo.iter().zip(photos).enumerate() {
-            match img.and_then(|img| pollster::block_on(model.extract(&img))) {
-                // Each photo is committed as it is done: an interrupted run resumes after it.
-                Ok(f) => {
-                    store.add(&[(id, &f.sparse, *s)], model.config(), &features_id)?;
-                    added += 1;
-                }
-                Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
-                    eprintln!("\rskipped, not a photo: {}", path.display());
-                    passed += 1;
-                }
-                Err(e) if is_per_input(&e) => {
-                    eprintln!("\rur2kid: {e}");
-                    bad += 1;
-                }
-                Err(e) => return Err(e),
+            Err(e) if is_per_input(&e) && !looks_like_photo(path) => {
+                eprintln!("\rskipped, not a photo: {}", path.display());
+                passed += 1;
             }
-            let rate = (k + 1) as f64 / started.elapsed().as_secs_f64();
-            let left = (todo.len() - k - 1) as f64 / rate;
-            eprint!("\rindexing {}/{} ({rate:.1} photos/s, {} left)   ", k + 1, todo.len(), duration(left));
+            Err(e) if is_per_input(&e) => {
+                eprintln!("\rur2kid: {e}");
+                bad += 1;
+            }
+            Err(e) => return Err(e),
         }
+        k += 1;
+        let rate = k as f64 / started.elapsed().as_secs_f64();
+        let left = (todo.len() - k) as f64 / rate;
+        eprint!("\rindexing {k}/{} ({rate:.1} photos/s, {} left)   ", todo.len(), duration(left));
         Ok(())
     })?;
     if added > 0 {
@@ -249,6 +238,61 @@ pub fn index(model: &Ur2kid, dirs: &[PathBuf], out: &Path, packing: (Option<u8>,
     let n = store.index().len();
     println!("{}: {n} photos ({added} added, {bad} bad, {passed} not photos)", out.display());
     Ok(bad)
+}
+
+/// Photos extracted at once, at most: each takes about 110 MB.
+const MAX_EXTRACTORS: usize = 4;
+
+/// Decodes and extracts the photos of `todo` on threads of their own (one decoding, then an
+/// extractor per core, at most [`MAX_EXTRACTORS`], each on its own share of the cores), and
+/// gives each photo's features to `done` on this thread, by its place in `todo`, as they come
+/// (not in order). One photo on each core keeps them all busy, where one photo on all of them
+/// left a third of the second idle (the network's serial parts): 1.3x the photos a second on
+/// two cores (docs/benchmarks.md). At most two photos wait at each step, so memory stays
+/// bounded; an error of `done` stops the rest.
+fn extract_all(
+    model: &Ur2kid,
+    todo: &[(PathBuf, String, u64)],
+    mut done: impl FnMut(usize, Result<Features>) -> Result<()>,
+) -> Result<()> {
+    use std::sync::{Arc, Mutex, mpsc};
+    let max_pixels = model.config().max_pixels;
+    std::thread::scope(|scope| {
+        let (decoded, to_extract) = mpsc::sync_channel(2);
+        scope.spawn(move || {
+            for (i, (path, ..)) in todo.iter().enumerate() {
+                if decoded.send((i, ur2kid::image::open_with(path, max_pixels))).is_err() {
+                    break;
+                }
+            }
+        });
+        // Shared by the extractors, and dropped with the last of them: the decoder then stops.
+        let to_extract = Arc::new(Mutex::new(to_extract));
+        let (extracted, results) = mpsc::sync_channel(2);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let extractors = cores.min(MAX_EXTRACTORS);
+        for _ in 0..extractors {
+            let (to_extract, extracted) = (to_extract.clone(), extracted.clone());
+            // The network's parallel loops (rayon's) run on this extractor's own threads.
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(cores / extractors).build();
+            let pool = pool.map_err(|e| Error::Backend(format!("a thread pool for extraction: {e}")))?;
+            scope.spawn(move || {
+                loop {
+                    let next = to_extract.lock().unwrap_or_else(|e| e.into_inner()).recv();
+                    let Ok((i, img)) = next else { break };
+                    let features = pool.install(|| img.and_then(|img| pollster::block_on(model.extract(&img))));
+                    if extracted.send((i, features)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop((to_extract, extracted));
+        for (i, features) in results {
+            done(i, features)?;
+        }
+        Ok(())
+    })
 }
 
 /// `export STORE --out FILE`: the index file a page opens over HTTP (written beside, then
