@@ -76,12 +76,10 @@ fn main() {
     println!("| store written ({photos} photos, 500 a transaction) | {written:.1} s |");
     println!("| store size | {:.1} MB, {:.1} KB a photo |", bytes as f64 / 1e6, bytes as f64 / 1e3 / photos as f64);
 
-    let (rss0, _) = memory_mb();
     let t0 = Instant::now();
     let store = Store::open(&path).expect("open");
     let opened = t0.elapsed().as_secs_f64() * 1e3;
-    let (rss1, _) = memory_mb();
-    println!("| open (ids, stamps, 8-bit global descriptors) | {opened:.0} ms, +{:.0} MB resident |", rss1 - rss0);
+    println!("| open (ids, stamps, 8-bit global descriptors) | {opened:.0} ms |");
     let mut global_ms = Vec::new();
     let mut rerank_ms = Vec::new();
     for p in queries.iter().take(11) {
@@ -105,6 +103,8 @@ fn main() {
         "| a query, 20 re-ranked (median of 11; the query's extraction apart) | {:.0} ms |",
         median(&mut rerank_ms)
     );
+    // The bench's own copies of the real features are most of it: `ur2kid search` gives the
+    // search's own peak.
     println!(
         "| memory: resident before the store / peak while searching | {before:.0} MB / {peak:.0} MB (global descriptors: {:.1} MB) |",
         photos as f64 * 256.0 / 1e6
