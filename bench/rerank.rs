@@ -74,7 +74,7 @@ fn main() {
         sizes.push((name, index.to_bytes().unwrap().len(), set.len(), keypoints));
         let label = |hit: &Hit| set[hit.id.parse::<usize>().expect("ids are positions")].1;
         // Each query once, re-ranked as deep as the deepest row; shallower rows re-sort the
-        // first K global hits by the same evidence.
+        // first K global hits in the same order.
         let mut per_depth = vec![(RetrievalScores::default(), 0.0f64); depths.len() + 1];
         // What a perfect re-ranking of the first K hits would reach: the ceiling of each row.
         let mut ceilings = vec![RetrievalScores::default(); depths.len()];
@@ -88,11 +88,11 @@ fn main() {
             let deep_ms = t.elapsed().as_secs_f64() * 1e3;
             let inliers: std::collections::HashMap<&str, usize> =
                 deep.iter().filter_map(|h| Some((h.id.as_str(), h.inliers?))).collect();
-            let evidence = |h: &Hit| model.same_place_evidence(model.config().global, h.score, inliers[h.id.as_str()]);
+            let with_inliers = |h: &Hit| Hit { inliers: inliers.get(h.id.as_str()).copied(), ..h.clone() };
             for (row, depth) in std::iter::once(0).chain(depths.iter().copied()).enumerate() {
                 let mut ranked = global.clone();
                 let k = depth.min(ranked.len());
-                ranked[..k].sort_by(|a, b| evidence(b).total_cmp(&evidence(a)).then(b.score.total_cmp(&a.score)));
+                ranked[..k].sort_by(|a, b| ur2kid::retrieval::reranked_order(&with_inliers(a), &with_inliers(b)));
                 let rel: Vec<bool> = ranked.iter().map(|h| relevant(set[q].1, label(h))).collect();
                 let total = rel.iter().filter(|&&r| r).count();
                 if total > 0 {

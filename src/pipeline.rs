@@ -259,7 +259,7 @@ impl Ur2kid {
     /// The global descriptor: the trained pyramid's, or GeM of the four stages.
     async fn global_descriptor(&self, stages: &Stages, c3: &Tensor<4>, config: &Config) -> Result<Vec<f32>> {
         let global = match config.global {
-            GlobalHead::Fpn => self.heads()?.fpn.global(&Self::pyramid_input(stages)),
+            GlobalHead::Fpn => self.heads()?.global(&Self::pyramid_input(stages)),
             GlobalHead::Gem => {
                 global::global_descriptor(&[stages.c1.clone(), stages.c2.clone(), c3.clone(), stages.c4.clone()])
             }
@@ -519,15 +519,6 @@ impl Ur2kid {
         match self.same_place_rule(global) {
             Some(rule) => rule.judge(score, inliers),
             None => inliers >= FALLBACK_SAME_PLACE_INLIERS,
-        }
-    }
-
-    /// What the verdict weighs (`score + w ln(1 + inliers)` of the calibrated rule; the
-    /// inliers alone without one), to rank pairs by.
-    pub fn same_place_evidence(&self, global: GlobalHead, score: f32, inliers: usize) -> f64 {
-        match self.same_place_rule(global) {
-            Some(rule) => rule.evidence(score, inliers),
-            None => inliers as f64,
         }
     }
 

@@ -7,26 +7,8 @@ use ur2kid::features::global::cosine;
 use ur2kid::retrieval::{FORMAT_VERSION, Index};
 use ur2kid::{Config, SparseFeatures};
 
-fn unit(v: Vec<f32>) -> Vec<f32> {
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    v.into_iter().map(|x| x / n).collect()
-}
-
-/// A photo of `n` keypoints whose global descriptor points mostly along axis `axis`.
 fn features(axis: usize, n: usize) -> SparseFeatures {
-    let d = 8;
-    let global = unit((0..16).map(|i| if i == axis { 4.0 } else { 0.1 * ((i * 7 + axis) % 5) as f32 }).collect());
-    let descriptors =
-        (0..n).flat_map(|k| unit((0..d).map(|j| ((k * 3 + j + axis) % 7) as f32 + 0.5).collect())).collect();
-    SparseFeatures {
-        width: 640,
-        height: 480,
-        keypoints: (0..n).map(|k| [k as f32 * 1.5, 2.0 * k as f32 + 0.25]).collect(),
-        scores: (0..n).map(|k| 1.0 + k as f32).collect(),
-        descriptors,
-        descriptor_dim: d,
-        global,
-    }
+    common::sparse_features(axis, n, 8, 0.5)
 }
 
 #[test]
@@ -78,7 +60,8 @@ fn four_bit_descriptors_take_half_the_space_and_round_trip() {
     // An odd dimension: the last byte of a row holds one component.
     let mut odd = features(1, 40);
     odd.descriptor_dim = 5;
-    odd.descriptors = (0..40).flat_map(|k| unit((0..5).map(|j| ((k + 2 * j) % 6) as f32 - 2.5).collect())).collect();
+    odd.descriptors =
+        (0..40).flat_map(|k| common::unit((0..5).map(|j| ((k + 2 * j) % 6) as f32 - 2.5).collect())).collect();
     eight.add("a", &odd, 1, &config, "test").unwrap();
     four.add("a", &odd, 1, &config, "test").unwrap();
     let (b8, b4) = (eight.to_bytes().unwrap(), four.to_bytes().unwrap());

@@ -3,6 +3,8 @@
 //! first parts search, and its records are refused when they are the wrong bytes; damaged and
 //! foreign stores are clear errors, a damaged record leaves the rest usable.
 
+mod common;
+
 use std::path::PathBuf;
 
 use ur2kid::retrieval::file::prefix_len;
@@ -18,26 +20,8 @@ fn tmp(name: &str) -> PathBuf {
     path
 }
 
-fn unit(v: Vec<f32>) -> Vec<f32> {
-    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    v.into_iter().map(|x| x / n).collect()
-}
-
-/// A photo of `n` keypoints whose global descriptor points mostly along axis `axis`.
 fn features(axis: usize, n: usize) -> SparseFeatures {
-    let d = 16;
-    let global = unit((0..16).map(|i| if i == axis { 4.0 } else { 0.1 * ((i * 7 + axis) % 5) as f32 }).collect());
-    let descriptors =
-        (0..n).flat_map(|k| unit((0..d).map(|j| ((k * 3 + j + axis) % 7) as f32 - 3.2).collect())).collect();
-    SparseFeatures {
-        width: 640,
-        height: 480,
-        keypoints: (0..n).map(|k| [k as f32 * 1.5, 2.0 * k as f32 + 0.25]).collect(),
-        scores: (0..n).map(|k| 1.0 + k as f32).collect(),
-        descriptors,
-        descriptor_dim: d,
-        global,
-    }
+    common::sparse_features(axis, n, 16, -3.2)
 }
 
 #[test]

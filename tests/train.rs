@@ -141,15 +141,10 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
     let (heads, mut info) = Heads::from_bytes(shipped, &device).unwrap();
     info.validation.places = vec!["lund-street".into(), "sakharov-monument".into()];
     info.same_place_fpn = None;
-    let (bytes, report) = ur2kid::train::recalibrate(
-        &heads.to_bytes(&info).unwrap(),
-        &dir,
-        &dir.join("logs"),
-        3,
-        &device,
-        &common::weights_dir().join("ur2kid-lite0.bpk"),
-    )
-    .unwrap();
+    let weights = common::weights_dir().join("ur2kid-lite0.bpk");
+    let file = heads.to_bytes(&info).unwrap();
+    let (bytes, report) =
+        ur2kid::train::recalibrate(&file, (&dir, &dir.join("logs")), (3, None), &device, &weights).unwrap();
     eprintln!("{report}");
     let (back, back_info) = Heads::from_bytes(&bytes, &device).unwrap();
     let rule = back_info.same_place_fpn.expect("a rule for the pyramid");
@@ -158,6 +153,10 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
     assert!(back_info.training.ends_with("(ur2kid calibrate)"), "{}", back_info.training);
     assert_eq!(back_info.config, info.config);
     assert_eq!(student_difference(&heads, &back, &device), 0.0, "the heads themselves are not touched");
+    assert!(info.config.whitening.is_some() && back.whitening.is_some(), "the shipped whitening is kept");
+    // A whitening is fitted only on more training photos than dimensions.
+    let e = ur2kid::train::recalibrate(&file, (&dir, &dir.join("logs")), (3, Some(0.25)), &device, &weights);
+    assert!(e.is_err_and(|e| e.to_string().contains("too few training photos")));
     let csv = std::fs::read_to_string(dir.join("logs/verdict-pairs.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "photo_a,photo_b,same_place,fpn_score,gem_score,inliers,matches");
@@ -167,7 +166,13 @@ fn calibrate_fits_the_verdict_again_on_the_photos_the_heads_held_out() {
 
     let mut nowhere = info.clone();
     nowhere.validation.places.clear();
-    let err = ur2kid::train::recalibrate(&heads.to_bytes(&nowhere).unwrap(), &dir, &dir, 3, &device, Path::new("x"));
+    let err = ur2kid::train::recalibrate(
+        &heads.to_bytes(&nowhere).unwrap(),
+        (&dir, &dir),
+        (3, None),
+        &device,
+        Path::new("x"),
+    );
     assert!(err.is_err_and(|e| e.to_string().contains("no held-out places")));
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -243,6 +248,8 @@ fn a_tiny_run_trains_calibrates_and_writes_heads_that_load() {
     let bytes = std::fs::read(&out).unwrap();
     let (heads, info) = Heads::from_bytes(&bytes, &device).unwrap();
     assert_eq!(info.config.fpn_dim, 16);
+    // 16 training photos are too few to whiten a 64-d descriptor: skipped, and said.
+    assert!(info.config.whitening.is_none() && info.training.contains("no whitening"), "{}", info.training);
     assert_eq!(info.validation.places, ["lund-street", "sceaux-castle"]);
     assert!(info.same_place_fpn.is_some() && info.same_place_gem.is_some(), "{info:?}");
     assert!(report.starts_with(&info.training), "the report is kept in the file");

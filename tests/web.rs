@@ -13,10 +13,11 @@ mod fixtures {
     include!(concat!(env!("OUT_DIR"), "/fixtures.rs"));
 }
 
-// Floors for the dsc pair at max size 640, measured in wasm (ndarray): 0.998 and 283 inliers.
+// Floors for the dsc pair at max size 640.
 const MIN_INLIERS: u32 = 150;
-/// The trained FPN scores held-out same-place pairs 0.88 in the median, other places 0.73.
-const MIN_RETRIEVAL: f64 = 0.8;
+/// The trained FPN, whitened, scores held-out same-place pairs 0.56 in the median, other places
+/// 0.08 (docs/training/verdict-pairs.csv); this pair 0.68 natively at 640.
+const MIN_RETRIEVAL: f64 = 0.5;
 
 fn fixture(f: Result<&'static [u8], &'static str>) -> JsValue {
     Uint8Array::from(f.unwrap_or_else(|e| panic!("{e}"))).into()

@@ -8,9 +8,11 @@
 
 mod fpn;
 mod student;
+mod whitening;
 
 pub use fpn::{Fpn, upsample_nearest};
 pub use student::Student;
+pub use whitening::{Whitening, WhiteningConfig};
 
 use burn::module::Module;
 use burn::tensor::{Bytes, DType, Device};
@@ -52,6 +54,10 @@ pub struct HeadsConfig {
     pub fpn_dim: usize,
     /// The pyramid's stages are average-pooled over this many cells a side first.
     pub fpn_pool: usize,
+    /// The pyramid's descriptor whitened after pooling, when fitted (`ur2kid calibrate
+    /// --whiten`, or at the end of training).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub whitening: Option<WhiteningConfig>,
 }
 
 impl HeadsConfig {
@@ -64,6 +70,7 @@ impl HeadsConfig {
             stage_channels: stages.to_vec(),
             fpn_dim,
             fpn_pool,
+            whitening: None,
         }
     }
 }
@@ -135,6 +142,7 @@ impl HeadsInfo {
 pub struct Heads {
     pub student: Student,
     pub fpn: Fpn,
+    pub whitening: Option<Whitening>,
 }
 
 impl Heads {
@@ -142,6 +150,16 @@ impl Heads {
         Self {
             student: Student::random(&config.teacher_blocks, &config.student_dims, device),
             fpn: Fpn::random(&config.stage_channels, config.fpn_dim, config.fpn_pool, device),
+            whitening: config.whitening.as_ref().map(|w| Whitening::zeros(w, device)),
+        }
+    }
+
+    /// The pyramid's global descriptor `[1, 4 dim]`, whitened where the heads have a whitening.
+    pub fn global(&self, stages: &[burn::tensor::Tensor<4>]) -> burn::tensor::Tensor<2> {
+        let g = self.fpn.global(stages);
+        match &self.whitening {
+            Some(w) => w.apply(g),
+            None => g,
         }
     }
 

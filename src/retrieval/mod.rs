@@ -153,10 +153,8 @@ impl Shortlist {
     }
 
     /// Matches the query with each candidate (mutual nearest neighbours, RANSAC fundamental
-    /// matrix, no refinement) and orders them by what the same-place verdict weighs,
-    /// `score + w ln(1 + inliers)` with the calibrated `w` (inliers alone without trained
-    /// heads), ties by the global score; the rest follow in global order. Each re-ranked hit
-    /// carries its inliers and the verdict.
+    /// matrix, no refinement) and orders them by [`reranked_order`]; the rest follow in global
+    /// order. Each re-ranked hit carries its inliers and the same-place verdict.
     pub async fn rerank(self, model: &Ur2kid, query: &SparseFeatures) -> Result<Vec<Hit>> {
         let Shortlist { hits, candidates, top, .. } = self;
         let (mut ready, mut rest) = (Vec::with_capacity(candidates.len()), Vec::new());
@@ -177,19 +175,26 @@ impl Shortlist {
         let config =
             Config { refine: false, guided: false, model: GeometryModel::Fundamental, ..model.config().clone() };
         let q = Features::from(query.clone());
-        let mut evidence = Vec::with_capacity(ready.len());
+        let mut reranked = Vec::with_capacity(ready.len());
         for (mut hit, candidate) in ready {
             let r = model.match_with(&q, &Features::from(candidate), &config).await?;
             hit.inliers = Some(r.num_inliers);
             hit.same_place = Some(r.same_place);
-            evidence.push((model.same_place_evidence(config.global, hit.score, r.num_inliers), hit));
+            reranked.push(hit);
         }
-        evidence.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.score.total_cmp(&a.1.score)));
+        reranked.sort_by(reranked_order);
         // Re-ranked first, then the skipped and the rest in global order.
-        let mut hits: Vec<Hit> = evidence.into_iter().map(|(_, h)| h).chain(rest).chain(hits).collect();
+        let mut hits: Vec<Hit> = reranked.into_iter().chain(rest).chain(hits).collect();
         hits.truncate(top);
         Ok(hits)
     }
+}
+
+/// How re-ranked hits are ordered: by verified inliers, ties by the global score. (The
+/// same-place rule's `score + w ln(1 + inliers)` ranked worse once the global descriptor was
+/// whitened: UKBench-56 0.974 against 0.995, docs/benchmarks.md.)
+pub fn reranked_order(a: &Hit, b: &Hit) -> std::cmp::Ordering {
+    b.inliers.cmp(&a.inliers).then(b.score.total_cmp(&a.score))
 }
 
 pub struct Index {

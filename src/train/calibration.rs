@@ -181,38 +181,80 @@ fn places_and_halves(photos: &[Photo], places: &[usize]) -> std::collections::Ha
     place_and_half
 }
 
+/// Training photos a whitening is fitted on, at most (every k-th of the split's training part).
+pub const WHITENING_PHOTOS: usize = 600;
+
+/// Fits the whitening of the pyramid's descriptor (`beta`) on training photos (`train`:
+/// indices into `photos`, never held-out ones) and puts it in the heads and their config;
+/// `false` (the heads left without one) when there are no more photos than dimensions.
+pub(super) fn fit_whitening(
+    model: &mut Ur2kid,
+    (heads, info): (&mut Heads, &mut HeadsInfo),
+    (photos, train): (&[Photo], &[usize]),
+    beta: f64,
+) -> Result<bool> {
+    heads.whitening = None;
+    info.config.whitening = None;
+    model.install_heads((heads.clone(), info.clone()), 0)?;
+    let step = train.len().div_ceil(WHITENING_PHOTOS).max(1);
+    let config = Config { global: GlobalHead::Fpn, ..model.config().clone() };
+    let mut globals = Vec::new();
+    for &i in train.iter().step_by(step) {
+        let img = crate::image::open_with(&photos[i].path, config.max_pixels)?;
+        globals.push(pollster::block_on(model.extract_with(&img, &config))?.sparse.global);
+    }
+    if globals.len() <= globals.first().map_or(0, Vec::len) {
+        return Ok(false);
+    }
+    let (whitening, fitted) = crate::heads::Whitening::fit(&globals, beta, model.device())?;
+    heads.whitening = Some(whitening);
+    info.config.whitening = Some(fitted);
+    Ok(true)
+}
+
 /// `ur2kid calibrate`: the verdict of a heads file fitted again on the photos it held out
-/// (its metadata names them), with the report's verdict line replaced; returns the file's
-/// bytes and the report.
+/// (its metadata names them), with the report's verdict line replaced; with `whiten`, the
+/// global descriptor's whitening fitted anew first (that β, on its training photos). Returns
+/// the file's bytes and the report.
 pub fn recalibrate(
     file: &[u8],
-    data: &Path,
-    log_dir: &Path,
-    pairs: usize,
+    (data, log_dir): (&Path, &Path),
+    (pairs, whiten): (usize, Option<f64>),
     device: &Device,
     weights: &Path,
 ) -> Result<(Vec<u8>, String)> {
     let started = Instant::now();
     let device = device.clone().without_autodiff();
-    let (heads, mut info) = Heads::from_bytes(file, &device)?;
+    let (mut heads, mut info) = Heads::from_bytes(file, &device)?;
     let v = info.validation.clone();
     if v.places.is_empty() {
         return Err(Error::InvalidArgument("the heads file names no held-out places to calibrate on".into()));
     }
     let backbone = std::fs::read(weights).map_err(|e| Error::io(weights, e))?;
     let mut model = Ur2kid::from_bytes(&backbone, device.clone())?;
+    let photos = data::scan(data)?;
+    let split = data::split(&photos, &v.places, v.share, v.seed);
+    let mut whitened = String::new();
+    if let Some(beta) = whiten {
+        if !fit_whitening(&mut model, (&mut heads, &mut info), (&photos, &split.train), beta)? {
+            return Err(Error::InvalidArgument("too few training photos to fit a whitening".into()));
+        }
+        whitened = format!(
+            "; whitening β = {beta} on {} training photos",
+            info.config.whitening.as_ref().map_or(0, |w| w.photos)
+        );
+    }
     model.install_heads((heads.clone(), info.clone()), 0)?;
     // The seed the heads were trained with draws the same pairs as their training did.
     let settings = VerdictSettings { data, log_dir, pairs, seed: v.seed };
-    let photos = data::scan(data)?;
-    let split = data::split(&photos, &v.places, v.share, v.seed);
     std::fs::create_dir_all(log_dir).map_err(|e| Error::io(log_dir, e))?;
     let (fpn, gem, report) = calibrate_verdicts(&mut model, &photos, &split.val, &settings)?;
     (info.same_place_fpn, info.same_place_gem) = (Some(fpn), Some(gem));
-    let trained = info.training.split("; same-place verdict").next().unwrap_or_default().to_string();
-    info.training = format!("{trained}; {report} (ur2kid calibrate)");
+    let trained = info.training.split("; same-place verdict").next().unwrap_or_default();
+    let trained = trained.split("; whitening").next().unwrap_or_default().to_string();
+    info.training = format!("{trained}{whitened}; {report} (ur2kid calibrate)");
     let minutes = started.elapsed().as_secs_f64() / 60.0;
-    Ok((heads.to_bytes(&info)?, format!("{report}\n{minutes:.1} min")))
+    Ok((heads.to_bytes(&info)?, format!("{report}{whitened}\n{minutes:.1} min")))
 }
 
 #[cfg(test)]

@@ -109,11 +109,24 @@ pub struct TrainConfig {
     /// Validation pairs per label (same place, other place) for the verdict's calibration.
     #[arg(long, default_value_t = 300)]
     pub verdict_pairs: usize,
+    /// β of the global descriptor's whitening, fitted on training photos once the heads are
+    /// trained (0: the PCA rotation alone, 1: full whitening); skipped with fewer photos than
+    /// dimensions.
+    #[arg(long, default_value_t = DEFAULT_WHITEN)]
+    #[serde(default = "default_whiten")]
+    pub whiten: f64,
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Continue from the last checkpoint in the cache folder.
     #[arg(long)]
     pub resume: bool,
+}
+
+/// The whitening's β: the best measured (docs/benchmarks.md, "Whitening the global descriptor").
+pub const DEFAULT_WHITEN: f64 = 0.25;
+
+fn default_whiten() -> f64 {
+    DEFAULT_WHITEN
 }
 
 pub(super) fn default_b2_weight() -> f32 {

@@ -359,10 +359,14 @@ impl<'a> Run<'a> {
     fn finish(&mut self, epochs: Epochs, baseline: &Baseline, seconds: Seconds) -> Result<String> {
         let config = self.config;
         let t = Instant::now();
-        let Epochs { best: heads, state, heads_config } = epochs;
+        let Epochs { best: mut heads, state, heads_config } = epochs;
         let validation =
             ValidationSplit { places: self.split.val_places.clone(), share: config.val_share, seed: config.seed };
-        self.model.set_heads(&heads.to_bytes(&provisional_info(&heads_config))?)?;
+        let mut info = provisional_info(&heads_config);
+        let pool = (&self.photos[..], &self.split.train[..]);
+        let whitened = fit_whitening(&mut self.model, (&mut heads, &mut info), pool, config.whiten)?;
+        let heads_config = info.config.clone();
+        self.model.set_heads(&heads.to_bytes(&info)?)?;
         let verdict = VerdictSettings {
             data: &config.data,
             log_dir: &config.log_dir,
@@ -380,7 +384,7 @@ impl<'a> Run<'a> {
              {:.1} min on {} CPU threads (features {:.0} s, verification {:.0} s, epochs {:.0} s, calibration {:.0} s); \
              student of epoch {}: warped held-out MMA@3 {:.3} (teacher {:.3}), tuple accuracy {:.3} (teacher {:.3}); pyramid of \
              epoch {}: validation mAP {:.3} on \
-             places (untrained GeM {:.3}), {:.3} on GPS photos (GeM {:.3}); {verdict_report}",
+             places (untrained GeM {:.3}), {:.3} on GPS photos (GeM {:.3}){}; {verdict_report}",
             config.data.display(),
             config.epochs,
             config.queries,
@@ -404,6 +408,10 @@ impl<'a> Run<'a> {
             baseline.gem_places,
             fpn.as_ref().map_or(f64::NAN, |l| l.val_map_gps),
             baseline.gem_gps,
+            match &heads_config.whitening {
+                Some(w) if whitened => format!("; whitening β = {} on {} training photos", w.beta, w.photos),
+                _ => "; no whitening (fewer training photos than dimensions)".into(),
+            },
         );
         let info = HeadsInfo {
             config: heads_config,

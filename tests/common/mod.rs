@@ -48,3 +48,25 @@ pub fn ur2kid<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> std::process::Output {
 pub fn open(rel: &str) -> image::RgbImage {
     ur2kid::image::open(data(rel)).expect("decode test image")
 }
+
+pub fn unit(v: Vec<f32>) -> Vec<f32> {
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    v.into_iter().map(|x| x / n).collect()
+}
+
+/// A photo of `n` keypoints and `dim`-d descriptors (components offset by `shift`, which
+/// sets their signs) whose 16-d global descriptor points mostly along axis `axis`.
+pub fn sparse_features(axis: usize, n: usize, dim: usize, shift: f32) -> ur2kid::SparseFeatures {
+    let global = unit((0..16).map(|i| if i == axis { 4.0 } else { 0.1 * ((i * 7 + axis) % 5) as f32 }).collect());
+    let descriptors =
+        (0..n).flat_map(|k| unit((0..dim).map(|j| ((k * 3 + j + axis) % 7) as f32 + shift).collect())).collect();
+    ur2kid::SparseFeatures {
+        width: 640,
+        height: 480,
+        keypoints: (0..n).map(|k| [k as f32 * 1.5, 2.0 * k as f32 + 0.25]).collect(),
+        scores: (0..n).map(|k| 1.0 + k as f32).collect(),
+        descriptors,
+        descriptor_dim: dim,
+        global,
+    }
+}

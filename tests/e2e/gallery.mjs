@@ -18,7 +18,7 @@ import os from "node:os";
 import path from "node:path";
 import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
-import { CHROMIUM, CHROMIUM_ARGS, startServer } from "./local.mjs";
+import { CHROMIUM, CHROMIUM_ARGS, startServer, ukbenchGroups } from "./local.mjs";
 
 const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "../..");
 const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
@@ -36,15 +36,7 @@ class Failure extends Error {}
 const check = (ok, message) => { if (!ok) throw new Failure(message); };
 const log = (...a) => console.log("[gallery]", ...a);
 
-function labels() {
-  const group = new Map();
-  for (const line of fs.readFileSync(path.join(ukbench, "labels.tsv"), "utf8").split("\n")) {
-    if (!line.trim() || line.startsWith("#")) continue;
-    const [name, g] = line.split("\t");
-    group.set(name, g.trim());
-  }
-  return group;
-}
+const labels = () => ukbenchGroups(ukbench);
 
 const view = (page) => page.evaluate(() => ({
   state: document.getElementById("gallery-view").dataset.state,

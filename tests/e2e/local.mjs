@@ -1,6 +1,7 @@
 // What the browser tests and bench/web.mjs share: a static server on a free localhost port, and
 // Debian's Chromium with the flags this machine's closed network needs.
 import { spawn } from "node:child_process";
+import fs from "node:fs";
 import net from "node:net";
 import path from "node:path";
 
@@ -16,6 +17,17 @@ export function cliArg(name, fallback) {
 export const CHROMIUM = process.env.CHROMIUM || "/usr/bin/chromium";
 export const CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
   "--disable-sync", "--no-first-run", "--enable-unsafe-webgpu"];
+
+// UKBench's labels (`dir`/labels.tsv): photo name -> its object's group.
+export function ukbenchGroups(dir) {
+  const group = new Map();
+  for (const line of fs.readFileSync(path.join(dir, "labels.tsv"), "utf8").split("\n")) {
+    if (!line.trim() || line.startsWith("#")) continue;
+    const [name, g] = line.split("\t");
+    group.set(name, g.trim());
+  }
+  return group;
+}
 
 export function freePort() {
   return new Promise((resolve, reject) => {
@@ -57,7 +69,6 @@ export async function startServer(dir, { isolated = true } = {}) {
 // per mode; `server.url`.
 export async function startRangeServer(dir) {
   const http = await import("node:http");
-  const fs = await import("node:fs");
   const sent = { ok: 0, noranges: 0, corrupt: 0 };
   const server = http.createServer((req, res) => {
     const headers = {

@@ -13,7 +13,7 @@ import os from "node:os";
 import path from "node:path";
 import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
-import { CHROMIUM, CHROMIUM_ARGS, startRangeServer, startServer } from "./local.mjs";
+import { CHROMIUM, CHROMIUM_ARGS, startRangeServer, startServer, ukbenchGroups } from "./local.mjs";
 
 const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "../..");
 const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
@@ -29,15 +29,7 @@ class Failure extends Error {}
 const check = (ok, message) => { if (!ok) throw new Failure(message); };
 const log = (...a) => console.log("[remote]", ...a);
 
-function groups() {
-  const group = new Map();
-  for (const line of fs.readFileSync(path.join(ukbench, "labels.tsv"), "utf8").split("\n")) {
-    if (!line.trim() || line.startsWith("#")) continue;
-    const [name, g] = line.split("\t");
-    group.set(name, g.trim());
-  }
-  return group;
-}
+const groups = () => ukbenchGroups(ukbench);
 
 // The collection as a site: site/photos/*.jpg and site/collection.ur2kid (ids are relative to
 // the index's folder, so the page finds each photo beside it).

@@ -18,11 +18,13 @@ export async function use(weights: Uint8Array, a: Blob, b: Blob): Promise<string
   await index.add("a", fa);
   const copy: Index = Index.fromBytes(index.toBytes(), matcher);
   const hits: SearchHit[] = await copy.search(b, { top: 5, rerank: 5 });
+  const site: Index = await Index.open("https://example.org/photos.ur2kid", matcher);
+  const fetched: number = site.bytesFetched;
   try {
     await matcher.extract(new Uint8Array(3));
   } catch (e) {
     const code: ErrorCode = (e as Ur2kidError).code;
     if (code === "unsupported-image") console.log("refused");
   }
-  return [String(weak), String(width * height), String(plain.numInliers + again.length), ...hits.map((h) => `${h.id} ${h.score} ${h.inliers ?? "-"}`)];
+  return [String(weak), String(width * height), String(plain.numInliers + again.length + fetched), ...hits.map((h) => `${h.id} ${h.score} ${h.inliers ?? "-"}`)];
 }

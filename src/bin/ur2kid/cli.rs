@@ -119,6 +119,10 @@ pub enum Command {
         /// Pairs per label (same place, other place).
         #[arg(long, default_value_t = 300)]
         pairs: usize,
+        /// Fit the global descriptor's whitening anew first, with this β (0..=1; the default
+        /// of training is 0.25), on the heads' training photos.
+        #[arg(long)]
+        whiten: Option<f64>,
     },
     /// Convert an efficientnet-liteN PyTorch checkpoint into weights/ files.
     Convert {

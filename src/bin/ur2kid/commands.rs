@@ -511,7 +511,12 @@ pub fn train(cli: &Cli, pairs: &Pairs, config: &ur2kid::train::TrainConfig) -> R
 }
 
 /// `calibrate`: the same-place verdict of a heads file, calibrated again.
-pub fn calibrate(cli: &Cli, (data, out, log_dir): (&Path, &Path, &Path), pairs: usize) -> Result<usize> {
+pub fn calibrate(
+    cli: &Cli,
+    (data, out, log_dir): (&Path, &Path, &Path),
+    pairs: usize,
+    whiten: Option<f64>,
+) -> Result<usize> {
     let heads = match &cli.heads {
         Some(path) => read(path)?,
         None => ur2kid::heads::shipped(Variant::Lite0)
@@ -519,7 +524,8 @@ pub fn calibrate(cli: &Cli, (data, out, log_dir): (&Path, &Path, &Path), pairs: 
             .to_vec(),
     };
     let backbone = weights_path(cli, &weights::backbone_file(Variant::Lite0));
-    let (bytes, report) = ur2kid::train::recalibrate(&heads, data, log_dir, pairs, &device(cli)?, &backbone)?;
+    let (bytes, report) =
+        ur2kid::train::recalibrate(&heads, (data, log_dir), (pairs, whiten), &device(cli)?, &backbone)?;
     write_file(out, &bytes)?;
     println!("{report}\nwrote {} ({:.2} MB)", out.display(), bytes.len() as f64 / 1e6);
     Ok(0)

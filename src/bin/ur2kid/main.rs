@@ -83,7 +83,9 @@ fn run(cli: Cli, pairs: &Pairs) -> Result<usize> {
         }
         Command::Classify { image } => commands::classify(&cli, pairs, image),
         Command::Train(config) => commands::train(&cli, pairs, config),
-        Command::Calibrate { data, out, log_dir, pairs: n } => commands::calibrate(&cli, (data, out, log_dir), *n),
+        Command::Calibrate { data, out, log_dir, pairs: n, whiten } => {
+            commands::calibrate(&cli, (data, out, log_dir), *n, *whiten)
+        }
         Command::Convert { checkpoint, variant, out_dir } => commands::convert(checkpoint, variant, out_dir),
     }
 }
