@@ -112,10 +112,6 @@ impl Store {
         &self.index
     }
 
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
     /// Adds photos (id, features, stamp), replacing those of the same ids, in one
     /// transaction: all of them or, on an error, none.
     pub fn add(
