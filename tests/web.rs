@@ -368,7 +368,7 @@ async fn index_adds_searches_reranks_and_round_trips() {
     let score = |hits: &JsValue, i| num(&js_sys::Array::from(hits).get(i), "score");
     assert!((score(&again, 0) - score(&hits, 0)).abs() < 1e-6);
     assert!(copy.get("a.jpg").is_object() && copy.get("nope").is_undefined());
-    assert!(copy.remove("a.jpg") && !copy.remove("a.jpg") && !copy.has("a.jpg"));
+    assert!(copy.remove("a.jpg").unwrap() && !copy.remove("a.jpg").unwrap() && !copy.has("a.jpg"));
     let left = JsFuture::from(copy.search(b, global_only)).await.expect("search after remove");
     assert_eq!(ids(&left), ["unrelated.jpg"]);
     assert_eq!(index.size(), 2, "the copy is independent");
