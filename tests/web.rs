@@ -329,7 +329,7 @@ async fn index_adds_searches_reranks_and_round_trips() {
     // An image is extracted with the matcher's options; features are taken as they are.
     let added = JsFuture::from(index.add("a.jpg".into(), fixture(fixtures::PHOTO_A))).await.expect("add an image");
     assert!(num(&added, "numKeypoints") > 500.0 && !field(&added, "timings").is_null());
-    JsFuture::from(index.add("unrelated.jpg".into(), u)).await.expect("add features");
+    JsFuture::from(index.add("unrelated.jpg".into(), u.clone())).await.expect("add features");
     assert_eq!(index.size(), 2);
 
     let ids = |hits: &JsValue| -> Vec<String> {
@@ -367,9 +367,9 @@ async fn index_adds_searches_reranks_and_round_trips() {
     let again = JsFuture::from(copy.search(b.clone(), global_only.clone())).await.expect("search the copy");
     let score = |hits: &JsValue, i| num(&js_sys::Array::from(hits).get(i), "score");
     assert!((score(&again, 0) - score(&hits, 0)).abs() < 1e-6);
-    assert!(copy.get("a.jpg").is_object() && copy.get("nope").is_undefined());
+    assert!(copy.get("a.jpg", None).unwrap().is_object() && copy.get("nope", None).unwrap().is_undefined());
     assert!(copy.remove("a.jpg").unwrap() && !copy.remove("a.jpg").unwrap() && !copy.has("a.jpg"));
-    let left = JsFuture::from(copy.search(b, global_only)).await.expect("search after remove");
+    let left = JsFuture::from(copy.search(b.clone(), global_only)).await.expect("search after remove");
     assert_eq!(ids(&left), ["unrelated.jpg"]);
     assert_eq!(index.size(), 2, "the copy is independent");
 
@@ -391,6 +391,70 @@ async fn index_adds_searches_reranks_and_round_trips() {
     newer[8] = 99;
     let e = error_message(Index::from_bytes(Uint8Array::from(&newer[..]).into(), &m).err().expect("version"));
     assert!(e.contains("version 99"), "{e}");
+    records_the_caller_keeps(&m, [&a, &u], &b).await;
+}
+
+/// `createIndex({ records: "external" })`: `add` gives each photo's record and row, `search`
+/// asks for the records of its hits, `Index.restore` reopens the index from the rows alone; a
+/// wrong or missing record leaves its hit in global rank.
+async fn records_the_caller_keeps(m: &Matcher, [a, u]: [&JsValue; 2], query: &JsValue) {
+    use std::cell::RefCell;
+    use std::collections::HashMap;
+    use std::rc::Rc;
+    use ur2kid::web::Index;
+    use wasm_bindgen::closure::Closure;
+    let index = m.create_index(options(&[("records", "external".into())])).expect("an external index");
+    assert!(m.create_index(options(&[("records", "nowhere".into())])).is_err());
+    let kept: Rc<RefCell<HashMap<String, (Uint8Array, Uint8Array)>>> = Default::default();
+    for (id, f) in [("a.jpg", a), ("unrelated.jpg", u)] {
+        let added = JsFuture::from(index.add(id.into(), f.clone())).await.expect("add");
+        let part = |k| field(&added, k).dyn_into::<Uint8Array>().expect(k);
+        kept.borrow_mut().insert(id.into(), (part("record"), part("row")));
+    }
+    assert!(index.get("a.jpg", None).unwrap().is_undefined(), "the record is the caller's");
+    assert!(index.to_bytes().is_err(), "no file without the records");
+    // `records(ids)`: what a store gives, or (`swap`) each photo the other's record.
+    let search = |index: &Index, swap: bool| {
+        let kept = kept.clone();
+        let records = Closure::<dyn FnMut(js_sys::Array) -> js_sys::Promise>::new(move |ids: js_sys::Array| {
+            let kept = kept.borrow();
+            let pick = |id: String| {
+                let other = if id == "a.jpg" { "unrelated.jpg" } else { "a.jpg" };
+                kept.get(if swap { other } else { &id }).map_or(JsValue::UNDEFINED, |(r, _)| r.clone().into())
+            };
+            let out: JsValue = ids.iter().map(|id| pick(id.as_string().unwrap())).collect::<js_sys::Array>().into();
+            js_sys::Promise::resolve(&out).unchecked_into::<js_sys::Promise>()
+        });
+        let opts = Object::new();
+        Reflect::set(&opts, &"records".into(), records.as_ref()).unwrap();
+        let found = JsFuture::from(index.search(query.clone(), opts.into()));
+        async move {
+            let hits = found.await.expect("search with the caller's records");
+            drop(records);
+            js_sys::Array::from(&hits)
+                .iter()
+                .map(|h| (field(&h, "id").as_string().unwrap(), field(&h, "inliers").as_f64()))
+                .collect::<Vec<_>>()
+        }
+    };
+    let hits = search(&index, false).await;
+    assert_eq!(hits[0].0, "a.jpg");
+    assert!(hits[0].1.is_some_and(|n| n as u32 >= MIN_INLIERS), "{hits:?}");
+    let rows: js_sys::Array = kept
+        .borrow()
+        .iter()
+        .map(|(id, (_, row))| JsValue::from(js_sys::Array::of2(&JsValue::from(id.as_str()), row)))
+        .collect::<js_sys::Array>();
+    let back = Index::restore(&index.header().to_vec(), rows, m).unwrap_or_else(|e| panic!("{}", error_message(e)));
+    assert_eq!(back.size(), 2);
+    assert_eq!(search(&back, false).await, hits, "reopened from its rows, it answers alike");
+    let swapped = search(&back, true).await;
+    assert!(swapped.iter().all(|(_, inliers)| inliers.is_none()), "wrong records: not re-ranked {swapped:?}");
+    let (record, other) = (kept.borrow()["a.jpg"].0.clone(), kept.borrow()["unrelated.jpg"].0.clone());
+    assert!(back.get("a.jpg", Some(record)).unwrap().is_object());
+    assert!(back.get("a.jpg", Some(other)).is_err(), "another photo's record");
+    let e = Index::restore(b"{ not a header", js_sys::Array::new(), m).err().expect("a bad header");
+    assert_eq!(error_code(&e), "damaged-file");
 }
 
 #[wasm_bindgen_test]

@@ -1,42 +1,20 @@
 // @ts-check
 // The gallery: a photo collection indexed in the worker (protocol in worker.js) and kept in
-// IndexedDB (thumbnails, working copies, the index's bytes), so that a reload, or a visit
-// offline, finds it again. Photos go to the worker a few at a time (one more than it has
+// IndexedDB (db.js: thumbnails and working copies here, the index one record per photo in the
+// worker), so that a reload, or a visit offline, finds it again. Photos go to the worker a few at a time (one more than it has
 // extraction workers, so none waits): the page stays responsive and Cancel stops at once.
 // `?index=URL` opens a collection on a web server as well (an index file from `ur2kid
 // export`, read by range requests): searches run on it beside the user's photos, and its
 // photos are shown from beside the index (ids are paths relative to its folder).
+import { openDb, request } from "./db.js";
 import { $, dropZone, errorText } from "./ui.js";
 
 const TOP = 12;
 const RERANK = 12;
-// Written every so many photos (a quarter of the collection, at least 25: each save writes it
-// all) as well as at the end of a batch; photos stored but missing from the saved index are
-// indexed again on opening.
-const SAVE_EVERY = 25;
 const IMAGE_NAME = /\.(jpe?g|png|gif|webp|bmp|tiff?|avif)$/i;
 
-function openDb() {
-  return new Promise((resolve, reject) => {
-    const req = indexedDB.open("ur2kid-gallery", 1);
-    req.onupgradeneeded = () => {
-      req.result.createObjectStore("photos", { keyPath: "key" });
-      req.result.createObjectStore("meta");
-    };
-    req.onsuccess = () => resolve(req.result);
-    req.onerror = () => reject(req.error);
-  });
-}
-
 // One request in its own transaction; resolves once the transaction is committed.
-function idb(db, store, mode, op) {
-  return new Promise((resolve, reject) => {
-    const t = db.transaction(store, mode);
-    const req = op(t.objectStore(store));
-    t.oncomplete = () => resolve(req.result);
-    t.onerror = t.onabort = () => reject(t.error || new Error("IndexedDB transaction aborted"));
-  });
-}
+const idb = (db, store, mode, op) => request(db, store, mode, op);
 
 // Files of a drop, folders walked recursively.
 async function droppedFiles(dataTransfer) {
@@ -70,7 +48,7 @@ export function createGallery({ post, openPair, onChange }) {
     inflight: new Map(),     // id -> { key, name } of the photos in the worker
     parallel: 1,             // the worker's extraction workers
     batch: null,             // { total, done, skipped, startedAt }
-    unsaved: 0,
+    indexBytes: 0,           // what the index keeps in IndexedDB
     search: null,            // { id, label, query, hits, remote, ms, error, waiting }: waiting until it can run
     remote: null,            // { url, state: opening | ready | error, size, bytes, ms, error } of ?index=URL
     warnings: [],
@@ -86,13 +64,10 @@ export function createGallery({ post, openPair, onChange }) {
     render();
     try {
       g.db = await openDb();
-      const [photos, bytes] = await Promise.all([
-        idb(g.db, "photos", "readonly", (s) => s.getAll()),
-        idb(g.db, "meta", "readonly", (s) => s.get("index")),
-      ]);
+      const photos = await idb(g.db, "photos", "readonly", (s) => s.getAll());
       photos.sort((a, b) => a.addedAt - b.addedAt);
       for (const p of photos) showItem(p);
-      post({ type: "gallery-open", id: nextId(), bytes: bytes ?? null });
+      post({ type: "gallery-open", id: nextId() });
     } catch (e) {
       g.state = "error";
       g.error = `The collection could not be read from this browser's storage: ${errorText(e)}`;
@@ -139,17 +114,9 @@ export function createGallery({ post, openPair, onChange }) {
       g.inflight.set(id, next);
       post({ type: "gallery-add", id, key: next.key, blob: next.blob });
     }
-    if (!g.queue.length && !g.inflight.size && g.batch && !g.batch.finishedAt) {
-      g.batch.finishedAt = performance.now();
-      save();
-    }
+    if (!g.queue.length && !g.inflight.size && g.batch && !g.batch.finishedAt) g.batch.finishedAt = performance.now();
     runWaitingSearch();
     render();
-  }
-
-  function save() {
-    g.unsaved = 0;
-    post({ type: "gallery-save", id: nextId() });
   }
 
   function cancel() {
@@ -173,7 +140,6 @@ export function createGallery({ post, openPair, onChange }) {
     render();
     try {
       await idb(g.db, "photos", "readwrite", (s) => s.clear());
-      await idb(g.db, "meta", "readwrite", (s) => s.delete("index"));
     } catch (e) {
       g.error = `The collection could not be removed from storage: ${errorText(e)}`;
       render();
@@ -225,22 +191,24 @@ export function createGallery({ post, openPair, onChange }) {
       runWaitingSearch();
       render();
     },
-    "gallery-opened"({ ids, workers, warning }) {
+    "gallery-opened"({ ids, workers, warning, bytes }) {
       g.state = "ready";
+      g.indexBytes = bytes;
       openRemote();
       g.parallel = workers;
       if (warning) g.warnings.push(warning);
       const indexed = new Set(ids);
       const stale = ids.filter((k) => !g.items.has(k));
       if (stale.length) post({ type: "gallery-remove", id: nextId(), keys: stale });
-      // Stored after the last save of the index: indexed again from their working copies.
+      // Stored without their index record (a reload while it was written): indexed again.
       enqueue([...g.items.values()].filter((it) => !indexed.has(it.key)).map((it) => ({ key: it.key, name: it.name, blob: it.work })));
       pump();
     },
-    async "gallery-added"({ id, key, thumb, work, memory }) {
+    async "gallery-added"({ id, key, thumb, work, memory, bytes }) {
       const { name } = g.inflight.get(id) ?? {};
       if (!g.inflight.delete(id)) return;
       $("gallery-view").dataset.memoryBytes = memory;
+      g.indexBytes += bytes;
       g.batch.done++;
       const record = { key, name, thumb, work, addedAt: Date.now() };
       showItem(record);
@@ -250,7 +218,6 @@ export function createGallery({ post, openPair, onChange }) {
       } catch (e) {
         g.warnings.push(`${key} is indexed but could not be stored (${errorText(e)}); it will be gone after a reload`);
       }
-      if (++g.unsaved >= Math.max(SAVE_EVERY, g.items.size / 4)) save();
       render();
     },
     "gallery-results"({ id, hits, remote, ms }) {
@@ -259,16 +226,7 @@ export function createGallery({ post, openPair, onChange }) {
       renderResults();
       render();
     },
-    "gallery-removed"() {},
-    async "gallery-saved"({ bytes }) {
-      $("gallery-view").dataset.indexBytes = bytes.length;
-      try {
-        await idb(g.db, "meta", "readwrite", (s) => s.put(bytes, "index"));
-      } catch (e) {
-        g.warnings.push(`the index could not be stored (${errorText(e)}); photos will be indexed again after a reload`);
-      }
-      render();
-    },
+    "gallery-removed"({ bytes }) { g.indexBytes = bytes; render(); },
     error({ op, id, message }) {
       if (op === "gallery-add" && g.inflight.has(id)) {
         g.warnings.push(`skipped ${g.inflight.get(id).key}: ${message}`);
@@ -310,7 +268,7 @@ export function createGallery({ post, openPair, onChange }) {
     return ["ready", n ? `${count}: click one, or drop a photo, to search` : "Add photos: they are indexed in this browser and stay here"];
   }
 
-  // What the collection costs: its saved index, and the wasm heaps of the workers.
+  // What the collection costs: its index in IndexedDB, and the wasm heaps of the workers.
   function size() {
     const { indexBytes, memoryBytes } = $("gallery-view").dataset;
     const mb = (n) => `${(Number(n) / 1e6).toFixed(0)} MB`;
@@ -321,6 +279,7 @@ export function createGallery({ post, openPair, onChange }) {
     const [state, text] = status();
     const view = $("gallery-view");
     view.dataset.state = state;
+    view.dataset.indexBytes = String(g.indexBytes);
     $("gallery-status").textContent = text;
     const bar = $("gallery-progress");
     if (state === "indexing") { bar.max = g.batch.total; bar.value = g.batch.done; } else bar.removeAttribute("value");

@@ -10,12 +10,15 @@
 // "thorough") photo B is also tried turned, zoomed and tilted, for at most `budget` seconds,
 // with a "view" message (the library's ViewProgress) as each view starts. Messages are handled one
 // at a time, in order, so a "match" always sees the extractions sent before it.
-// The gallery: its own matcher at the fast setting, and an Index (errors: { type: "error", op, id, message }).
-//   { type: "gallery-open", id, bytes? }      -> { type: "gallery-opened", id, ids, workers, warning? }
-//                                                (bytes: a saved index; one that cannot be read, e.g. of an
-//                                                older format, is replaced by an empty index and a warning)
-//   { type: "gallery-add", id, key, blob }    -> { type: "gallery-added", id, key, numKeypoints, thumb, work, ms, memory }
-//                                                (memory: the wasm heaps of this worker and its extractors, in bytes)
+// The gallery: its own matcher at the fast setting, and an Index whose records this worker keeps
+// in IndexedDB, one per photo (db.js); errors: { type: "error", op, id, message }.
+//   { type: "gallery-open", id }              -> { type: "gallery-opened", id, ids, workers, bytes, warning? }
+//                                                (the index from IndexedDB; one that cannot be read, or
+//                                                version 1's single blob, is emptied with a warning, and the
+//                                                page indexes its photos again; bytes: what the index keeps there)
+//   { type: "gallery-add", id, key, blob }    -> { type: "gallery-added", id, key, numKeypoints, thumb, work, ms, memory, bytes }
+//                                                (memory: the wasm heaps of this worker and its extractors;
+//                                                bytes: the photo's row and record, stored before the answer)
 // Photos are extracted by a pool of extractor.js workers, `workers` of them (one per core, at
 // most four; one on WebGPU), so up to that many adds run at once and may finish out of order;
 // the pool stops when idle, to give back its memory.
@@ -26,14 +29,14 @@
 //   { type: "gallery-open-remote", id, url }  -> { type: "gallery-remote-opened", id, url, size, bytes, ms }
 //                                                (an index file on a web server, `ur2kid export`, searched
 //                                                beside the user's photos; read-only, kept until reopened)
-//   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size }
-//   { type: "gallery-save", id }              -> { type: "gallery-saved", id, bytes }
+//   { type: "gallery-remove", id, keys }      -> { type: "gallery-removed", id, size, bytes }
 // Errors carry the library's `code` (ErrorCode in the package's types) where it has one, and
 // may carry `fatal` (a wasm trap) or `gpu` (WebGPU failed): the page then starts a new
 // worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
 // pkg/load.js picks the build: the threaded CPU one when this page is cross-origin isolated
 // and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
 import { load } from "./pkg/load.js";
+import { openDb, transaction } from "./db.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
 import { errorText, postFromWorker } from "./ui.js";
 
@@ -52,7 +55,7 @@ const features = {};  // slot -> Features
 const inputs = {};    // slot -> the photo's bytes, for synthesised views
 /** @type {"auto" | "webgpu" | "cpu"} */
 let backendChoice = "auto";
-/** @type {{ matcher: import("./pkg/ur2kid.js").Matcher, index: import("./pkg/ur2kid.js").Index, backend: string, api: import("./pkg/load.js").Build, remote: { url: string, index: import("./pkg/ur2kid.js").Index } | null } | null} */
+/** @type {{ matcher: import("./pkg/ur2kid.js").Matcher, index: import("./pkg/ur2kid.js").Index, db: IDBDatabase, bytes: number, backend: string, api: import("./pkg/load.js").Build, remote: { url: string, index: import("./pkg/ur2kid.js").Index } | null } | null} */
 let gallery = null;
 const removedSince = new Map();   // key -> when it was last removed
 /** The build in use. @type {import("./pkg/load.js").Build | null} */
@@ -115,7 +118,7 @@ const handlers = {
     backendChoice = backend;
     matcher = await withWeights((w) => api.Matcher.create({ ...DETAIL[detail], descriptor, weights: w, backend }));
     // The collection stays; only its matcher follows a new backend.
-    if (gallery && (gallery.backend !== backend || gallery.api !== api)) await openGallery(gallery.index.toBytes());
+    if (gallery && (gallery.backend !== backend || gallery.api !== api)) await openGallery();
     toPair({ type: "ready", id, backend: matcher.backend, adapter: matcher.adapter, threads: matcher.threads });
   },
   async extract({ id, slot, bytes }) {
@@ -141,25 +144,49 @@ const handlers = {
   },
 };
 
-// Returns a warning when `bytes` could not be read and the collection starts from empty.
-async function openGallery(bytes) {
+// The gallery's index from IndexedDB (its rows; records stay there until a search wants
+// them). Returns a warning when it could not be read: the collection then starts from empty,
+// and the page indexes its photos again.
+async function openGallery() {
   const m = await api.Matcher.create({ ...GALLERY_OPTIONS, weights, backend: backendChoice });
+  const db = gallery?.db ?? await openDb();
+  const [header, rows, old] = (await transaction(db, ["meta", "rows"], "readonly", (t) => [
+    t.objectStore("meta").get("header"), t.objectStore("rows").getAll(), t.objectStore("meta").get("index"),
+  ])).map((r) => r.result);
   let index, warning;
   try {
-    index = bytes ? api.Index.fromBytes(bytes, m) : m.createIndex();
+    index = header ? api.Index.restore(header, rows.map((r) => [r.key, r.row]), m) : m.createIndex({ records: "external" });
   } catch (e) {
-    index = m.createIndex();
+    index = m.createIndex({ records: "external" });
     warning = `the saved index could not be read (${errorText(e)}); the photos are indexed again`;
+  }
+  if (old && !warning) warning = "the collection's index is now kept photo by photo: its photos are indexed again, once";
+  if (warning) {
+    await transaction(db, ["meta", "rows", "records"], "readwrite", (t) => {
+      for (const k of ["index", "header"]) t.objectStore("meta").delete(k);
+      t.objectStore("rows").clear();
+      t.objectStore("records").clear();
+    });
   }
   const remoteUrl = gallery?.remote?.url;
   gallery?.remote?.index.free();
   gallery?.index.free();
   gallery?.matcher.free();
   stopPool();
-  gallery = { matcher: m, index, backend: backendChoice, api, remote: null };
+  const bytes = warning ? 0 : rows.reduce((sum, r) => sum + storedBytes(r.row), 0);
+  gallery = { matcher: m, index, db, bytes, backend: backendChoice, api, remote: null };
   // A collection opened from a URL follows the new matcher too.
   if (remoteUrl) gallery.remote = { url: remoteUrl, index: await api.Index.open(remoteUrl, m) };
   return warning;
+}
+
+// What a photo keeps in IndexedDB: its row, and its record (whose length the row holds).
+const storedBytes = (row) => row.length + new DataView(row.buffer, row.byteOffset, row.byteLength).getUint32(8, true);
+
+// The records of `keys` (undefined where there is none), for a search to re-rank them.
+async function readRecords(db, keys) {
+  const reqs = await transaction(db, "records", "readonly", (t) => keys.map((k) => t.objectStore("records").get(k)));
+  return reqs.map((r) => r.result?.record);
 }
 
 // The extractor pool: started with the first photo, stopped after POOL_IDLE_MS without one.
@@ -260,10 +287,10 @@ function requireGallery() {
 }
 
 const galleryHandlers = {
-  async "gallery-open"({ id, bytes }) {
+  async "gallery-open"({ id }) {
     if (!weights) throw new Error("the matcher is not ready");
-    const warning = !gallery || bytes ? await openGallery(bytes) : undefined;
-    toGallery({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), warning });
+    const warning = gallery ? undefined : await openGallery();
+    toGallery({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), bytes: gallery.bytes, warning });
   },
   // Not awaited by the message queue: the next photos go to the other extractors meanwhile.
   "gallery-add"({ id, key, blob }) {
@@ -273,22 +300,33 @@ const galleryHandlers = {
       // A photo removed, or a gallery reopened, while it was extracted is dropped.
       if (gallery !== g || removedSince.get(key) > t0) return;
       const added = await g.index.add(key, features);
-      toGallery({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work,
+      // The photo's row, its record and the header (settings come with the first photo) together.
+      const header = g.index.header();
+      await transaction(g.db, ["rows", "records", "meta"], "readwrite", (t) => {
+        t.objectStore("rows").put({ key, row: added.row });
+        t.objectStore("records").put({ key, record: added.record });
+        t.objectStore("meta").put(header, "header");
+      });
+      const bytes = added.row.length + added.record.length;
+      g.bytes += bytes;
+      toGallery({ type: "gallery-added", id, key, numKeypoints: added.numKeypoints, thumb, work, bytes,
         ms: performance.now() - t0, memory: api.memory.buffer.byteLength + poolMemory() });
     }).catch((e) => toGallery({ type: "error", op: "gallery-add", id, code: e?.code, message: errorText(e) }));
   },
   async "gallery-search"({ id, query, top, rerank }) {
-    const { index, matcher: m, remote } = requireGallery();
+    const { index, matcher: m, remote, db } = requireGallery();
     const t0 = performance.now();
+    const records = (keys) => readRecords(db, keys);
     let hits, f;
     if (query.key != null) {
-      f = index.get(query.key);
+      const [record] = await readRecords(db, [query.key]);
+      f = record && index.has(query.key) ? index.get(query.key, record) : undefined;
       if (!f) throw new Error(`${query.key} is not in the collection`);
       // One more, as the photo finds itself first.
-      hits = (await index.search(f, { top: top + 1, rerank: rerank + 1 })).filter((h) => h.id !== query.key).slice(0, top);
+      hits = (await index.search(f, { top: top + 1, rerank: rerank + 1, records })).filter((h) => h.id !== query.key).slice(0, top);
     } else {
       f = await withGalleryImage(api, query.blob, (input) => m.extract(input));
-      hits = await index.search(f, { top, rerank });
+      hits = await index.search(f, { top, rerank, records });
     }
     let found;
     if (remote) {
@@ -307,14 +345,17 @@ const galleryHandlers = {
     toGallery({ type: "gallery-remote-opened", id, url, size: index.size, bytes: index.bytesFetched, ms: performance.now() - t0 });
   },
   async "gallery-remove"({ id, keys }) {
-    const { index } = requireGallery();
+    const g = requireGallery();
     const now = performance.now();
-    for (const k of keys) { index.remove(k); removedSince.set(k, now); }
-    toGallery({ type: "gallery-removed", id, size: index.size });
-  },
-  async "gallery-save"({ id }) {
-    const bytes = requireGallery().index.toBytes();
-    toGallery({ type: "gallery-saved", id, bytes }, [bytes.buffer]);
+    const gone = keys.filter((k) => g.index.has(k));
+    for (const k of keys) { g.index.remove(k); removedSince.set(k, now); }
+    const rows = await transaction(g.db, ["rows", "records"], "readwrite", (t) => {
+      const before = gone.map((k) => t.objectStore("rows").get(k));
+      for (const k of keys) { t.objectStore("rows").delete(k); t.objectStore("records").delete(k); }
+      return before;
+    });
+    for (const r of rows) if (r.result) g.bytes -= storedBytes(r.result.row);
+    toGallery({ type: "gallery-removed", id, size: g.index.size, bytes: g.bytes });
   },
 };
 

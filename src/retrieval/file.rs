@@ -52,7 +52,7 @@ impl Index {
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let mut out = Vec::new();
         let elsewhere = |id: &str| {
-            Err(Error::InvalidArgument(format!("photo {id:?}: its features are on the server it was opened from")))
+            Err(Error::InvalidArgument(format!("photo {id:?}: its features are kept elsewhere (a server, or the app)")))
         };
         self.write_to(&mut out, elsewhere).map_err(|e| e.into_inner())?;
         Ok(out)

@@ -77,6 +77,16 @@ impl Entry {
     }
 }
 
+/// Bytes of an [`Index::row`] before its global descriptor.
+const ROW_HEAD: usize = 16;
+
+/// [`Index::header`]: what a collection of rows needs to be read back.
+#[derive(Serialize, Deserialize)]
+struct Header {
+    settings: Option<IndexSettings>,
+    packing: Packing,
+}
+
 /// One search result.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Hit {
@@ -424,6 +434,77 @@ impl Index {
         let Stored::Held(record) = &self.entries[i].record else { return None };
         // Records are checked as they are added or read: unpacking them again cannot fail.
         packed::unpack(record, self.descriptor_dim(), &self.packing, self.globals.row(i)).ok()
+    }
+
+    /// The sparse features of a photo whose record is kept elsewhere, from that record
+    /// (refused unless it is the one the index knows: length and hash).
+    pub fn features_from(&self, id: &str, record: &[u8]) -> Result<SparseFeatures> {
+        let i = self.position(id).ok_or_else(|| Error::InvalidArgument(format!("{id:?} is not in the index")))?;
+        let r = self.entries[i].reference(0);
+        if record.len() != r.len as usize || file::record_hash(record) != r.hash {
+            return Err(Error::Damaged(format!("index: photo {id:?}: its record is not the one the index knows")));
+        }
+        packed::unpack(record, self.descriptor_dim(), &self.packing, self.globals.row(i))
+            .map_err(|e| Error::Damaged(format!("index: photo {id:?}: {e}")))
+    }
+
+    /// A photo's row, what a store keeps of it beside its record: its stamp, its record's
+    /// length and hash (u64, u32, u32), its global descriptor in 8 bits.
+    pub fn row(&self, id: &str) -> Option<Vec<u8>> {
+        let i = self.position(id)?;
+        let e = &self.entries[i];
+        let r = e.reference(0);
+        let mut row = Vec::with_capacity(ROW_HEAD + self.globals.dim());
+        row.extend_from_slice(&e.stamp.to_le_bytes());
+        row.extend_from_slice(&r.len.to_le_bytes());
+        row.extend_from_slice(&r.hash.to_le_bytes());
+        row.extend_from_slice(self.globals.row_bytes(i));
+        Some(row)
+    }
+
+    /// Puts a photo back from its [`Index::row`], its record kept elsewhere (replacing one of
+    /// the same id); the index must know its settings ([`Index::from_header`]).
+    pub fn restore(&mut self, id: &str, row: &[u8]) -> Result<()> {
+        let g = self.global_dim();
+        let damaged = |what: String| Error::Damaged(format!("index: photo {id:?}: {what}"));
+        if self.settings.is_none() {
+            return Err(damaged("restored into an index without settings".into()));
+        }
+        if row.len() != ROW_HEAD + g {
+            return Err(damaged(format!("a row of {} bytes, not {}", row.len(), ROW_HEAD + g)));
+        }
+        let u32_at = |k: usize| u32::from_le_bytes(row[k..k + 4].try_into().expect("4 bytes"));
+        let stamp = u64::from_le_bytes(row[0..8].try_into().expect("8 bytes"));
+        let reference = RecordRef { offset: 0, len: u32_at(8), hash: u32_at(12) };
+        let global = packed::unpack_global(&row[ROW_HEAD..], g, 8);
+        self.put(id, stamp, &global, Stored::Elsewhere(reference));
+        Ok(())
+    }
+
+    /// What the index is, as JSON: its settings (none while empty) and packing.
+    pub fn header(&self) -> Vec<u8> {
+        let header = Header { settings: self.settings.clone(), packing: self.packing };
+        serde_json::to_vec(&header).expect("plain header")
+    }
+
+    /// An empty index of a [`Index::header`], for [`Index::restore`].
+    pub fn from_header(bytes: &[u8]) -> Result<Self> {
+        let header: Header = serde_json::from_slice(bytes).map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+        header.packing.check().map_err(|e| Error::Damaged(format!("index header: {e}")))?;
+        let mut index = Index::with_packing(header.packing)?;
+        if let Some(s) = &header.settings {
+            if !(1..=SparseFeatures::MAX_DIM).contains(&s.global_dim)
+                || !(1..=SparseFeatures::MAX_DIM).contains(&s.descriptor_dim)
+            {
+                return Err(Error::Damaged(format!(
+                    "index header: {}-d global and {}-d local descriptors",
+                    s.global_dim, s.descriptor_dim
+                )));
+            }
+            index.globals = Globals::new(s.global_dim);
+        }
+        index.settings = header.settings;
+        Ok(index)
     }
 
     fn descriptor_dim(&self) -> usize {

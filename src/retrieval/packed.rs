@@ -56,7 +56,10 @@ pub fn index_options_typescript() -> String {
     let d = Packing::DEFAULT;
     format!(
         "export interface IndexOptions {{\n  /** The strongest keypoints of each photo kept for re-ranking (default {}). */\n  keypoints?: number;\n  \
-         /** Bits a descriptor component is kept in: 8, 4, 2 or 1 (its sign; default {}). */\n  descriptorBits?: 1 | 2 | 4 | 8;\n}}\n",
+         /** Bits a descriptor component is kept in: 8, 4, 2 or 1 (its sign; default {}). */\n  descriptorBits?: 1 | 2 | 4 | 8;\n  \
+         /** \"external\": the caller keeps each photo's record (`add` gives it and the photo's row, `search` asks for \
+         it through `records`, `Index.restore` reopens it); default \"held\", in the index. */\n  \
+         records?: \"held\" | \"external\";\n}}\n",
         d.keypoints, d.descriptor_bits
     )
 }

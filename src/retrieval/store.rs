@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 use redb::{Database, ReadableDatabase, ReadableTable, ReadableTableMetadata, TableDefinition};
 use serde::{Deserialize, Serialize};
 
-use super::packed::{self, Packing};
-use super::{Hit, Index, IndexSettings, RecordRef, Shortlist, Stored};
+use super::packed::Packing;
+use super::{Hit, Index, IndexSettings, Shortlist, Stored};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::pipeline::Ur2kid;
@@ -73,15 +73,14 @@ impl Store {
         let mut store = Store::create(path, index.packing())?;
         store.commit_changes(|tx, own| {
             let (mut rows, mut records) = (tx.open_table(PHOTOS)?, tx.open_table(RECORDS)?);
-            for (i, e) in index.entries.iter().enumerate() {
+            for e in &index.entries {
                 let Stored::Held(record) = &e.record else {
                     return Err(Failed::Ours(Error::InvalidArgument(format!(
                         "photo {:?}: its record is elsewhere",
                         e.id
                     ))));
                 };
-                let global = index.globals.row_bytes(i);
-                rows.insert(e.id.as_str(), &photo_row(e.stamp, record, global)[..])?;
+                rows.insert(e.id.as_str(), &index.row(&e.id).expect("an entry")[..])?;
                 records.insert(e.id.as_str(), &record[..])?;
             }
             drop((rows, records));
@@ -124,9 +123,7 @@ impl Store {
             let (mut rows, mut records) = (tx.open_table(PHOTOS)?, tx.open_table(RECORDS)?);
             for &(id, f, stamp) in photos {
                 let record = index.add_elsewhere(id, f, stamp, extraction, features_id).map_err(Failed::Ours)?;
-                let mut global = Vec::with_capacity(f.global.len());
-                packed::pack_global(&f.global, 8, &mut global);
-                rows.insert(id, &photo_row(stamp, &record, &global)[..])?;
+                rows.insert(id, &index.row(id).expect("just added")[..])?;
                 records.insert(id, &record[..])?;
             }
             drop((rows, records));
@@ -312,16 +309,6 @@ fn write_meta(tx: &redb::WriteTransaction, index: &Index) -> std::result::Result
     Ok(())
 }
 
-/// A photo's row: stamp, its record's length and hash, its global descriptor in 8 bits.
-fn photo_row(stamp: u64, record: &[u8], global: &[u8]) -> Vec<u8> {
-    let mut row = Vec::with_capacity(16 + global.len());
-    row.extend_from_slice(&stamp.to_le_bytes());
-    row.extend_from_slice(&(record.len() as u32).to_le_bytes());
-    row.extend_from_slice(&super::file::record_hash(record).to_le_bytes());
-    row.extend_from_slice(global);
-    row
-}
-
 /// The index of a store's meta and photo rows.
 fn load(db: &Database) -> Result<Index> {
     let damaged = |what: String| Error::Damaged(format!("the store: {what}"));
@@ -346,17 +333,14 @@ fn load(db: &Database) -> Result<Index> {
     let photos = tx.open_table(PHOTOS).map_err(|e| redb(e.into()))?;
     let n = photos.len().map_err(|e| redb(e.into()))?;
     index.entries.reserve(n as usize);
+    index.settings = meta.settings.clone();
     for row in photos.iter().map_err(|e| redb(e.into()))? {
         let (id, row) = row.map_err(|e| redb(e.into()))?;
-        let (id, row) = (id.value().to_string(), row.value());
-        if row.len() != 16 + g {
-            return Err(damaged(format!("photo {id:?}: a row of {} bytes, not {}", row.len(), 16 + g)));
+        let id = id.value();
+        if index.stamp(id).is_some() {
+            return Err(damaged(format!("photo {id:?} twice")));
         }
-        let stamp = u64::from_le_bytes(row[0..8].try_into().expect("8 bytes"));
-        let len = u32::from_le_bytes(row[8..12].try_into().expect("4 bytes"));
-        let hash = u32::from_le_bytes(row[12..16].try_into().expect("4 bytes"));
-        index.globals.push_bytes(&row[16..]);
-        index.insert(super::Entry { id, stamp, record: Stored::Elsewhere(RecordRef { offset: 0, len, hash }) })?;
+        index.restore(id, row.value())?;
     }
     index.settings = meta.settings.filter(|_| n > 0);
     Ok(index)

@@ -145,19 +145,32 @@ impl Matcher {
         } else {
             option_pairs(&options, &[]).map_err(js_error)?
         };
+        let mut external = false;
         for (key, value) in pairs {
+            if key == "records" {
+                external = match value.as_str() {
+                    Some("external") => true,
+                    Some("held") => false,
+                    _ => {
+                        return Err(js_error(Error::InvalidArgument(format!(
+                            "createIndex: `records` is \"held\" or \"external\", not {value}"
+                        ))));
+                    }
+                };
+                continue;
+            }
             match (key.as_str(), value.as_u64()) {
                 ("descriptorBits", Some(b)) if b <= 255 => packing.descriptor_bits = b as u8,
                 ("keypoints", Some(k)) if k <= u32::MAX as u64 => packing.keypoints = k as usize,
                 _ => {
                     return Err(js_error(Error::InvalidArgument(format!(
-                        "createIndex: unknown or bad option `{key}` (keypoints, descriptorBits)"
+                        "createIndex: unknown or bad option `{key}` (keypoints, descriptorBits, records)"
                     ))));
                 }
             }
         }
         let index = retrieval::Index::with_packing(packing).map_err(js_error)?;
-        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone(), remote: None })
+        Ok(Index { index: Rc::new(RefCell::new(index)), matcher: self.inner.clone(), remote: None, external })
     }
 }
 

@@ -141,12 +141,17 @@ export interface IndexOptions {
   keypoints?: number;
   /** Bits a descriptor component is kept in: 8, 4, 2 or 1 (its sign; default 1). */
   descriptorBits?: 1 | 2 | 4 | 8;
+  /** "external": the caller keeps each photo's record (`add` gives it and the photo's row, `search` asks for it through `records`, `Index.restore` reopens it); default "held", in the index. */
+  records?: "held" | "external";
 }
 export interface SearchOptions {
   /** Hits returned, best first (default 10). */
   top?: number;
   /** The first hits re-ranked by verified local matches; 0: global descriptor only (default 20). */
   rerank?: number;
+  /** For an index whose records the caller keeps: the records of these photos, one per id
+   * (undefined: not had; that hit stays in its global rank, not re-ranked). */
+  records?: (ids: string[]) => Promise<(Uint8Array | undefined)[]>;
 }
 export interface SearchHit {
   id: string;
@@ -158,7 +163,11 @@ export interface SearchHit {
   /** The same-place verdict, for re-ranked hits. */
   samePlace: boolean | null;
 }
-export interface Added { id: string; width: number; height: number; numKeypoints: number; timings: ExtractTimings | null }
+export interface Added {
+  id: string; width: number; height: number; numKeypoints: number; timings: ExtractTimings | null;
+  /** With `records: "external"`: the photo's packed features, and its row for `Index.restore`, to keep. */
+  record?: Uint8Array; row?: Uint8Array;
+}
 /** The kind of a failure, stable across versions: branch on it, not on the message. */
 export type ErrorCode = "io" | "write" | "unsupported-image" | "damaged-file" | "image-too-small" | "image-too-large" | "weights" | "other-extraction" | "invalid-option" | "invalid-argument" | "backend" | "stopped";
 /** What every function throws, and every promise rejects with, on failure. */

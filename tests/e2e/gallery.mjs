@@ -5,7 +5,7 @@
 // opens it in the two-photo view, then clears the collection. Then a small collection as a new
 // user meets it: the page served by plain `python3 -m http.server` (not cross-origin isolated,
 // so the first visit runs the one-thread build and the reload, isolated by the service worker,
-// the threaded one), four photos of two objects (fewer than one periodic save of the index),
+// the threaded one), four photos of two objects (each photo's index record stored as it is added),
 // a search by clicking a photo, a reload, the same search again, and a search by a photo
 // dropped on the query zone.
 // Run from the repo root after scripts/build-web and `npm ci --prefix tests/e2e`:
@@ -144,10 +144,10 @@ async function largeCollection() {
 
     // 2b. A saved index that cannot be read: a warning, and the stored photos indexed again.
     await page.evaluate(() => new Promise((resolve, reject) => {
-      const req = indexedDB.open("ur2kid-gallery", 1);
+      const req = indexedDB.open("ur2kid-gallery", 2);
       req.onsuccess = () => {
         const t = req.result.transaction("meta", "readwrite");
-        t.objectStore("meta").put(new Uint8Array([85, 82, 50, 75, 73, 68, 73, 88, 1, 0, 0, 0]), "index");
+        t.objectStore("meta").put(new TextEncoder().encode("{ not a header"), "header");
         t.oncomplete = () => { req.result.close(); resolve(); };
         t.onerror = () => reject(t.error);
       };
