@@ -5,7 +5,10 @@
 //    index's size per photo, the wasm heaps of its workers, the longest main-thread pause, and one
 //    query (ms, best results).
 // Run after scripts/build-web and `npm ci --prefix tests/e2e`:
-//   node bench/gallery.mjs [--dir DIR] [--count 500] [--sizes 1000,10000,100000]
+// 3. with --fill N: the collection's IndexedDB records copied under new keys up to N photos
+//    (their thumbnails, rows and records; the photos' variety is not copied), the page reloaded:
+//    seconds to open, the wasm heaps, one query.
+//   node bench/gallery.mjs [--dir DIR] [--count 500] [--sizes 1000,10000,100000] [--fill 20000]
 // (default DIR: $UR2KID_DATA/train/places, photos of 15 places; only speed and memory are read).
 import fs from "node:fs";
 import os from "node:os";
@@ -17,6 +20,7 @@ const data = path.resolve(root, process.env.UR2KID_DATA || "../shared/data");
 const dir = arg("--dir", path.join(data, "train/places"));
 const count = Number(arg("--count", 500));
 const sizes = arg("--sizes", "1000,10000,100000").split(",").map(Number);
+const fill = Number(arg("--fill", 0));
 if (!fs.existsSync(path.join(root, "www/pkg/ur2kid.js"))) throw new Error("run scripts/build-web first");
 
 const photos = [];
@@ -129,6 +133,47 @@ try {
     `${mb(r.memoryBytes)} MB | ${r.heap ? `${mb(r.heap)} MB` : "–"} | ${r.gap.toFixed(0)} ms | ${querySeconds.toFixed(1)} s |`);
   console.log(`status: ${r.status}`);
   console.log(`query ${query}: ${results.join("; ")}`);
+
+  // 3. A collection of `fill` photos: the stored ones copied under new keys, then reopened.
+  if (fill > r.items) {
+    const copied = await page.evaluate(async (fill) => {
+      const db = await new Promise((res, rej) => { const q = indexedDB.open("ur2kid-gallery", 2); q.onsuccess = () => res(q.result); q.onerror = () => rej(q.error); });
+      const all = (store) => new Promise((res, rej) => { const q = db.transaction(store).objectStore(store).getAll(); q.onsuccess = () => res(q.result); q.onerror = () => rej(q.error); });
+      const [photos, rows, records] = [await all("photos"), await all("rows"), await all("records")];
+      const byKey = (list) => new Map(list.map((x) => [x.key, x]));
+      const [r, c] = [byKey(rows), byKey(records)];
+      for (let n = photos.length, round = 1; n < fill; round++) {
+        const t = db.transaction(["photos", "rows", "records"], "readwrite");
+        for (const p of photos) {
+          if (n >= fill) break;
+          const key = `copy${round}/${p.key}`;
+          t.objectStore("photos").put({ ...p, key, work: p.thumb, addedAt: p.addedAt + round });
+          t.objectStore("rows").put({ key, row: r.get(p.key).row });
+          t.objectStore("records").put({ key, record: c.get(p.key).record });
+          n++;
+        }
+        await new Promise((res, rej) => { t.oncomplete = res; t.onerror = () => rej(t.error); });
+      }
+      db.close();
+      return fill;
+    }, fill);
+    const t1 = Date.now();
+    await page.reload();
+    await page.waitForFunction(() => document.body.dataset.state === "ready", null, { timeout: 120_000 });
+    await page.waitForFunction(() => document.getElementById("gallery-view").dataset.state === "ready", null, { timeout: 600_000, polling: 500 });
+    const openSeconds = (Date.now() - t1) / 1000;
+    const opened = await page.evaluate(() => ({ memoryBytes: Number(document.getElementById("gallery-view").dataset.memoryBytes),
+      items: document.querySelectorAll('[data-testid="gallery-item"]').length, status: document.getElementById("gallery-status").textContent }));
+    const t2 = Date.now();
+    await page.click('[data-testid="gallery-item"] >> nth=0');
+    await page.waitForFunction(() => document.getElementById("gallery-view").dataset.state === "ready" &&
+      document.querySelectorAll('[data-testid="gallery-result"]').length > 0, null, { timeout: 300_000 });
+    const q = (Date.now() - t2) / 1000;
+    console.log(`\nthe Gallery reopened with ${copied} photos (the ${r.items} above copied under new keys in IndexedDB)`);
+    console.log(`| photos | reload to ready | wasm heaps (all workers) | one query (top 12, 12 re-ranked) |\n|---:|---:|---:|---:|`);
+    console.log(`| ${opened.items} | ${openSeconds.toFixed(1)} s | ${mb(opened.memoryBytes)} MB | ${q.toFixed(1)} s |`);
+    console.log(`status: ${opened.status}`);
+  }
 } finally {
   await context.close();
   server.kill();

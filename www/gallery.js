@@ -191,9 +191,10 @@ export function createGallery({ post, openPair, onChange }) {
       runWaitingSearch();
       render();
     },
-    "gallery-opened"({ ids, workers, warning, bytes }) {
+    "gallery-opened"({ ids, workers, warning, bytes, memory }) {
       g.state = "ready";
       g.indexBytes = bytes;
+      $("gallery-view").dataset.memoryBytes = memory;
       openRemote();
       g.parallel = workers;
       if (warning) g.warnings.push(warning);

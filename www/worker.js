@@ -12,7 +12,7 @@
 // at a time, in order, so a "match" always sees the extractions sent before it.
 // The gallery: its own matcher at the fast setting, and an Index whose records this worker keeps
 // in IndexedDB, one per photo (db.js); errors: { type: "error", op, id, message }.
-//   { type: "gallery-open", id }              -> { type: "gallery-opened", id, ids, workers, bytes, warning? }
+//   { type: "gallery-open", id }              -> { type: "gallery-opened", id, ids, workers, bytes, memory, warning? }
 //                                                (the index from IndexedDB; one that cannot be read, or
 //                                                version 1's single blob, is emptied with a warning, and the
 //                                                page indexes its photos again; bytes: what the index keeps there)
@@ -290,7 +290,8 @@ const galleryHandlers = {
   async "gallery-open"({ id }) {
     if (!weights) throw new Error("the matcher is not ready");
     const warning = gallery ? undefined : await openGallery();
-    toGallery({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), bytes: gallery.bytes, warning });
+    toGallery({ type: "gallery-opened", id, ids: gallery.index.ids(), workers: poolSize(), bytes: gallery.bytes, warning,
+      memory: api.memory.buffer.byteLength + poolMemory() });
   },
   // Not awaited by the message queue: the next photos go to the other extractors meanwhile.
   "gallery-add"({ id, key, blob }) {
