@@ -6,6 +6,21 @@ use ::image::{Rgb, RgbImage, imageops};
 /// gigabytes.
 pub const MAX_WIDTH: u32 = 4096;
 
+/// Photo A, photo B warped onto it, and the two blended half and half, side by side (`warped`:
+/// B in A's frame, black where B does not reach).
+pub fn draw_warp(a: &RgbImage, warped: &RgbImage) -> RgbImage {
+    let (w, h) = (a.width(), a.height());
+    let mut out = RgbImage::new(3 * w, h);
+    imageops::replace(&mut out, a, 0, 0);
+    imageops::replace(&mut out, warped, w as i64, 0);
+    for (x, y, p) in a.enumerate_pixels() {
+        let q = warped.get_pixel(x, y);
+        let blend = if q.0 == [0, 0, 0] { p.0 } else { [0, 1, 2].map(|c| ((p[c] as u16 + q[c] as u16) / 2) as u8) };
+        out.put_pixel(2 * w + x, y, Rgb(blend));
+    }
+    out
+}
+
 /// Both photos scaled to the same height (at most `height`, less when the two would be wider
 /// than [`MAX_WIDTH`]), side by side; inliers green, outliers red.
 pub fn draw_matches(

@@ -326,3 +326,46 @@ fn match_with_views_says_which_view_runs() {
     );
     assert!(stdout.contains("views: 2 tried"), "{stdout}");
 }
+
+/// `match --warp`: photo A, photo B warped onto it by the verified homography, and the blend;
+/// the warped B looks like A where it covers it (much more than B itself does), and a pair
+/// verified with a fundamental matrix is refused with a message.
+#[test]
+fn match_draws_b_warped_onto_a() {
+    let (a, b) = (
+        common::data("homography/oxford-affine/graf/img1.png"),
+        common::data("homography/oxford-affine/graf/img3.png"),
+    );
+    let out = tmp("warp.png");
+    let run = ur2kid(&[
+        "match".as_ref(),
+        a.as_os_str(),
+        b.as_os_str(),
+        "--model".as_ref(),
+        "homography".as_ref(),
+        "--warp".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let drawn = image::open(&out).unwrap().to_rgb8();
+    let (ia, ib) = (image::open(&a).unwrap().to_rgb8(), image::open(&b).unwrap().to_rgb8());
+    let w = ia.width();
+    assert_eq!((drawn.width(), drawn.height()), (3 * w, ia.height()));
+    // Mean absolute difference from A over the pixels the warped B covers, and of B as it is.
+    let (mut warped_diff, mut raw_diff, mut covered) = (0f64, 0f64, 0usize);
+    for (x, y, p) in ia.enumerate_pixels() {
+        let q = drawn.get_pixel(w + x, y);
+        if q.0 != [0, 0, 0] && x < ib.width() && y < ib.height() {
+            let d = |u: &image::Rgb<u8>| (0..3).map(|c| (p[c] as f64 - u[c] as f64).abs()).sum::<f64>() / 3.0;
+            warped_diff += d(q);
+            raw_diff += d(ib.get_pixel(x, y));
+            covered += 1;
+        }
+    }
+    let n = covered as f64;
+    assert!(n > 0.6 * (w * ia.height()) as f64, "the warped B covers {covered} pixels");
+    assert!(warped_diff / n < 0.5 * raw_diff / n, "warped {:.1} against as it is {:.1}", warped_diff / n, raw_diff / n);
+    let refused = ur2kid(&["match".as_ref(), a.as_os_str(), b.as_os_str(), "--warp".as_ref(), out.as_os_str()]);
+    assert_clean_failure(&refused, "warp with a fundamental matrix");
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--model homography"));
+}

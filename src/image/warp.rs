@@ -93,6 +93,30 @@ fn sample(img: &RgbImage, to_canvas: &Affine, size: [u32; 2], samples: [usize; 2
     Ok(out)
 }
 
+/// `img` seen through the homography `h` (row-major; it maps a canvas pixel `[x, y, 1]` to the
+/// photo's pixel it shows) on a `size` canvas, bilinear samples, black where it falls outside
+/// the photo or behind the camera.
+pub fn warp_homography(img: &RgbImage, h: &[f64; 9], size: [u32; 2]) -> Result<RgbImage> {
+    let [cw, ch] = size;
+    if cw as f64 * ch as f64 > 100e6 {
+        return Err(Error::InvalidArgument(format!("a warped photo of {cw}x{ch} pixels is too large")));
+    }
+    let (w, h_img) = (img.width() as f64, img.height() as f64);
+    let mut out = RgbImage::new(cw, ch);
+    for (x, y, px) in out.enumerate_pixels_mut() {
+        let (x, y) = (x as f64, y as f64);
+        let z = h[6] * x + h[7] * y + h[8];
+        if z <= 1e-12 {
+            continue;
+        }
+        let (sx, sy) = ((h[0] * x + h[1] * y + h[2]) / z, (h[3] * x + h[4] * y + h[5]) / z);
+        if sx >= -0.5 && sy >= -0.5 && sx <= w - 0.5 && sy <= h_img - 0.5 {
+            *px = Rgb(bilinear(img, sx, sy).map(|v| v.round() as u8));
+        }
+    }
+    Ok(out)
+}
+
 /// `img` resized to `size`, and the map from its pixels to the result's.
 pub fn resize(img: &RgbImage, size: [u32; 2]) -> (RgbImage, Affine) {
     let from = [img.width(), img.height()];

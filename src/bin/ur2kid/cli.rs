@@ -66,6 +66,10 @@ pub enum Command {
         /// Draw both photos side by side with the inlier matches.
         #[arg(long)]
         viz: Option<PathBuf>,
+        /// Draw photo A, photo B warped onto it by the verified homography, and the two blended
+        /// (needs `--model homography`).
+        #[arg(long)]
+        warp: Option<PathBuf>,
     },
     /// Index folders of photos for `search` (recursive; re-running adds only new or changed files).
     Index {

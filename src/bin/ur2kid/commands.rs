@@ -355,9 +355,9 @@ pub fn match_pair(
     pairs: &Pairs,
     (a, b): (&Path, &Path),
     json: Option<&Path>,
-    viz: Option<&Path>,
+    [viz, warp]: [Option<&Path>; 2],
 ) -> Result<usize> {
-    for out in json.iter().chain(&viz) {
+    for out in json.iter().chain(&viz).chain(&warp) {
         check_output(out, &[a, b])?;
     }
     let model = load(cli, pairs)?;
@@ -386,6 +386,20 @@ pub fn match_pair(
             return Err(Error::InvalidArgument("--viz needs both photos, not features".into()));
         };
         draw_match(&vm, (ia, ib), path)?;
+    }
+    if let Some(path) = warp {
+        let (Some(ia), Some(ib)) = (&ia, &ib) else {
+            return Err(Error::InvalidArgument("--warp needs both photos, not features".into()));
+        };
+        let h = match (&vm.result.model_kind, vm.result.model) {
+            (ur2kid::geometry::GeometryModel::Homography, Some(h)) => h,
+            (ur2kid::geometry::GeometryModel::Homography, None) => {
+                return Err(Error::InvalidArgument("--warp: no homography was verified for this pair".into()));
+            }
+            _ => return Err(Error::InvalidArgument("--warp needs a homography: match with --model homography".into())),
+        };
+        let warped = ur2kid::image::warp::warp_homography(ib, &h, [ia.width(), ia.height()])?;
+        write_image(&ur2kid::viz::draw_warp(ia, &warped), path)?;
     }
     Ok(0)
 }
@@ -428,6 +442,11 @@ fn draw_match(vm: &ViewMatch, (ia, ib): (&image::RgbImage, &image::RgbImage), pa
         .map(|((&[i, _], &q), &inl)| (vm.a.keypoints[i as usize], q, inl))
         .collect();
     let canvas = ur2kid::viz::draw_matches(ia, ib, &lines, ia.height().max(ib.height()).min(800), false);
+    write_image(&canvas, path)
+}
+
+/// Writes a drawing as the format its name says (.png, .jpg).
+fn write_image(canvas: &image::RgbImage, path: &Path) -> Result<()> {
     let format = image::ImageFormat::from_path(path)
         .map_err(|_| Error::InvalidArgument(format!("{}: name a .png or .jpg file", path.display())))?;
     let mut encoded = std::io::Cursor::new(Vec::new());

@@ -71,8 +71,8 @@ fn run(cli: Cli, pairs: &Pairs) -> Result<usize> {
     match &cli.command {
         Command::Extract { paths, out_dir: Some(dir) } => commands::extract_batch(&cli, pairs, paths, dir),
         Command::Extract { paths, out_dir: None } => commands::extract_one(&cli, pairs, paths),
-        Command::Match { a, b, json, viz } => {
-            commands::match_pair(&cli, pairs, (a, b), json.as_deref(), viz.as_deref())
+        Command::Match { a, b, json, viz, warp } => {
+            commands::match_pair(&cli, pairs, (a, b), json.as_deref(), [viz.as_deref(), warp.as_deref()])
         }
         Command::Index { dirs, out, descriptor_bits, keypoints_kept } => {
             commands::index(&commands::load(&cli, pairs)?, dirs, out, (*descriptor_bits, *keypoints_kept))
