@@ -11,10 +11,10 @@
 use std::path::{Path, PathBuf};
 
 use redb::{Database, ReadableDatabase, ReadableTable, ReadableTableMetadata, TableDefinition};
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 
 use super::packed::Packing;
-use super::{Hit, Index, IndexSettings, Shortlist, Stored};
+use super::{Hit, Index, Shortlist, Stored};
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::pipeline::Ur2kid;
@@ -30,11 +30,10 @@ const CACHE_BYTES: usize = 32 << 20;
 /// The first bytes of a redb file.
 const REDB_MAGIC: &[u8] = b"redb\x1a\x0a\xa9\x0d\x0a";
 
-#[derive(Serialize, Deserialize)]
+/// The `meta` row: [`Index::header`]'s fields and the store's version.
+#[derive(Deserialize)]
 struct Meta {
     version: u32,
-    settings: Option<IndexSettings>,
-    packing: Packing,
 }
 
 pub struct Store {
@@ -58,11 +57,11 @@ impl Store {
             return Err(Error::InvalidArgument(format!("{}: already exists", path.display())));
         }
         let db = builder().create(path).map_err(|e| written(path, e))?;
-        let store = Store { db, index: Index::with_packing(packing)?, path: path.to_path_buf() };
-        store.commit(|tx| {
+        let mut store = Store { db, index: Index::with_packing(packing)?, path: path.to_path_buf() };
+        store.commit_changes(|tx, index| {
             tx.open_table(PHOTOS)?;
             tx.open_table(RECORDS)?;
-            write_meta(tx, &store.index)
+            write_meta(tx, index)
         })?;
         Ok(store)
     }
@@ -259,17 +258,6 @@ impl Store {
         }
         Ok(())
     }
-
-    fn commit<F>(&self, change: F) -> Result<()>
-    where
-        F: FnOnce(&redb::WriteTransaction) -> std::result::Result<(), Failed>,
-    {
-        let tx = self.db.begin_write().map_err(|e| written(&self.path, e))?;
-        change(&tx).and_then(|()| tx.commit().map_err(|e| Failed::Redb(e.into()))).map_err(|e| match e {
-            Failed::Ours(e) => e,
-            Failed::Redb(e) => written(&self.path, e),
-        })
-    }
 }
 
 /// What a change in a transaction failed on.
@@ -303,7 +291,8 @@ fn builder() -> redb::Builder {
 }
 
 fn write_meta(tx: &redb::WriteTransaction, index: &Index) -> std::result::Result<(), Failed> {
-    let meta = Meta { version: STORE_VERSION, settings: index.settings.clone(), packing: index.packing() };
+    let mut meta: serde_json::Value = serde_json::from_slice(&index.header()).expect("the index's own header");
+    meta["version"] = STORE_VERSION.into();
     let meta = serde_json::to_vec(&meta).expect("plain meta");
     tx.open_table(META)?.insert("meta", &meta[..])?;
     Ok(())
@@ -319,21 +308,17 @@ fn load(db: &Database) -> Result<Index> {
         e => redb(e.into()),
     })?;
     let meta = meta.get("meta").map_err(|e| redb(e.into()))?.ok_or_else(|| damaged("no meta".into()))?;
-    let meta: Meta = serde_json::from_slice(meta.value()).map_err(|e| damaged(format!("meta: {e}")))?;
-    if meta.version != STORE_VERSION {
+    let version: Meta = serde_json::from_slice(meta.value()).map_err(|e| damaged(format!("meta: {e}")))?;
+    if version.version != STORE_VERSION {
         return Err(damaged(format!(
             "store version {}; this build reads version {STORE_VERSION} (index the photos again)",
-            meta.version
+            version.version
         )));
     }
-    meta.packing.check().map_err(|e| damaged(e.to_string()))?;
-    let mut index = Index::with_packing(meta.packing)?;
-    let g = meta.settings.as_ref().map_or(0, |s| s.global_dim);
-    index.globals = super::globals::Globals::new(g);
+    let mut index = Index::from_header(meta.value()).map_err(|e| damaged(e.to_string()))?;
     let photos = tx.open_table(PHOTOS).map_err(|e| redb(e.into()))?;
     let n = photos.len().map_err(|e| redb(e.into()))?;
     index.entries.reserve(n as usize);
-    index.settings = meta.settings.clone();
     for row in photos.iter().map_err(|e| redb(e.into()))? {
         let (id, row) = row.map_err(|e| redb(e.into()))?;
         let id = id.value();
@@ -342,7 +327,10 @@ fn load(db: &Database) -> Result<Index> {
         }
         index.restore(id, row.value())?;
     }
-    index.settings = meta.settings.filter(|_| n > 0);
+    // An emptied store takes features of any extraction again.
+    if n == 0 {
+        index.settings = None;
+    }
     Ok(index)
 }
 
