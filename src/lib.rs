@@ -21,6 +21,7 @@ mod readback;
 pub mod retrieval;
 pub mod rng;
 pub mod timing;
+pub mod track;
 #[cfg(feature = "native")]
 pub mod train;
 pub mod types;

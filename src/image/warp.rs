@@ -132,7 +132,7 @@ pub fn resize(img: &RgbImage, size: [u32; 2]) -> (RgbImage, Affine) {
     (imageops::resize(img, size[0], size[1], filter), Affine::resize(from, size))
 }
 
-fn bilinear(img: &RgbImage, x: f64, y: f64) -> [f64; 3] {
+pub(crate) fn bilinear(img: &RgbImage, x: f64, y: f64) -> [f64; 3] {
     let (w, h) = (img.width() as i64, img.height() as i64);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);

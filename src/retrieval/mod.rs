@@ -162,6 +162,13 @@ impl Shortlist {
         Ok(())
     }
 
+    /// The hits to re-rank and their features, best first, for a caller that verifies them
+    /// itself (a camera session, by a homography); those skipped are left out.
+    pub fn into_candidates(self) -> Vec<(Hit, SparseFeatures)> {
+        let ready = self.hits.into_iter().zip(self.candidates);
+        ready.filter_map(|(h, c)| if let Candidate::Ready(f) = c { Some((h, f)) } else { None }).collect()
+    }
+
     /// Matches the query with each candidate (mutual nearest neighbours, RANSAC fundamental
     /// matrix, no refinement) and orders them by [`reranked_order`]; the rest follow in global
     /// order. Each re-ranked hit carries its inliers and the same-place verdict.
