@@ -141,7 +141,7 @@ impl Tracker {
         if config.verify == 0 || config.verify > 20 {
             return Err(Error::InvalidArgument(format!("track: `verify` is 1 to 20 hits, not {}", config.verify)));
         }
-        if !(config.search_every_ms >= 0.0) {
+        if config.search_every_ms.is_nan() || config.search_every_ms < 0.0 {
             return Err(Error::InvalidArgument("track: `searchEvery` must be a number of milliseconds >= 0".into()));
         }
         Ok(Tracker { config, reference: None, last: None, last_search_ms: None })

@@ -548,3 +548,68 @@ fn the_cpu_kernels_match_burns_convolutions() {
     let diff = max_diff(net.stem_stage(x, ops), want);
     assert!(diff < 1e-4, "stem: {diff}");
 }
+
+/// A camera session: found then tracked, a frame given while one is in flight dropped, a
+/// collection searched and its photo named, bad options refused.
+#[wasm_bindgen_test]
+async fn a_camera_session_finds_tracks_and_recognises() {
+    let m = matcher("cpu").await.expect("create");
+    // Frames of a flat scene: photo A at the camera's size, and moved a little.
+    let a = image::load_from_memory(fixtures::PHOTO_A.unwrap()).expect("decode").to_rgb8();
+    let png = |img: &image::RgbImage| -> JsValue {
+        let mut bytes = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).expect("encode");
+        Uint8Array::from(&bytes[..]).into()
+    };
+    let (w, h) = (a.width(), a.height());
+    let frame0 = png(&image::imageops::resize(&a, 640, 640 * h / w, image::imageops::FilterType::Triangle));
+    let moved = image::imageops::crop_imm(&a, 30, 20, w - 60, h - 40).to_image();
+    let frame1 =
+        png(&image::imageops::resize(&moved, 640, 640 * (h - 40) / (w - 60), image::imageops::FilterType::Triangle));
+    let bad = m.track(options(&[("size", 10.into())]));
+    assert!(rejection("size 10", bad).await.contains("`size` is 64 to 4096"));
+    let bad = m.track(options(&[("fps", 10.into())]));
+    assert!(rejection("unknown option", bad).await.contains("unknown option `fps`"));
+    let session = JsFuture::from(m.track(options(&[("reference", fixture(fixtures::PHOTO_A)), ("id", "a".into())])))
+        .await
+        .expect("a session");
+    let session = <ur2kid::web::Tracker as wasm_bindgen::convert::TryFromJsValue>::try_from_js_value(session).unwrap();
+    assert_eq!(session.reference().as_deref(), Some("a"));
+    let first = session.frame(frame0.clone());
+    let dropped = JsFuture::from(session.frame(frame1.clone())).await.expect("dropped");
+    assert!(dropped.is_null(), "a frame given while one is in flight is dropped");
+    let first = JsFuture::from(first).await.expect("a frame");
+    assert_eq!(field(&first, "state").as_string().as_deref(), Some("found"), "{first:?}");
+    assert!(num(&first, "inliers") >= 20.0 && field(&first, "samePlace").as_bool() == Some(true));
+    assert_eq!(js_sys::Array::from(&field(&first, "corners")).length(), 4);
+    assert_eq!(js_sys::Array::from(&field(&first, "homography")).length(), 9);
+    let next = JsFuture::from(session.frame(frame1.clone())).await.expect("a frame");
+    assert_eq!(field(&next, "state").as_string().as_deref(), Some("tracking"), "{next:?}");
+    let lost = JsFuture::from(session.frame(fixture(fixtures::UNRELATED))).await.expect("a frame");
+    assert_eq!(field(&lost, "state").as_string().as_deref(), Some("lost"));
+    assert!(field(&lost, "corners").is_null());
+    let bad = session.frame(JsValue::from(3));
+    assert!(rejection("a number", bad).await.contains("expected encoded bytes"));
+
+    // Recognition: no reference, a collection of two photos.
+    let index = m.create_index(JsValue::UNDEFINED).expect("an index");
+    JsFuture::from(index.add("unrelated".into(), fixture(fixtures::UNRELATED))).await.expect("add");
+    JsFuture::from(index.add("a".into(), fixture(fixtures::PHOTO_A))).await.expect("add");
+    let session = JsFuture::from(m.track(JsValue::UNDEFINED)).await.expect("a session");
+    let session = <ur2kid::web::Tracker as wasm_bindgen::convert::TryFromJsValue>::try_from_js_value(session).unwrap();
+    let none = JsFuture::from(session.frame(frame0.clone())).await.expect("a frame");
+    assert_eq!(field(&none, "state").as_string().as_deref(), Some("noReference"));
+    let asked = std::rc::Rc::new(std::cell::RefCell::new(Vec::<String>::new()));
+    let log = asked.clone();
+    let photo = wasm_bindgen::closure::Closure::<dyn Fn(String) -> JsValue>::new(move |id: String| {
+        log.borrow_mut().push(id);
+        fixture(fixtures::PHOTO_A)
+    });
+    session.search_in(&index, options(&[("photo", photo.as_ref().clone())])).expect("searchIn");
+    let found = JsFuture::from(session.frame(frame1.clone())).await.expect("a frame");
+    assert_eq!(field(&found, "reference").as_string().as_deref(), Some("a"), "{found:?}");
+    assert_eq!(field(&found, "searched").as_bool(), Some(true));
+    assert_eq!(*asked.borrow(), ["a"], "the recognised photo was asked for once");
+    let tracked = JsFuture::from(session.frame(frame0)).await.expect("a frame");
+    assert_eq!(field(&tracked, "state").as_string().as_deref(), Some("tracking"), "{tracked:?}");
+}

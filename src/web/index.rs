@@ -222,7 +222,10 @@ impl Index {
 /// Gives `shortlist` the records it wants from the caller's `records(ids)` (a promise of one
 /// `Uint8Array` or undefined per id); one that is missing or not the photo's leaves its hit in
 /// its global rank, said on the console.
-async fn supply_from(records: &Function, shortlist: &mut retrieval::Shortlist) -> std::result::Result<(), JsValue> {
+pub(super) async fn supply_from(
+    records: &Function,
+    shortlist: &mut retrieval::Shortlist,
+) -> std::result::Result<(), JsValue> {
     let wanted = shortlist.wanted();
     if wanted.is_empty() {
         return Ok(());

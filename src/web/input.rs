@@ -71,24 +71,39 @@ pub(super) async fn decode(value: &JsValue, max_pixels: u64) -> Result<::image::
         return crate::image::from_rgba(data.width(), data.height(), &data.data(), max_pixels);
     }
     if let Some(bitmap) = value.dyn_ref::<web_sys::ImageBitmap>() {
-        return bitmap_pixels(bitmap, max_pixels);
+        return drawn_pixels(bitmap, bitmap.width(), bitmap.height(), max_pixels);
+    }
+    if let Some((w, h)) = video_frame_size(value) {
+        return drawn_pixels(value, w, h, max_pixels);
     }
     Err(Error::InvalidArgument(
-        "image: expected encoded bytes (Uint8Array, ArrayBuffer, Blob), ImageData or ImageBitmap".into(),
+        "image: expected encoded bytes (Uint8Array, ArrayBuffer, Blob), ImageData, ImageBitmap or VideoFrame".into(),
     ))
 }
 
-fn bitmap_pixels(bitmap: &web_sys::ImageBitmap, max_pixels: u64) -> Result<::image::RgbImage> {
-    let (w, h) = (bitmap.width(), bitmap.height());
+/// A `VideoFrame`'s display size (web-sys has the type only behind its unstable APIs).
+fn video_frame_size(value: &JsValue) -> Option<(u32, u32)> {
+    let class = Reflect::get(&js_sys::global(), &"VideoFrame".into()).ok()?;
+    let constructor = value.is_object().then(|| Reflect::get(value, &"constructor".into()).ok()).flatten()?;
+    if class.is_undefined() || !js_sys::Object::is(&constructor, &class) {
+        return None;
+    }
+    let size = |key: &str| Reflect::get(value, &key.into()).ok()?.as_f64().map(|v| v as u32);
+    Some((size("displayWidth")?, size("displayHeight")?))
+}
+
+/// The pixels of a canvas image source (`ImageBitmap`, `VideoFrame`) of `w` x `h`.
+fn drawn_pixels(source: &JsValue, w: u32, h: u32, max_pixels: u64) -> Result<::image::RgbImage> {
     crate::image::check_size(w, h, max_pixels)?;
-    let fail = |e: JsValue| Error::Decode(format!("ImageBitmap: {}", describe(&e)));
+    let fail = |e: JsValue| Error::Decode(format!("frame: {}", describe(&e)));
     let canvas = web_sys::OffscreenCanvas::new(w, h).map_err(fail)?;
     let ctx: web_sys::OffscreenCanvasRenderingContext2d = canvas
         .get_context("2d")
         .map_err(fail)?
-        .ok_or_else(|| Error::Decode("ImageBitmap: no 2d context".into()))?
+        .ok_or_else(|| Error::Decode("frame: no 2d context".into()))?
         .unchecked_into();
-    ctx.draw_image_with_image_bitmap(bitmap, 0.0, 0.0).map_err(fail)?;
+    let draw = Reflect::get(&ctx, &"drawImage".into()).map_err(fail)?.unchecked_into::<js_sys::Function>();
+    draw.call3(&ctx, source, &0.0.into(), &0.0.into()).map_err(fail)?;
     let data = ctx.get_image_data(0.0, 0.0, w as f64, h as f64).map_err(fail)?;
     crate::image::from_rgba(w, h, &data.data(), max_pixels)
 }

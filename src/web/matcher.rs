@@ -174,6 +174,20 @@ impl Matcher {
     }
 }
 
+#[wasm_bindgen]
+impl Matcher {
+    /// `await matcher.track(options)`: a camera session. `options.reference`: the photo to
+    /// follow (an image, extracted at the session's `size`, or features from `extract`), or
+    /// none when `searchIn` recognises it in a collection.
+    #[wasm_bindgen(unchecked_return_type = "Promise<Tracker>")]
+    pub fn track(&self, #[wasm_bindgen(unchecked_optional_param_type = "TrackOptions")] options: JsValue) -> Promise {
+        let inner = self.inner.clone();
+        future_to_promise(
+            async move { super::track::create(inner, options).await.map(JsValue::from).map_err(js_error) },
+        )
+    }
+}
+
 impl Inner {
     async fn extract(&self, image: &JsValue, config: &Config) -> Result<Features> {
         let img = decode(image, config.max_pixels).await?;

@@ -1,7 +1,8 @@
 //! The JavaScript API (the npm package): a thin wasm-bindgen shell over [`Ur2kid`].
 //! Results are plain objects with typed arrays, so they cross `postMessage` unchanged.
 //!
-//! [`Matcher`] (`matcher`) extracts and matches, [`Index`] (`index`) searches a collection;
+//! [`Matcher`] (`matcher`) extracts and matches, [`Index`] (`index`) searches a collection,
+//! [`Tracker`] (`track`) follows a photo through a camera's frames;
 //! `convert` turns results into plain objects and back, `input` reads images and weights,
 //! `http` reads an index file from a server by ranges; the
 //! TypeScript declarations are in `types.d.ts`.
@@ -11,12 +12,14 @@ mod http;
 mod index;
 mod input;
 mod matcher;
+mod track;
 
 use js_sys::Object;
 use wasm_bindgen::prelude::*;
 
 pub use index::Index;
 pub use matcher::Matcher;
+pub use track::Tracker;
 
 use crate::Error;
 use crate::backend::{Backend, BackendChoice};

@@ -168,6 +168,50 @@ export interface Added {
   /** With `records: "external"`: the photo's packed features, and its row for `Index.restore`, to keep. */
   record?: Uint8Array; row?: Uint8Array;
 }
+/** A camera frame: what `Tracker.frame` takes. */
+export type FrameInput = ImageInput | VideoFrame;
+export interface TrackOptions {
+  /** The photo to follow: an image (extracted at `size`) or features from `extract` (best at the same `maxSize`). */
+  reference?: ImageInput | Features;
+  /** The reference's name in the results. */
+  id?: string;
+  /** Longer side of the rectified region the network sees while tracking (default 384). */
+  size?: number;
+  /** Longer side at which a whole frame is searched for the reference (default 640). */
+  findSize?: number;
+  /** Milliseconds between searches of the collection while tracking (default 3000). */
+  searchEvery?: number;
+  /** Hits of the collection verified against a frame (default 3). */
+  verify?: number;
+}
+export interface TrackSearchOptions {
+  /** For an index whose records the caller keeps: as `SearchOptions.records`. */
+  records?: (ids: string[]) => Promise<(Uint8Array | undefined)[]>;
+  /** The recognised photo itself (or undefined), for precise tracking from then on. */
+  photo?: (id: string) => ImageInput | undefined | Promise<ImageInput | undefined>;
+}
+/** "tracking": found near the last frame's place; "found": in the whole frame; "lost"; "noReference": nothing to look for. */
+export type TrackState = "tracking" | "found" | "lost" | "noReference";
+export interface TrackFrame {
+  state: TrackState;
+  /** The reference's id (the collection's photo when recognised). */
+  reference: string | null;
+  /** Row-major 3x3 homography from the reference's pixels to the frame's. */
+  homography: number[] | null;
+  /** The reference's corners in the frame: top-left, top-right, bottom-right, bottom-left. */
+  corners: [number, number][] | null;
+  inliers: number;
+  /** Inliers among mutual nearest neighbours (of the whole frame when found, of their search windows when tracking). */
+  mutualInliers: number;
+  matches: number;
+  retrievalScore: number;
+  samePlace: boolean;
+  /** Whether this frame searched the collection. */
+  searched: boolean;
+  frameWidth: number;
+  frameHeight: number;
+  timings: { rectifyMs: number; extractMs: number; matchMs: number; searchMs: number; totalMs: number };
+}
 /** The kind of a failure, stable across versions: branch on it, not on the message. */
 export type ErrorCode = "io" | "write" | "unsupported-image" | "damaged-file" | "image-too-small" | "image-too-large" | "weights" | "other-extraction" | "invalid-option" | "invalid-argument" | "backend" | "stopped";
 /** What every function throws, and every promise rejects with, on failure. */

@@ -1,0 +1,260 @@
+//! `Tracker`: a camera session's frames matched with a reference, or with a collection's
+//! photos ([`crate::track`]).
+
+use std::cell::{Cell, RefCell};
+use std::rc::Rc;
+
+use js_sys::{Function, Promise, Reflect};
+use serde::Serialize;
+use wasm_bindgen::JsCast;
+use wasm_bindgen::prelude::*;
+use wasm_bindgen_futures::{JsFuture, future_to_promise};
+
+use super::convert::{features_from_js, is_features, option_pairs};
+use super::http::Remote;
+use super::index::{Index, supply_from};
+use super::input::{decode, describe};
+use super::js_error;
+use super::matcher::Inner;
+use crate::retrieval;
+use crate::track::{FrameReport, TrackConfig};
+use crate::types::Features;
+use crate::{Error, Result};
+
+/// A camera session: `frame(image)` for each frame, at most one at a time.
+#[wasm_bindgen]
+pub struct Tracker {
+    matcher: Rc<Inner>,
+    state: Rc<RefCell<crate::track::Tracker>>,
+    /// Set while a frame is being matched: a frame given meanwhile is dropped.
+    busy: Rc<Cell<bool>>,
+    /// A reference given while a frame was in flight, taken up by the next frame.
+    pending: Rc<RefCell<Pending>>,
+    collection: Rc<RefCell<Option<Collection>>>,
+}
+
+/// A reference and its id, waiting for the next frame.
+type Pending = Option<(Option<String>, Features)>;
+
+/// The collection a session recognises photos in, and how it gets their records and photos.
+struct Collection {
+    index: Rc<RefCell<retrieval::Index>>,
+    remote: Option<Rc<Remote>>,
+    records: Option<Function>,
+    photo: Option<Function>,
+}
+
+/// Clears `busy` however the frame ends.
+struct Busy(Rc<Cell<bool>>);
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        self.0.set(false);
+    }
+}
+
+pub(super) async fn create(matcher: Rc<Inner>, options: JsValue) -> Result<Tracker> {
+    let mut config = TrackConfig::default();
+    let (mut reference, mut id) = (JsValue::UNDEFINED, None);
+    if !(options.is_undefined() || options.is_null()) {
+        reference = Reflect::get(&options, &"reference".into()).unwrap_or(JsValue::UNDEFINED);
+        for (key, value) in option_pairs(&options, &["reference"])? {
+            let number = || {
+                value.as_f64().filter(|v| *v >= 0.0).ok_or_else(|| {
+                    Error::InvalidArgument(format!("track: `{key}` must be a non-negative number, got {value}"))
+                })
+            };
+            match key.as_str() {
+                "id" => {
+                    id =
+                        Some(value.as_str().map(str::to_owned).ok_or_else(|| {
+                            Error::InvalidArgument(format!("track: `id` must be a string, got {value}"))
+                        })?)
+                }
+                "size" => config.size = number()?.min(u32::MAX as f64) as u32,
+                "findSize" => config.find_size = number()?.min(u32::MAX as f64) as u32,
+                "searchEvery" => config.search_every_ms = number()?,
+                "verify" => config.verify = number()? as usize,
+                _ => {
+                    return Err(Error::InvalidArgument(format!(
+                        "track: unknown option `{key}` (reference, id, size, findSize, searchEvery, verify)"
+                    )));
+                }
+            }
+        }
+    }
+    let mut state = crate::track::Tracker::new(config)?;
+    if !(reference.is_undefined() || reference.is_null()) {
+        state.set_reference(id, reference_features(&matcher, &state, &reference).await?)?;
+    }
+    Ok(Tracker {
+        matcher,
+        state: Rc::new(RefCell::new(state)),
+        busy: Rc::new(Cell::new(false)),
+        pending: Rc::new(RefCell::new(None)),
+        collection: Rc::new(RefCell::new(None)),
+    })
+}
+
+/// Features from `extract`, or extracted here from an image at the session's size.
+async fn reference_features(matcher: &Inner, state: &crate::track::Tracker, value: &JsValue) -> Result<Features> {
+    if is_features(value) {
+        return features_from_js(value);
+    }
+    let config = state.frame_config(&matcher.engine, state.config().size);
+    let img = decode(value, config.max_pixels).await?;
+    matcher.engine.extract_with(&img, &config).await
+}
+
+#[wasm_bindgen]
+impl Tracker {
+    /// Matches a frame (`ImageBitmap`, `VideoFrame`, `ImageData` or encoded bytes). Resolves
+    /// to the frame's result, or to `null` at once when a frame is still being matched (the
+    /// frame is dropped, never queued).
+    #[wasm_bindgen(unchecked_return_type = "Promise<TrackFrame | null>")]
+    pub fn frame(&self, #[wasm_bindgen(unchecked_param_type = "FrameInput")] image: JsValue) -> Promise {
+        if self.busy.get() {
+            return Promise::resolve(&JsValue::NULL);
+        }
+        self.busy.set(true);
+        let busy = Busy(self.busy.clone());
+        let (matcher, state, pending, collection) =
+            (self.matcher.clone(), self.state.clone(), self.pending.clone(), self.collection.clone());
+        future_to_promise(async move {
+            let _busy = busy;
+            let report = frame(&matcher, &state, &pending, &collection, &image).await.map_err(js_error)?;
+            let serializer = serde_wasm_bindgen::Serializer::new().serialize_missing_as_null(true);
+            report.serialize(&serializer).map_err(|e| js_error(Error::InvalidArgument(e.to_string())))
+        })
+    }
+
+    /// Looks for another reference from the next frame on: an image (extracted at the
+    /// session's `size`) or features from `extract`; `id` names it in the results.
+    #[wasm_bindgen(js_name = "setReference", unchecked_return_type = "Promise<void>")]
+    pub fn set_reference(
+        &self,
+        #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] reference: JsValue,
+        id: Option<String>,
+    ) -> Promise {
+        let (matcher, state, pending) = (self.matcher.clone(), self.state.clone(), self.pending.clone());
+        future_to_promise(async move {
+            // Copied out so that no borrow is held while the image is extracted.
+            let probe = crate::track::Tracker::new(state.borrow().config().clone()).map_err(js_error)?;
+            let features = reference_features(&matcher, &probe, &reference).await.map_err(js_error)?;
+            if features.sparse.width == 0 || features.sparse.height == 0 {
+                return Err(js_error(Error::InvalidArgument("track: the reference has no size".into())));
+            }
+            *pending.borrow_mut() = Some((id, features));
+            Ok(JsValue::UNDEFINED)
+        })
+    }
+
+    /// Recognises photos of `index` in the frames: searched when there is no reference or it
+    /// is lost, and every `searchEvery` ms while tracking; the best verified hit becomes the
+    /// reference. `options.records(ids)`: the records of an index whose records are the
+    /// caller's (as for `search`); `options.photo(id)`: the photo itself (an image, or
+    /// undefined), for precise tracking once it is recognised.
+    #[wasm_bindgen(js_name = "searchIn")]
+    pub fn search_in(
+        &self,
+        index: &Index,
+        #[wasm_bindgen(unchecked_optional_param_type = "TrackSearchOptions")] options: JsValue,
+    ) -> std::result::Result<(), JsValue> {
+        let engine = &self.matcher.engine;
+        index.index.borrow().expect_features(&engine.features_id(engine.config())).map_err(js_error)?;
+        let function = |key: &str| -> Result<Option<Function>> {
+            if options.is_undefined() || options.is_null() {
+                return Ok(None);
+            }
+            let f = Reflect::get(&options, &key.into()).unwrap_or(JsValue::UNDEFINED);
+            match f.is_undefined() {
+                true => Ok(None),
+                false => f
+                    .dyn_into::<Function>()
+                    .map(Some)
+                    .map_err(|_| Error::InvalidArgument(format!("searchIn: `{key}` must be a function"))),
+            }
+        };
+        let (records, photo) = (function("records").map_err(js_error)?, function("photo").map_err(js_error)?);
+        *self.collection.borrow_mut() =
+            Some(Collection { index: index.index.clone(), remote: index.remote.clone(), records, photo });
+        Ok(())
+    }
+
+    /// Stops searching the collection of `searchIn` (the reference found in it stays).
+    #[wasm_bindgen(js_name = "stopSearching")]
+    pub fn stop_searching(&self) {
+        *self.collection.borrow_mut() = None;
+    }
+
+    /// The reference's id, if it has one.
+    #[wasm_bindgen(getter)]
+    pub fn reference(&self) -> Option<String> {
+        let state = self.state.try_borrow().ok()?;
+        state.reference_id().map(str::to_owned)
+    }
+}
+
+async fn frame(
+    matcher: &Inner,
+    state: &RefCell<crate::track::Tracker>,
+    pending: &RefCell<Pending>,
+    collection: &RefCell<Option<Collection>>,
+    image: &JsValue,
+) -> Result<FrameReport> {
+    let engine = &matcher.engine;
+    let img = decode(image, engine.config().max_pixels).await?;
+    // The session's state is taken out while the frame is matched: no borrow across awaits.
+    let mut tracker = std::mem::replace(&mut *state.borrow_mut(), crate::track::Tracker::new(TrackConfig::default())?);
+    let result = frame_with(matcher, &mut tracker, pending, collection, &img).await;
+    *state.borrow_mut() = tracker;
+    result
+}
+
+async fn frame_with(
+    matcher: &Inner,
+    tracker: &mut crate::track::Tracker,
+    pending: &RefCell<Pending>,
+    collection: &RefCell<Option<Collection>>,
+    img: &::image::RgbImage,
+) -> Result<FrameReport> {
+    let engine = &matcher.engine;
+    if let Some((id, features)) = pending.borrow_mut().take() {
+        tracker.set_reference(id, features)?;
+    }
+    let (index, remote, records, photo) = match &*collection.borrow() {
+        Some(c) => (Some(c.index.clone()), c.remote.clone(), c.records.clone(), c.photo.clone()),
+        None => (None, None, None, None),
+    };
+    let Some(index) = index.filter(|_| tracker.wants_search(crate::timing::now_ms())) else {
+        return tracker.track(engine, img).await;
+    };
+    let whole = engine.extract_with(img, &tracker.find_config(engine)).await?;
+    let mut shortlist =
+        index.borrow().shortlist(&whole.sparse.global, tracker.config().verify, tracker.config().verify)?;
+    match (remote, &records) {
+        (Some(remote), _) => remote.supply(&mut shortlist).await?,
+        (None, Some(records)) => supply_from(records, &mut shortlist)
+            .await
+            .map_err(|e| Error::Stopped(format!("records: {}", describe(&e))))?,
+        (None, None) => {}
+    }
+    let before = tracker.reference_id().map(str::to_owned);
+    let report = tracker.search(engine, img, &whole, shortlist).await?;
+    if let (Some(photo), Some(id)) = (photo, report.reference.as_ref().filter(|id| before.as_ref() != Some(*id))) {
+        sharpen(matcher, tracker, &photo, id).await?;
+    }
+    Ok(report)
+}
+
+/// The recognised photo's own features, from `photo(id)`, for precise tracking.
+async fn sharpen(matcher: &Inner, tracker: &mut crate::track::Tracker, photo: &Function, id: &str) -> Result<()> {
+    let fail = |e: JsValue| Error::Stopped(format!("photo({id:?}): {}", describe(&e)));
+    let answer = photo.call1(&JsValue::NULL, &id.into()).map_err(fail)?;
+    let image = JsFuture::from(Promise::resolve(&answer)).await.map_err(fail)?;
+    if image.is_undefined() || image.is_null() {
+        return Ok(());
+    }
+    let features = reference_features(matcher, tracker, &image).await?;
+    tracker.sharpen_reference(features)
+}
