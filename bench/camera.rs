@@ -35,11 +35,15 @@ fn main() {
     let reference = pollster::block_on(model.extract_with(&photo, &frame_config)).expect("reference");
     let mut paths = std::collections::HashMap::new();
     paths.insert("graf".to_string(), data.join("homography/oxford-affine/graf/img1.png"));
-    let index = (recognise > 0).then(|| collection(&model, &frame_config, &reference.sparse, recognise, &mut paths));
+    let index_size: u32 = common::value(&rest, "--index-size").unwrap_or(size);
+    let index_config = tracker.frame_config(&model, index_size);
+    let indexed = pollster::block_on(model.extract_with(&photo, &index_config)).expect("reference");
+    let index = (recognise > 0).then(|| collection(&model, &index_config, &indexed.sparse, recognise, &mut paths));
     if index.is_none() {
         tracker.set_reference(Some("graf".into()), reference.clone()).expect("reference");
     }
     println!("{adapter}; size {size}, every {step}th frame of {frames}, {loops} loops");
+    let mut photos = ur2kid::track::PhotoCache::default();
     let (mut good, mut processed, mut busy) = (0, 0, 0.0);
     let mut states = std::collections::BTreeMap::<String, usize>::new();
     for k in (0..frames * loops).step_by(step) {
@@ -52,15 +56,18 @@ fn main() {
             Some(index) if tracker.wants_search(ur2kid::timing::now_ms()) => {
                 let whole = pollster::block_on(model.extract_with(&frame, &find_config)).expect("frame");
                 let shortlist = index.shortlist(&whole.sparse.global, 10, tracker.config().verify).expect("shortlist");
-                let before = tracker.reference_id().map(str::to_owned);
-                let report = pollster::block_on(tracker.search(&model, &frame, &whole, shortlist)).expect("search");
-                // A photo recognised: its features with their dense maps, as a page would give it.
-                if report.reference.is_some() && report.reference != before {
-                    let path = &paths[report.reference.as_deref().unwrap()];
-                    let img = ur2kid::image::open(path).expect("photo");
-                    let f = pollster::block_on(model.extract_with(&img, &frame_config)).expect("extract");
-                    tracker.sharpen_reference(f).expect("same photo");
+                // Each hit verified with its photo's own features, as a page gives them.
+                let mut candidates = Vec::new();
+                for (hit, _) in shortlist.into_candidates() {
+                    let features = photos.get(&hit.id).flatten().unwrap_or_else(|| {
+                        let img = ur2kid::image::open(&paths[&hit.id]).expect("photo");
+                        let f = pollster::block_on(model.extract_with(&img, &frame_config)).expect("extract");
+                        photos.keep(&hit.id, Some(f.clone()));
+                        f
+                    });
+                    candidates.push((hit.id, features));
                 }
+                let report = pollster::block_on(tracker.search(&model, &frame, &whole, candidates)).expect("search");
                 report
             }
             _ => pollster::block_on(tracker.track(&model, &frame)).expect("track"),

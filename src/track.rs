@@ -18,7 +18,6 @@ use crate::features::refine::refine_point;
 use crate::geometry::{GeometryModel, Point, project};
 use crate::matching::guided::{Guide, guided_matches};
 use crate::pipeline::Ur2kid;
-use crate::retrieval::{Hit, Shortlist};
 use crate::timing::now_ms;
 use crate::types::{Features, SparseFeatures};
 use crate::{Error, Result};
@@ -182,25 +181,6 @@ impl Tracker {
         Ok(())
     }
 
-    /// Replaces the reference's features by others of the same photo (the collection's record
-    /// by features extracted from the photo itself, with their dense maps), keeping where it
-    /// was last seen.
-    pub fn sharpen_reference(&mut self, features: Features) -> Result<()> {
-        let Some(reference) = &mut self.reference else {
-            return Err(Error::InvalidArgument("track: there is no reference to replace".into()));
-        };
-        let (old, new) = (&reference.features.sparse, &features.sparse);
-        if (old.width, old.height) != (new.width, new.height) {
-            return Err(Error::InvalidArgument(format!(
-                "track: the reference is {}x{}, these features {}x{}: not the same photo",
-                old.width, old.height, new.width, new.height
-            )));
-        }
-        features.sparse.check()?;
-        reference.features = features;
-        Ok(())
-    }
-
     pub fn clear_reference(&mut self) {
         self.reference = None;
         self.last = None;
@@ -246,51 +226,50 @@ impl Tracker {
         Ok(report(state, seen.as_ref(), timings, self))
     }
 
-    /// Searches a collection with the frame: the first [`TrackConfig::verify`] hits of
-    /// `shortlist` (made from the frame's global descriptor, their records supplied) are
-    /// matched with the frame, and the one with the most inliers, if it passes, becomes the
-    /// reference. Then the frame is tracked as [`Tracker::track`] does.
+    /// Searches a collection with the frame: `candidates`, the first hits of the collection's
+    /// global search with the frame's descriptor (best first), are matched with the frame, and
+    /// the one with the most inliers, if it passes, becomes the reference. Then the frame is
+    /// tracked as [`Tracker::track`] does. A candidate's features are best its photo's own at the
+    /// session's size (with their dense maps, for precise tracking); a collection's records
+    /// verify photos seen at about the scale they were indexed at.
     pub async fn search(
         &mut self,
         engine: &Ur2kid,
         frame: &::image::RgbImage,
         whole: &Features,
-        shortlist: Shortlist,
+        candidates: Vec<(String, Features)>,
     ) -> Result<FrameReport> {
         let t0 = now_ms();
         let mut timings = FrameTimings { extract_ms: whole.timings.total_ms, ..Default::default() };
         self.last_search_ms = Some(t0);
-        let mut best: Option<(Seen, Hit, SparseFeatures)> = None;
-        for (hit, candidate) in shortlist.into_candidates() {
-            if self.reference_id() == Some(hit.id.as_str()) && self.last.is_some() {
+        let mut best: Option<(Seen, String, Features)> = None;
+        for (id, candidate) in candidates {
+            if self.reference_id() == Some(id.as_str()) && self.last.is_some() {
                 continue;
             }
-            let found =
-                match_whole(engine, &Features::from(candidate.clone()), whole, &self.find_config(engine)).await?;
+            let found = match_whole(engine, &candidate, whole, &self.find_config(engine)).await?;
             if let Some(seen) = found.filter(|s| best.as_ref().is_none_or(|b| s.inliers > b.0.inliers)) {
-                best = Some((seen, hit, candidate));
+                best = Some((seen, id, candidate));
             }
         }
         timings.search_ms = now_ms() - t0;
-        let current = match self.reference.is_some() {
-            true => self.in_whole(engine, whole, &mut timings).await?,
-            false => None,
+        // The current reference where it was tracked, else in the whole frame.
+        let current = match self.near_last(engine, frame, &mut timings).await? {
+            Some(seen) => Some((seen, TrackState::Tracking)),
+            None => self.in_whole(engine, whole, &mut timings).await?.map(|seen| (seen, TrackState::Found)),
         };
-        let state = match (best, current) {
-            (Some((seen, hit, features)), current) if current.as_ref().is_none_or(|c| seen.inliers > c.inliers) => {
-                self.set_reference(Some(hit.id), Features::from(features))?;
-                Some(seen)
+        let (state, kind) = match (best, current) {
+            (Some((seen, id, features)), current) if current.as_ref().is_none_or(|c| seen.inliers > c.0.inliers) => {
+                self.set_reference(Some(id), features)?;
+                (self.sharpen(engine, frame, Some(seen), &mut timings).await?, TrackState::Found)
             }
-            (_, current) => current,
+            (_, Some((seen, TrackState::Tracking))) => (Some(seen), TrackState::Tracking),
+            (_, Some((seen, _))) => (self.sharpen(engine, frame, Some(seen), &mut timings).await?, TrackState::Found),
+            (_, None) if self.reference.is_some() => (None, TrackState::Lost),
+            (_, None) => (None, TrackState::NoReference),
         };
-        let state = self.sharpen(engine, frame, state, &mut timings).await?;
         self.last = state.as_ref().map(|s| s.model);
         timings.total_ms = now_ms() - t0 + timings.extract_ms;
-        let kind = match (&state, &self.reference) {
-            (Some(_), _) => TrackState::Found,
-            (None, Some(_)) => TrackState::Lost,
-            (None, None) => TrackState::NoReference,
-        };
         let mut report = frame_report(kind, state.as_ref(), timings, self, [frame.width(), frame.height()]);
         report.searched = true;
         Ok(report)
@@ -431,6 +410,33 @@ async fn match_whole(engine: &Ur2kid, reference: &Features, whole: &Features, co
             score: r.retrieval_score,
             same_place: r.same_place,
         }))
+}
+
+/// Photos of a collection extracted to verify its hits, kept for the next frames (their dense
+/// maps make each a few MB): the last [`PhotoCache::KEPT`] asked for, `None` for a photo that
+/// could not be had (its record verifies it instead).
+#[derive(Default)]
+pub struct PhotoCache {
+    entries: Vec<(String, Option<Features>)>,
+}
+
+impl PhotoCache {
+    pub const KEPT: usize = 6;
+
+    /// The photo's features if it was kept (`Some(None)`: it could not be had).
+    pub fn get(&mut self, id: &str) -> Option<Option<Features>> {
+        let k = self.entries.iter().position(|(kept, _)| kept == id)?;
+        let entry = self.entries.remove(k);
+        let features = entry.1.clone();
+        self.entries.insert(0, entry);
+        Some(features)
+    }
+
+    pub fn keep(&mut self, id: &str, features: Option<Features>) {
+        self.entries.retain(|(kept, _)| kept != id);
+        self.entries.insert(0, (id.to_owned(), features));
+        self.entries.truncate(Self::KEPT);
+    }
 }
 
 /// The reference's corners: top-left, top-right, bottom-right, bottom-left, at the pixels' outer edges.

@@ -92,7 +92,8 @@ fn recognises_the_photo_in_a_collection_of_50() {
         index.add(&path.file_name().unwrap().to_string_lossy(), &f.sparse, 0, &config, &id).unwrap();
     }
     let graf = pollster::block_on(model.extract_with(&photo, &config)).unwrap();
-    index.add("graf", &graf.sparse, 0, &config, &id).unwrap();
+    let indexed = pollster::block_on(model.extract_with(&photo, &ur2kid::Config::default())).unwrap();
+    index.add("graf", &indexed.sparse, 0, &ur2kid::Config::default(), &id).unwrap();
     assert_eq!(index.len(), 50);
     let now = ur2kid::timing::now_ms();
     assert!(tracker.wants_search(now));
@@ -101,17 +102,30 @@ fn recognises_the_photo_in_a_collection_of_50() {
     let frame = clip.frame(&photo, &background, 10);
     let whole = pollster::block_on(model.extract_with(&frame, &tracker.find_config(&model))).unwrap();
     let shortlist = index.shortlist(&whole.sparse.global, 10, tracker.config().verify).unwrap();
-    let report = pollster::block_on(tracker.search(&model, &frame, &whole, shortlist)).unwrap();
+    // The hits verified with their records (indexed at the session's size), graf with its own
+    // photo's features, as a page gives them.
+    let candidates: Vec<_> = shortlist
+        .into_candidates()
+        .into_iter()
+        .map(|(hit, record)| match hit.id == "graf" {
+            true => (hit.id, graf.clone()),
+            false => (hit.id, ur2kid::Features::from(record)),
+        })
+        .collect();
+    assert!(candidates.iter().any(|(id, _)| id == "graf"), "graf is among the hits verified");
+    let report = pollster::block_on(tracker.search(&model, &frame, &whole, candidates)).unwrap();
     assert!(report.searched);
     assert_eq!((report.state, report.reference.as_deref()), (TrackState::Found, Some("graf")), "{report:?}");
-    // Tracked on from the record, then from the photo's own features.
+    assert!(corner_error(&report, &clip, 10) <= 5.0, "{report:?}");
     assert!(!tracker.wants_search(ur2kid::timing::now_ms()));
-    tracker.sharpen_reference(graf).unwrap();
     let next = pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 15))).unwrap();
     assert_eq!(next.state, TrackState::Tracking);
     assert!(corner_error(&next, &clip, 15) <= 5.0, "{next:?}");
-    let other = pollster::block_on(model.extract_with(&common::open("pairs/dsc_0411.jpg"), &config)).unwrap();
-    assert!(tracker.sharpen_reference(other).unwrap_err().to_string().contains("not the same photo"));
+    // A search while tracking keeps tracking (the photo is not verified again over the whole frame).
+    let frame = clip.frame(&photo, &background, 20);
+    let whole = pollster::block_on(model.extract_with(&frame, &tracker.find_config(&model))).unwrap();
+    let report = pollster::block_on(tracker.search(&model, &frame, &whole, Vec::new())).unwrap();
+    assert_eq!(report.state, TrackState::Tracking, "{report:?}");
 }
 
 #[test]

@@ -602,14 +602,20 @@ async fn a_camera_session_finds_tracks_and_recognises() {
     let asked = std::rc::Rc::new(std::cell::RefCell::new(Vec::<String>::new()));
     let log = asked.clone();
     let photo = wasm_bindgen::closure::Closure::<dyn Fn(String) -> JsValue>::new(move |id: String| {
+        let image = if id == "a" { fixture(fixtures::PHOTO_A) } else { JsValue::UNDEFINED };
         log.borrow_mut().push(id);
-        fixture(fixtures::PHOTO_A)
+        image
     });
     session.search_in(&index, options(&[("photo", photo.as_ref().clone())])).expect("searchIn");
     let found = JsFuture::from(session.frame(frame1.clone())).await.expect("a frame");
     assert_eq!(field(&found, "reference").as_string().as_deref(), Some("a"), "{found:?}");
     assert_eq!(field(&found, "searched").as_bool(), Some(true));
-    assert_eq!(*asked.borrow(), ["a"], "the recognised photo was asked for once");
+    let mut seen = asked.borrow().clone();
+    seen.sort();
+    assert_eq!(seen, ["a", "unrelated"], "each hit verified was asked for once");
     let tracked = JsFuture::from(session.frame(frame0)).await.expect("a frame");
     assert_eq!(field(&tracked, "state").as_string().as_deref(), Some("tracking"), "{tracked:?}");
+    assert_eq!(session.reference().as_deref(), Some("a"));
+    session.stop_searching();
+    assert_eq!(asked.borrow().len(), 2, "photos are kept, not asked for again");
 }

@@ -2,6 +2,7 @@
 // Page logic: picks photos, talks to the matcher in worker.js (protocol described there), draws.
 // Everything shown is derived from the variables below by render() and draw(); every message
 // carries an id, and answers to anything superseded since (a new photo, a new backend) are dropped.
+import { createCameraView } from "./camera-view.js";
 import { createGallery } from "./gallery.js";
 import initWasm, { confidentInliers, probeImage } from "./pkg/ur2kid.js";
 import { $, dropZone, errorText } from "./ui.js";
@@ -34,6 +35,10 @@ function startWorker() {
   worker.onmessage = ({ data }) => {
     if (data.channel === "gallery") {
       gallery.on[data.type](data);
+      return;
+    }
+    if (data.channel === "camera") {
+      cameraView.on[data.type](data);
       return;
     }
     on[data.type](data);
@@ -378,12 +383,16 @@ const gallery = createGallery({
   },
 });
 
-// The view follows the address (#pair, #gallery), so a reload stays where it was.
+const cameraView = createCameraView({ post: (message, transfer = []) => worker.postMessage(message, transfer) });
+
+// The view follows the address (#pair, #gallery, #camera), so a reload stays where it was.
 function showView() {
-  const view = location.hash === "#gallery" ? "gallery" : "pair";
+  const view = ["#gallery", "#camera"].includes(location.hash) ? location.hash.slice(1) : "pair";
   $("pair-view").hidden = view !== "pair";
   $("gallery-view").hidden = view !== "gallery";
-  for (const v of ["pair", "gallery"]) {
+  $("camera-view").hidden = view !== "camera";
+  if (view !== "camera") cameraView.stop();
+  for (const v of ["pair", "gallery", "camera"]) {
     if (v === view) $(`tab-${v}`).setAttribute("aria-current", "page"); else $(`tab-${v}`).removeAttribute("aria-current");
   }
   if (view === "gallery") gallery.open();

@@ -35,6 +35,14 @@
 // worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
 // pkg/load.js picks the build: the threaded CPU one when this page is cross-origin isolated
 // and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
+// The camera (channel "camera"): a Tracker on photo A (the pair's matcher) or recognising
+// the gallery's photos (the gallery's matcher and index; a recognised photo's working copy is
+// read from IndexedDB for precise tracking).
+//   { type: "camera-start", id, reference: "a" | "gallery" } -> { type: "camera-started", id, backend, threads }
+//   { type: "camera-frame", id, bitmap }      -> { type: "camera-result", id, result, name, bitmap }
+//                                                (result: the library's TrackFrame; name: the recognised photo's;
+//                                                the frame itself back, to draw the outline on)
+//   { type: "camera-stop" }                   -> { type: "camera-stopped" } (the Tracker freed)
 import { load } from "./pkg/load.js";
 import { openDb, transaction } from "./db.js";
 import { GALLERY_OPTIONS, withGalleryImage } from "./photo.js";
@@ -110,6 +118,8 @@ async function withWeights(use) {
 
 const handlers = {
   async init({ id, backend, detail, descriptor }) {
+    camera?.tracker.free();
+    camera = null;
     matcher?.free?.();
     matcher = null;
     for (const k of Object.keys(features)) delete features[k];
@@ -360,6 +370,68 @@ const galleryHandlers = {
   },
 };
 
+const toCamera = (message, transfer = []) => postFromWorker({ channel: "camera", ...message }, transfer);
+/** @type {{ tracker: import("./pkg/ur2kid.js").Tracker, names: Map<string, string> } | null} */
+let camera = null;
+
+async function readPhoto(db, key) {
+  const [r] = await transaction(db, "photos", "readonly", (t) => [t.objectStore("photos").get(key)]);
+  return r.result;
+}
+
+const cameraHandlers = {
+  async "camera-start"({ id, reference }) {
+    camera?.tracker.free();
+    camera = null;
+    if (!matcher) throw new Error("the matcher is not ready");
+    let tracker, m;
+    if (reference === "a") {
+      if (!inputs.a) throw new Error("choose photo A first (Two photos), or follow anything in the Gallery");
+      m = matcher;
+      tracker = await matcher.track({ reference: inputs.a, id: "A" });
+    } else {
+      if (!gallery) await openGallery();
+      const g = requireGallery();
+      if (g.index.size === 0) throw new Error("the Gallery is empty: add photos to it first");
+      m = g.matcher;
+      tracker = await g.matcher.track();
+      tracker.searchIn(g.index, {
+        records: (keys) => readRecords(g.db, keys),
+        photo: async (key) => (await readPhoto(g.db, key))?.work,
+      });
+    }
+    camera = { tracker, names: new Map() };
+    toCamera({ type: "camera-started", id, backend: m.backend, threads: m.threads });
+  },
+  async "camera-frame"({ id, bitmap }) {
+    // Frames that arrive before the session has started (or after it stopped) are dropped.
+    if (!camera) {
+      bitmap.close();
+      return toCamera({ type: "camera-result", id, result: null });
+    }
+    let result;
+    try {
+      result = await camera.tracker.frame(bitmap);
+    } catch (e) {
+      bitmap.close();
+      throw e;
+    }
+    let name = null;
+    const key = result?.reference;
+    if (key && key !== "A" && gallery) {
+      if (!camera.names.has(key)) camera.names.set(key, (await readPhoto(gallery.db, key))?.name ?? key);
+      name = camera.names.get(key);
+    }
+    // The frame goes back with its result, so that the outline is drawn on the frame it was found in.
+    toCamera({ type: "camera-result", id, result, name: key === "A" ? "photo A" : name, bitmap }, [bitmap]);
+  },
+  "camera-stop"() {
+    camera?.tracker.free();
+    camera = null;
+    toCamera({ type: "camera-stopped" });
+  },
+};
+
 // Faults the page recovers from by starting a new worker: a trap leaves the wasm module in an
 // unknown state (fatal), and an error on WebGPU (a lost device, a failing adapter) is tried
 // again on the CPU (gpu).
@@ -386,7 +458,8 @@ function throwTestFault() {
 
 let queue = Promise.resolve();
 onmessage = ({ data }) => {
-  const [answer, handler] = data.type in galleryHandlers ? [toGallery, galleryHandlers[data.type]] : [toPair, handlers[data.type]];
+  const [answer, handler] = data.type in galleryHandlers ? [toGallery, galleryHandlers[data.type]]
+    : data.type in cameraHandlers ? [toCamera, cameraHandlers[data.type]] : [toPair, handlers[data.type]];
   queue = queue.then(() => handler(data)).catch((e) => {
     answer({ type: "error", op: data.type, id: data.id, slot: data.slot, code: e?.code, message: errorText(e), ...classify(e) });
   });

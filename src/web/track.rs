@@ -17,7 +17,7 @@ use super::input::{decode, describe};
 use super::js_error;
 use super::matcher::Inner;
 use crate::retrieval;
-use crate::track::{FrameReport, TrackConfig};
+use crate::track::{FrameReport, PhotoCache, TrackConfig};
 use crate::types::Features;
 use crate::{Error, Result};
 
@@ -26,6 +26,8 @@ use crate::{Error, Result};
 pub struct Tracker {
     matcher: Rc<Inner>,
     state: Rc<RefCell<crate::track::Tracker>>,
+    /// The reference's id after the last frame (the state is out while a frame is matched).
+    reference: Rc<RefCell<Option<String>>>,
     /// Set while a frame is being matched: a frame given meanwhile is dropped.
     busy: Rc<Cell<bool>>,
     /// A reference given while a frame was in flight, taken up by the next frame.
@@ -42,6 +44,7 @@ struct Collection {
     remote: Option<Rc<Remote>>,
     records: Option<Function>,
     photo: Option<Function>,
+    photos: Rc<RefCell<PhotoCache>>,
 }
 
 /// Clears `busy` however the frame ends.
@@ -89,6 +92,7 @@ pub(super) async fn create(matcher: Rc<Inner>, options: JsValue) -> Result<Track
     }
     Ok(Tracker {
         matcher,
+        reference: Rc::new(RefCell::new(state.reference_id().map(str::to_owned))),
         state: Rc::new(RefCell::new(state)),
         busy: Rc::new(Cell::new(false)),
         pending: Rc::new(RefCell::new(None)),
@@ -120,9 +124,11 @@ impl Tracker {
         let busy = Busy(self.busy.clone());
         let (matcher, state, pending, collection) =
             (self.matcher.clone(), self.state.clone(), self.pending.clone(), self.collection.clone());
+        let reference = self.reference.clone();
         future_to_promise(async move {
             let _busy = busy;
             let report = frame(&matcher, &state, &pending, &collection, &image).await.map_err(js_error)?;
+            *reference.borrow_mut() = report.reference.clone();
             let serializer = serde_wasm_bindgen::Serializer::new().serialize_missing_as_null(true);
             report.serialize(&serializer).map_err(|e| js_error(Error::InvalidArgument(e.to_string())))
         })
@@ -153,7 +159,8 @@ impl Tracker {
     /// is lost, and every `searchEvery` ms while tracking; the best verified hit becomes the
     /// reference. `options.records(ids)`: the records of an index whose records are the
     /// caller's (as for `search`); `options.photo(id)`: the photo itself (an image, or
-    /// undefined), for precise tracking once it is recognised.
+    /// undefined), extracted at the session's size to verify a hit and track it precisely (the
+    /// records alone verify photos seen at about the scale they were indexed at).
     #[wasm_bindgen(js_name = "searchIn")]
     pub fn search_in(
         &self,
@@ -176,8 +183,13 @@ impl Tracker {
             }
         };
         let (records, photo) = (function("records").map_err(js_error)?, function("photo").map_err(js_error)?);
-        *self.collection.borrow_mut() =
-            Some(Collection { index: index.index.clone(), remote: index.remote.clone(), records, photo });
+        *self.collection.borrow_mut() = Some(Collection {
+            index: index.index.clone(),
+            remote: index.remote.clone(),
+            records,
+            photo,
+            photos: Rc::new(RefCell::new(PhotoCache::default())),
+        });
         Ok(())
     }
 
@@ -187,11 +199,10 @@ impl Tracker {
         *self.collection.borrow_mut() = None;
     }
 
-    /// The reference's id, if it has one.
+    /// The reference's id after the last frame, if it has one.
     #[wasm_bindgen(getter)]
     pub fn reference(&self) -> Option<String> {
-        let state = self.state.try_borrow().ok()?;
-        state.reference_id().map(str::to_owned)
+        self.reference.borrow().clone()
     }
 }
 
@@ -205,7 +216,8 @@ async fn frame(
     let engine = &matcher.engine;
     let img = decode(image, engine.config().max_pixels).await?;
     // The session's state is taken out while the frame is matched: no borrow across awaits.
-    let mut tracker = std::mem::replace(&mut *state.borrow_mut(), crate::track::Tracker::new(TrackConfig::default())?);
+    let config = state.borrow().config().clone();
+    let mut tracker = std::mem::replace(&mut *state.borrow_mut(), crate::track::Tracker::new(config)?);
     let result = frame_with(matcher, &mut tracker, pending, collection, &img).await;
     *state.borrow_mut() = tracker;
     result
@@ -222,13 +234,14 @@ async fn frame_with(
     if let Some((id, features)) = pending.borrow_mut().take() {
         tracker.set_reference(id, features)?;
     }
-    let (index, remote, records, photo) = match &*collection.borrow() {
-        Some(c) => (Some(c.index.clone()), c.remote.clone(), c.records.clone(), c.photo.clone()),
-        None => (None, None, None, None),
-    };
-    let Some(index) = index.filter(|_| tracker.wants_search(crate::timing::now_ms())) else {
+    let searched = collection
+        .borrow()
+        .as_ref()
+        .map(|c| (c.index.clone(), c.remote.clone(), c.records.clone(), c.photo.clone(), c.photos.clone()));
+    let Some((index, remote, records, photo, photos)) = searched else { return tracker.track(engine, img).await };
+    if !tracker.wants_search(crate::timing::now_ms()) {
         return tracker.track(engine, img).await;
-    };
+    }
     let whole = engine.extract_with(img, &tracker.find_config(engine)).await?;
     let mut shortlist =
         index.borrow().shortlist(&whole.sparse.global, tracker.config().verify, tracker.config().verify)?;
@@ -239,22 +252,36 @@ async fn frame_with(
             .map_err(|e| Error::Stopped(format!("records: {}", describe(&e))))?,
         (None, None) => {}
     }
-    let before = tracker.reference_id().map(str::to_owned);
-    let report = tracker.search(engine, img, &whole, shortlist).await?;
-    if let (Some(photo), Some(id)) = (photo, report.reference.as_ref().filter(|id| before.as_ref() != Some(*id))) {
-        sharpen(matcher, tracker, &photo, id).await?;
+    let mut candidates = Vec::new();
+    for (hit, record) in shortlist.into_candidates() {
+        let own = match &photo {
+            Some(photo) => photo_features(matcher, tracker, &photos, photo, &hit.id).await?,
+            None => None,
+        };
+        candidates.push((hit.id, own.unwrap_or_else(|| Features::from(record))));
     }
-    Ok(report)
+    tracker.search(engine, img, &whole, candidates).await
 }
 
-/// The recognised photo's own features, from `photo(id)`, for precise tracking.
-async fn sharpen(matcher: &Inner, tracker: &mut crate::track::Tracker, photo: &Function, id: &str) -> Result<()> {
+/// The features of a collection's photo from `photo(id)`, extracted at the session's size, or
+/// `None` when it gives none; kept in `photos` for the next frames.
+async fn photo_features(
+    matcher: &Inner,
+    tracker: &crate::track::Tracker,
+    photos: &RefCell<PhotoCache>,
+    photo: &Function,
+    id: &str,
+) -> Result<Option<Features>> {
+    if let Some(kept) = photos.borrow_mut().get(id) {
+        return Ok(kept);
+    }
     let fail = |e: JsValue| Error::Stopped(format!("photo({id:?}): {}", describe(&e)));
     let answer = photo.call1(&JsValue::NULL, &id.into()).map_err(fail)?;
     let image = JsFuture::from(Promise::resolve(&answer)).await.map_err(fail)?;
-    if image.is_undefined() || image.is_null() {
-        return Ok(());
-    }
-    let features = reference_features(matcher, tracker, &image).await?;
-    tracker.sharpen_reference(features)
+    let features = match image.is_undefined() || image.is_null() {
+        true => None,
+        false => Some(reference_features(matcher, tracker, &image).await?),
+    };
+    photos.borrow_mut().keep(id, features.clone());
+    Ok(features)
 }
