@@ -19,7 +19,8 @@ let pageError = null;    // failures outside the worker (sample download, worker
 let progress = null;     // { loaded, total } of the weights download
 let engine = null;       // { backend, adapter, threads }
 const photos = { a: null, b: null };  // { file, bitmap, noPreview, id, startedAt, numKeypoints, timings, error }
-let match = null;        // { id, result, error, ms, views, progress }
+let match = null;        // { id, result, error, ms, views, progress, warp: { pending } | { bitmap } }
+let pointer = null;      // [x, y] over the canvas, in CSS pixels, for the epipolar line
 // Synthesised views of photo B ("Try harder" and the Views setting), for at most this many seconds.
 const VIEWS_BUDGET = { auto: 10, thorough: 60 };
 let swRegistered = false;
@@ -112,6 +113,12 @@ const on = {
     if (match?.id !== id) return;
     match.result = result;
     match.ms = performance.now() - (match.startedAt ?? Math.max(photos.a.startedAt, photos.b.startedAt));
+    askWarp();
+    draw();
+  },
+  async warped({ id, width, height, data }) {
+    if (match?.id !== id) return;
+    match.warp = { bitmap: await createImageBitmap(new ImageData(new Uint8ClampedArray(data.buffer), width, height)) };
     draw();
   },
   error({ op, id, slot, message, fatal, gpu }) {
@@ -223,7 +230,16 @@ function viewName(v) {
 // Matches the photos last extracted; `views` other than "fast" tries views of photo B too.
 function startMatch(views, startedAt) {
   match = { id: ++seq, views: views === "fast" ? null : views, startedAt };
-  worker.postMessage({ type: "match", id: match.id, views: match.views, budget: VIEWS_BUDGET[views] });
+  const model = /** @type {HTMLSelectElement} */ ($("model-select")).value;
+  worker.postMessage({ type: "match", id: match.id, views: match.views, budget: VIEWS_BUDGET[views], model });
+}
+
+// Photo B warped onto A by the verified homography, asked for once a match has one and it is shown.
+function askWarp() {
+  const r = match?.result;
+  if (!r || r.model?.kind !== "homography" || match.warp || !/** @type {HTMLInputElement} */ ($("show-warp")).checked) return;
+  match.warp = { pending: true };
+  worker.postMessage({ type: "warp", id: match.id, matrix: Array.from(r.model.matrix), width: r.width0, height: r.height0 });
 }
 
 function tryHarder() {
@@ -332,6 +348,17 @@ function draw() {
   if (!r) return;
 
   const [A, B] = boxes;
+  const kind = r.model?.kind;
+  $("warp-controls").hidden = kind !== "homography";
+  $("epipolar-hint").hidden = kind !== "fundamental";
+  if (kind === "homography" && /** @type {HTMLInputElement} */ ($("show-warp")).checked) {
+    if (match.warp?.bitmap) {
+      ctx.globalAlpha = Number(/** @type {HTMLInputElement} */ ($("warp-blend")).value) / 100;
+      ctx.drawImage(match.warp.bitmap, A.x, A.y, sizes[0][0] * A.s, sizes[0][1] * A.s);
+      ctx.globalAlpha = 1;
+    }
+    return;
+  }
   const line = (k) => {
     const i = r.matches[2 * k];
     ctx.moveTo(A.x + r.keypoints0[2 * i] * A.s, A.y + r.keypoints0[2 * i + 1] * A.s);
@@ -347,7 +374,51 @@ function draw() {
     for (let k = 0; k < n; k++) if (r.inliers[k] === inlier) line(k);
     ctx.stroke();
   }
+  if (kind === "fundamental" && pointer) drawEpipolar(ctx, r, boxes, sizes);
 }
+
+// The epipolar line of the point under the pointer: in B for a point of A (F x), in A for a
+// point of B (Fᵀ x), clipped to the photo.
+function drawEpipolar(ctx, r, boxes, sizes) {
+  const F = r.model.matrix;
+  const inBox = (b, i) => pointer[0] >= b.x && pointer[1] >= b.y &&
+    pointer[0] < b.x + sizes[i][0] * b.s && pointer[1] < b.y + sizes[i][1] * b.s;
+  const from = inBox(boxes[0], 0) ? 0 : inBox(boxes[1], 1) ? 1 : -1;
+  if (from < 0) return;
+  const [P, Q] = [boxes[from], boxes[1 - from]];
+  const [x, y] = [(pointer[0] - P.x) / P.s, (pointer[1] - P.y) / P.s];
+  // l = F x (A to B) or Fᵀ x (B to A): a u + b v + c = 0 in the other photo's pixels.
+  const [a, b, c] = from === 0
+    ? [F[0] * x + F[1] * y + F[2], F[3] * x + F[4] * y + F[5], F[6] * x + F[7] * y + F[8]]
+    : [F[0] * x + F[3] * y + F[6], F[1] * x + F[4] * y + F[7], F[2] * x + F[5] * y + F[8]];
+  const [w, h] = sizes[1 - from];
+  const ends = [];
+  if (Math.abs(b) > 1e-12) for (const u of [0, w]) ends.push([u, -(a * u + c) / b]);
+  if (Math.abs(a) > 1e-12) for (const v of [0, h]) ends.push([-(b * v + c) / a, v]);
+  const inside = ends.filter(([u, v]) => u >= -1e-6 && u <= w + 1e-6 && v >= -1e-6 && v <= h + 1e-6);
+  ctx.save();
+  ctx.strokeStyle = "#ffdc00";
+  ctx.lineWidth = 2;
+  ctx.beginPath();
+  ctx.arc(pointer[0], pointer[1], 5, 0, 2 * Math.PI);
+  if (inside.length >= 2) {
+    ctx.moveTo(Q.x + inside[0][0] * Q.s, Q.y + inside[0][1] * Q.s);
+    ctx.lineTo(Q.x + inside[1][0] * Q.s, Q.y + inside[1][1] * Q.s);
+  }
+  ctx.stroke();
+  ctx.restore();
+}
+
+$("canvas").addEventListener("pointermove", (e) => {
+  if (match?.result?.model?.kind !== "fundamental") return;
+  const rect = $("canvas").getBoundingClientRect();
+  pointer = [e.clientX - rect.left, e.clientY - rect.top];
+  draw();
+});
+$("canvas").addEventListener("pointerleave", () => { pointer = null; draw(); });
+$("model-select").addEventListener("change", changeViews);
+$("show-warp").addEventListener("change", () => { askWarp(); draw(); });
+$("warp-blend").addEventListener("input", draw);
 
 for (const slot of SLOTS) {
   const input = $(`file-${slot}`);

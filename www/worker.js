@@ -4,8 +4,10 @@
 //   { type: "init", id, backend, detail, descriptor } -> { type: "progress", loaded, total }*,
 //                                                then { type: "ready", id, backend, adapter, threads } | { type: "error", op: "init", message }
 //   { type: "extract", id, slot, bytes }      -> { type: "extracted", id, slot, numKeypoints, timings } | { type: "error", op: "extract", id, slot, message }
-//   { type: "match", id, views?, budget? }    -> { type: "view", id, progress }*, then
+//   { type: "match", id, views?, budget?, model } -> { type: "view", id, progress }*, then
 //                                                { type: "result", id, result } | { type: "error", op: "match", id, message }
+//   { type: "warp", id, matrix, width, height } -> { type: "warped", id, width, height, data } (photo B warped onto A
+//                                                by a homography, RGBA, transparent outside B)
 // "match" matches the features last extracted for slots "a" and "b"; with views ("auto" or
 // "thorough") photo B is also tried turned, zoomed and tilted, for at most `budget` seconds,
 // with a "view" message (the library's ViewProgress) as each view starts. Messages are handled one
@@ -142,15 +144,20 @@ const handlers = {
     inputs[slot] = input;
     toPair({ type: "extracted", id, slot, numKeypoints: f.keypoints.length / 2, timings: f.timings });
   },
-  async match({ id, views, budget }) {
+  async match({ id, views, budget, model }) {
     if (!matcher) throw new Error("the matcher is not ready");
     if (!features.a || !features.b) throw new Error("both photos must be extracted first");
     const result = views
       ? await matcher.match(features.a, inputs.b, {
-        views, viewsBudget: budget, onView: (progress) => toPair({ type: "view", id, progress }),
+        model, views, viewsBudget: budget, onView: (progress) => toPair({ type: "view", id, progress }),
       })
-      : await matcher.match(features.a, features.b);
+      : await matcher.match(features.a, features.b, { model });
     toPair({ type: "result", id, result });
+  },
+  async warp({ id, matrix, width, height }) {
+    if (!inputs.b || !api) throw new Error("photo B is not extracted");
+    const { data } = await api.warpOnto(inputs.b, matrix, width, height);
+    toPair({ type: "warped", id, width, height, data }, [data.buffer]);
   },
 };
 

@@ -81,6 +81,45 @@ pub fn probe_image(bytes: &[u8], max_pixels: Option<f64>) -> std::result::Result
     Ok(o.into())
 }
 
+/// `await warpOnto(image, homography, width, height)`: the photo warped by a homography onto a
+/// `width` x `height` canvas (`homography` maps the canvas's pixels to the photo's: a match's
+/// `model.matrix` warps its second photo onto the first), transparent outside, as
+/// `{ width, height, data }` (RGBA, for `new ImageData`).
+#[wasm_bindgen(js_name = warpOnto, unchecked_return_type = "Promise<{ width: number; height: number; data: Uint8ClampedArray }>")]
+pub fn warp_onto(
+    #[wasm_bindgen(unchecked_param_type = "ImageInput")] image: JsValue,
+    homography: Vec<f64>,
+    width: u32,
+    height: u32,
+) -> js_sys::Promise {
+    wasm_bindgen_futures::future_to_promise(async move {
+        let h: [f64; 9] = homography.try_into().map_err(|_| {
+            js_error(Error::InvalidArgument("warpOnto: the homography must be 9 numbers, row-major".into()))
+        })?;
+        if width == 0 || height == 0 {
+            return Err(js_error(Error::InvalidArgument("warpOnto: the canvas has no size".into())));
+        }
+        let img = input::decode(&image, crate::image::DEFAULT_MAX_PIXELS).await.map_err(js_error)?;
+        let warped = crate::image::warp::warp_homography(&img, &h, [width, height]).map_err(js_error)?;
+        let mut rgba = ::image::DynamicImage::ImageRgb8(warped).to_rgba8();
+        // Transparent where the photo is not, so that the warp can be laid over the first photo.
+        let (w, h_img) = (img.width() as f64 - 0.5, img.height() as f64 - 0.5);
+        for (x, y, px) in rgba.enumerate_pixels_mut() {
+            let (x, y) = (x as f64, y as f64);
+            let z = h[6] * x + h[7] * y + h[8];
+            let (sx, sy) = ((h[0] * x + h[1] * y + h[2]) / z, (h[3] * x + h[4] * y + h[5]) / z);
+            if z <= 1e-12 || !(-0.5..=w).contains(&sx) || !(-0.5..=h_img).contains(&sy) {
+                px.0[3] = 0;
+            }
+        }
+        let o = Object::new();
+        set(&o, "width", width);
+        set(&o, "height", height);
+        set(&o, "data", js_sys::Uint8ClampedArray::from(rgba.as_raw().as_slice()));
+        Ok(o.into())
+    })
+}
+
 /// `await autoPicksWebgpu()`: whether `backend: "auto"` runs on WebGPU here (a hardware
 /// adapter), so that a page can load the threaded CPU build instead when it would not.
 #[wasm_bindgen(js_name = autoPicksWebgpu)]
