@@ -3,10 +3,12 @@
 //! frames a second): every `--step`-th frame is processed, as a camera at 30 fps would be by a
 //! session running at 30/step frames a second. Prints each frame's state and the worst corner
 //! error against the truth, then the share within 5 px and the frames processed a second.
-//! `--recognise N` also searches a collection of N photos (graf's first among UKBench-56 and
-//! training photos) instead of being given the reference.
+//! `--recognise N` searches a collection of N photos instead (graf's first among UKBench-56
+//! photos, extracted at `--index-size`, default `--size`), each hit verified with its photo's
+//! own features (as a page gives them), and is not given the reference. `CORNERS=1` prints
+//! each frame's corners beside the truth.
 //!
-//! cargo bench --bench camera -- [--frames 150] [--step 4] [--size 384] [--loops 2] [--recognise 50]
+//! cargo bench --bench camera -- [--frames 150] [--step 4] [--size 384] [--loops 2] [--recognise 56 --index-size 1024]
 
 #[path = "common.rs"]
 mod common;
@@ -48,9 +50,6 @@ fn main() {
     let mut states = std::collections::BTreeMap::<String, usize>::new();
     for k in (0..frames * loops).step_by(step) {
         let frame = clip.frame(&photo, &background, k);
-        if std::env::var_os("DUMP").is_some() {
-            frame.save(format!("/tmp/frame{k}.png")).unwrap();
-        }
         let t = Instant::now();
         let report = match &index {
             Some(index) if tracker.wants_search(ur2kid::timing::now_ms()) => {
@@ -67,8 +66,7 @@ fn main() {
                     });
                     candidates.push((hit.id, features));
                 }
-                let report = pollster::block_on(tracker.search(&model, &frame, &whole, candidates)).expect("search");
-                report
+                pollster::block_on(tracker.search(&model, &frame, &whole, candidates)).expect("search")
             }
             _ => pollster::block_on(tracker.track(&model, &frame)).expect("track"),
         };
@@ -142,5 +140,3 @@ fn collection(
     }
     index
 }
-#[allow(dead_code)]
-fn dump() {}

@@ -21,7 +21,7 @@ fn main() {
     std::fs::create_dir_all(&out).expect("out dir");
     let clip = Clip::new([photo.width(), photo.height()], frames);
     let mut y4m = std::io::BufWriter::new(std::fs::File::create(out.join("clip.y4m")).expect("clip.y4m"));
-    write!(y4m, "YUV4MPEG2 W{} H{} F30:1 Ip A1:1 C420jpeg\n", clip.width, clip.height).unwrap();
+    writeln!(y4m, "YUV4MPEG2 W{} H{} F30:1 Ip A1:1 C420jpeg", clip.width, clip.height).unwrap();
     let mut truth = Vec::new();
     for k in 0..frames {
         let frame = clip.frame(&photo, &background, k);
