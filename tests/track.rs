@@ -23,12 +23,25 @@ fn corner_error(report: &FrameReport, clip: &Clip, k: usize) -> f64 {
         .fold(0.0, f64::max)
 }
 
-#[test]
-fn tracks_the_photo_through_a_turn_of_90_degrees_and_a_zoom_of_2x() {
-    let model = common::model();
+/// The model, graf's photo, the clip's background, the 150-frame clip and a session.
+struct Scene {
+    model: ur2kid::Ur2kid,
+    photo: image::RgbImage,
+    background: image::RgbImage,
+    clip: Clip,
+    tracker: Tracker,
+}
+
+fn scene() -> Scene {
     let (photo, background) = (common::open(GRAF), common::open("pairs/dsc_0410.jpg"));
     let clip = Clip::new([photo.width(), photo.height()], 150);
-    let mut tracker = Tracker::new(TrackConfig::default()).unwrap();
+    let tracker = Tracker::new(TrackConfig::default()).unwrap();
+    Scene { model: common::model(), photo, background, clip, tracker }
+}
+
+#[test]
+fn tracks_the_photo_through_a_turn_of_90_degrees_and_a_zoom_of_2x() {
+    let Scene { model, photo, background, clip, mut tracker } = scene();
     let reference = pollster::block_on(model.extract_with(&photo, &tracker.frame_config(&model, 384))).unwrap();
     tracker.set_reference(Some("graf".into()), reference).unwrap();
     // Every 5th frame of a 30 fps clip: a session at 6 frames a second.
@@ -53,10 +66,7 @@ fn tracks_the_photo_through_a_turn_of_90_degrees_and_a_zoom_of_2x() {
 
 #[test]
 fn loses_the_photo_when_it_leaves_and_finds_it_again() {
-    let model = common::model();
-    let (photo, background) = (common::open(GRAF), common::open("pairs/dsc_0410.jpg"));
-    let clip = Clip::new([photo.width(), photo.height()], 150);
-    let mut tracker = Tracker::new(TrackConfig::default()).unwrap();
+    let Scene { model, photo, background, clip, mut tracker } = scene();
     let nothing = pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 0))).unwrap();
     assert_eq!(nothing.state, TrackState::NoReference);
     assert!(nothing.homography.is_none());
@@ -77,10 +87,7 @@ fn loses_the_photo_when_it_leaves_and_finds_it_again() {
 
 #[test]
 fn recognises_the_photo_in_a_collection_of_50() {
-    let model = common::model();
-    let (photo, background) = (common::open(GRAF), common::open("pairs/dsc_0410.jpg"));
-    let clip = Clip::new([photo.width(), photo.height()], 150);
-    let mut tracker = Tracker::new(TrackConfig::default()).unwrap();
+    let Scene { model, photo, background, clip, mut tracker } = scene();
     let config = tracker.frame_config(&model, 384);
     let id = model.features_id(&config);
     let mut index = ur2kid::retrieval::Index::new();

@@ -37,9 +37,9 @@
 // worker, on the CPU for `gpu`. { type: "debug-fault", kind } makes such faults for tests.
 // pkg/load.js picks the build: the threaded CPU one when this page is cross-origin isolated
 // and the CPU runs, else the one-thread build (WebGPU, and the CPU on one thread).
-// The camera (channel "camera"): a Tracker on photo A (the pair's matcher) or recognising
-// the gallery's photos (the gallery's matcher and index; a recognised photo's working copy is
-// read from IndexedDB for precise tracking).
+// The camera (channel "camera"): a Tracker of the gallery's matcher (its fast setting) on
+// photo A, or recognising the gallery's photos (its index; each hit verified and tracked with
+// its working copy from IndexedDB).
 //   { type: "camera-start", id, reference: "a" | "gallery" } -> { type: "camera-started", id, backend, threads }
 //   { type: "camera-frame", id, bitmap }      -> { type: "camera-result", id, result, name, bitmap }
 //                                                (result: the library's TrackFrame; name: the recognised photo's;
@@ -391,17 +391,17 @@ const cameraHandlers = {
     camera?.tracker.free();
     camera = null;
     if (!matcher) throw new Error("the matcher is not ready");
-    let tracker, m;
+    // The Gallery's matcher at its fast setting, whatever the pair's Detail: frames must be quick.
+    if (!gallery) await openGallery();
+    const g = requireGallery();
+    const m = g.matcher;
+    let tracker;
     if (reference === "a") {
       if (!inputs.a) throw new Error("choose photo A first (Two photos), or follow anything in the Gallery");
-      m = matcher;
-      tracker = await matcher.track({ reference: inputs.a, id: "A" });
+      tracker = await m.track({ reference: inputs.a, id: "A" });
     } else {
-      if (!gallery) await openGallery();
-      const g = requireGallery();
       if (g.index.size === 0) throw new Error("the Gallery is empty: add photos to it first");
-      m = g.matcher;
-      tracker = await g.matcher.track();
+      tracker = await m.track();
       tracker.searchIn(g.index, {
         records: (keys) => readRecords(g.db, keys),
         photo: async (key) => (await readPhoto(g.db, key))?.work,
