@@ -10,7 +10,8 @@
 // 3. the page's Camera mode, following photo A, then anything in the Gallery, and the warp view
 //    of two photos verified by a homography, the epipolar line with the fundamental matrix
 //    (screenshots);
-// 4. the camera permission refused: the page says so in words.
+// 4. the camera permission refused: the page says so in words (and no camera, or one held by
+//    another tab, in cameraError's words).
 // Its last line: the frames a second processed while tracking (`N fps`).
 // Run from the repo root after scripts/build-web: npm ci --prefix tests/e2e && node tests/e2e/camera.mjs
 // Env: CHROMIUM, UR2KID_DATA, E2E_OUT (screenshots' folder, default target/e2e).
@@ -174,6 +175,18 @@ async function run() {
     const message = await app2.locator("#camera-error").textContent();
     log("permission refused:", message);
     check(/permission was refused/.test(message), `the refusal was not said in words: ${message}`);
+    // No camera, or one another tab holds: what getUserMedia rejects with then, in words.
+    const said = await app2.evaluate(async () => {
+      const { cameraError } = await import("./pkg/camera.js");
+      return ["NotFoundError", "NotReadableError", "SecurityError", "TypeError"].map((name) => {
+        const e = cameraError(Object.assign(new Error("raw"), { name }));
+        return [e.code, e.message];
+      });
+    });
+    log("other refusals:", JSON.stringify(said));
+    check(said[0][0] === "no-camera" && /no camera was found/.test(said[0][1]) && said[1][0] === "camera-busy" &&
+      /another tab/.test(said[1][1]) && said[2][0] === "camera-denied" && said[3][0] === "camera-failed",
+      `other refusals: ${JSON.stringify(said)}`);
     console.log(`test result: ok. 4 passed; 0 failed (camera: tracked corners within 5 px on ${within} of ${frames.length} frames; ` +
       "recognised among 50; the page's Camera mode and warp view; a refused permission)");
     console.log(`${fps.toFixed(1)} fps`);
