@@ -30,15 +30,15 @@ fn main() {
     let data = common::data_dir();
     let photo = ur2kid::image::open(data.join("homography/oxford-affine/graf/img1.png")).expect("graf");
     let background = ur2kid::image::open(data.join("pairs/dsc_0410.jpg")).expect("background");
-    let clip = Clip::new([photo.width(), photo.height()], frames);
+    let clip = Clip::new(&photo, &background, frames);
     let mut tracker = Tracker::new(TrackConfig { size, ..Default::default() }).expect("config");
-    let frame_config = tracker.frame_config(&model, size);
+    let frame_config = Tracker::frame_config(&model, size);
     let find_config = tracker.find_config(&model);
     let reference = pollster::block_on(model.extract_with(&photo, &frame_config)).expect("reference");
     let mut paths = std::collections::HashMap::new();
     paths.insert("graf".to_string(), data.join("homography/oxford-affine/graf/img1.png"));
     let index_size: u32 = common::value(&rest, "--index-size").unwrap_or(size);
-    let index_config = tracker.frame_config(&model, index_size);
+    let index_config = Tracker::frame_config(&model, index_size);
     let indexed = pollster::block_on(model.extract_with(&photo, &index_config)).expect("reference");
     let index = (recognise > 0).then(|| collection(&model, &index_config, &indexed.sparse, recognise, &mut paths));
     if index.is_none() {
@@ -49,7 +49,7 @@ fn main() {
     let (mut good, mut processed, mut busy) = (0, 0, 0.0);
     let mut states = std::collections::BTreeMap::<String, usize>::new();
     for k in (0..frames * loops).step_by(step) {
-        let frame = clip.frame(&photo, &background, k);
+        let frame = clip.frame(k);
         let t = Instant::now();
         let report = match &index {
             Some(index) if tracker.wants_search(ur2kid::timing::now_ms()) => {
@@ -60,7 +60,9 @@ fn main() {
                 for (hit, _) in shortlist.into_candidates() {
                     let features = photos.get(&hit.id).flatten().unwrap_or_else(|| {
                         let img = ur2kid::image::open(&paths[&hit.id]).expect("photo");
-                        let f = pollster::block_on(model.extract_with(&img, &frame_config)).expect("extract");
+                        let f = std::rc::Rc::new(
+                            pollster::block_on(model.extract_with(&img, &frame_config)).expect("extract"),
+                        );
                         photos.keep(&hit.id, Some(f.clone()));
                         f
                     });

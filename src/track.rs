@@ -9,13 +9,15 @@
 //! last one composed with the rectified frame's. When that fails, the whole frame is matched
 //! (mutual nearest neighbours, RANSAC homography) and tracking starts again from it.
 
+use std::rc::Rc;
+
 use nalgebra::Matrix3;
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::config::{Config, ViewMode};
-use crate::features::refine::refine_point;
-use crate::geometry::{GeometryModel, Point, project};
+use crate::features::refine::{FineMap, refine_point};
+use crate::geometry::{Affine, GeometryModel, Point, project};
 use crate::matching::guided::{Guide, guided_matches};
 use crate::pipeline::Ur2kid;
 use crate::timing::now_ms;
@@ -108,7 +110,8 @@ pub struct FrameTimings {
 
 struct Reference {
     id: Option<String>,
-    features: Features,
+    /// Shared with the collection's [`PhotoCache`]: a photo's features with their dense maps are MBs.
+    features: Rc<Features>,
 }
 
 /// A camera session's state: the reference and where it was last seen.
@@ -152,7 +155,7 @@ impl Tracker {
 
     /// The settings frames are extracted and matched with: the engine's, at `max_size`,
     /// verified by a homography, without refinement (the frame's dense maps are not kept).
-    pub fn frame_config(&self, engine: &Ur2kid, max_size: u32) -> Config {
+    pub fn frame_config(engine: &Ur2kid, max_size: u32) -> Config {
         Config {
             max_size,
             model: GeometryModel::Homography,
@@ -166,24 +169,25 @@ impl Tracker {
 
     /// [`Tracker::frame_config`] for whole frames.
     pub fn find_config(&self, engine: &Ur2kid) -> Config {
-        self.frame_config(engine, self.config.find_size)
+        Self::frame_config(engine, self.config.find_size)
     }
 
     /// Looks for `features` from now on (lost until a frame finds it). With their dense maps
     /// (features extracted here, not read back), tracked matches are refined on them.
-    pub fn set_reference(&mut self, id: Option<String>, features: Features) -> Result<()> {
-        if features.sparse.width == 0 || features.sparse.height == 0 {
-            return Err(Error::InvalidArgument("track: the reference has no size".into()));
-        }
-        features.sparse.check()?;
+    pub fn set_reference(&mut self, id: Option<String>, features: impl Into<Rc<Features>>) -> Result<()> {
+        let features = features.into();
+        Self::check_reference(&features)?;
         self.reference = Some(Reference { id, features });
         self.last = None;
         Ok(())
     }
 
-    pub fn clear_reference(&mut self) {
-        self.reference = None;
-        self.last = None;
+    /// Refuses features that cannot be a reference: no size, or not made by an extractor.
+    pub fn check_reference(features: &Features) -> Result<()> {
+        if features.sparse.width == 0 || features.sparse.height == 0 {
+            return Err(Error::InvalidArgument("track: the reference has no size".into()));
+        }
+        features.sparse.check()
     }
 
     pub fn reference_id(&self) -> Option<&str> {
@@ -237,12 +241,12 @@ impl Tracker {
         engine: &Ur2kid,
         frame: &::image::RgbImage,
         whole: &Features,
-        candidates: Vec<(String, Features)>,
+        candidates: Vec<(String, Rc<Features>)>,
     ) -> Result<FrameReport> {
         let t0 = now_ms();
         let mut timings = FrameTimings { extract_ms: whole.timings.total_ms, ..Default::default() };
         self.last_search_ms = Some(t0);
-        let mut best: Option<(Seen, String, Features)> = None;
+        let mut best: Option<(Seen, String, Rc<Features>)> = None;
         for (id, candidate) in candidates {
             if self.reference_id() == Some(id.as_str()) && self.last.is_some() {
                 continue;
@@ -316,9 +320,9 @@ impl Tracker {
         let scale = self.config.size as f64 / r.width.max(r.height) as f64;
         let size =
             [(r.width as f64 * scale).round().max(1.0) as u32, (r.height as f64 * scale).round().max(1.0) as u32];
-        // Rectified pixels to frame pixels: to the reference's pixels (pixel centres as a
-        // resize maps them), then the last model.
-        let s = Matrix3::new(scale, 0.0, 0.5 * scale - 0.5, 0.0, scale, 0.5 * scale - 0.5, 0.0, 0.0, 1.0);
+        // Rectified pixels to frame pixels: to the reference's pixels (undoing a resize), then
+        // the last model.
+        let s = Affine::resize([r.width, r.height], size).matrix();
         let to_reference = s.try_inverse().expect("a scale inverts");
         let to_frame = last * to_reference;
         let t = now_ms();
@@ -326,7 +330,7 @@ impl Tracker {
         let rectified = crate::image::warp::warp_homography(frame, &h, size)?;
         timings.rectify_ms += now_ms() - t;
         let t = now_ms();
-        let config = self.frame_config(engine, self.config.size);
+        let config = Self::frame_config(engine, self.config.size);
         let mut seen = engine.extract_with(&rectified, &config).await?;
         timings.extract_ms += now_ms() - t;
         let t = now_ms();
@@ -352,22 +356,16 @@ impl Tracker {
         // RANSAC in the rectified pixels, where its threshold is in the network's pixels.
         let rectified_at = |p: [f32; 2]| project(&s, to64(p));
         let src: Vec<Point> = found.iter().map(|m| rectified_at(r.keypoints[m.pair[0] as usize])).collect();
-        let refine = engine.config().matching().refine.filter(|_| !reference.features.dense.is_empty());
+        let dense: &[FineMap] = &reference.features.dense;
+        let refine = engine.config().matching().refine.filter(|_| !dense.is_empty());
         let dst: Vec<Point> = found
             .par_iter()
             .map(|m| {
                 let q = rectified_at(seen.sparse.keypoints[m.pair[1] as usize]);
                 let Some(cfg) = &refine else { return q };
                 let p = r.keypoints[m.pair[0] as usize];
-                let affine = [scale, 0.0, 0.0, scale];
-                to64(refine_point(
-                    &reference.features.dense,
-                    p,
-                    &seen.dense,
-                    [q[0] as f32, q[1] as f32],
-                    cfg,
-                    Some(affine),
-                ))
+                let affine = [s[(0, 0)], 0.0, 0.0, s[(1, 1)]];
+                to64(refine_point(dense, p, &seen.dense, [q[0] as f32, q[1] as f32], cfg, Some(affine)))
             })
             .collect();
         let fit = config.ransac().fit(&src, &dst);
@@ -417,14 +415,14 @@ async fn match_whole(engine: &Ur2kid, reference: &Features, whole: &Features, co
 /// could not be had (its record verifies it instead).
 #[derive(Default)]
 pub struct PhotoCache {
-    entries: Vec<(String, Option<Features>)>,
+    entries: Vec<(String, Option<Rc<Features>>)>,
 }
 
 impl PhotoCache {
     pub const KEPT: usize = 6;
 
     /// The photo's features if it was kept (`Some(None)`: it could not be had).
-    pub fn get(&mut self, id: &str) -> Option<Option<Features>> {
+    pub fn get(&mut self, id: &str) -> Option<Option<Rc<Features>>> {
         let k = self.entries.iter().position(|(kept, _)| kept == id)?;
         let entry = self.entries.remove(k);
         let features = entry.1.clone();
@@ -432,7 +430,7 @@ impl PhotoCache {
         Some(features)
     }
 
-    pub fn keep(&mut self, id: &str, features: Option<Features>) {
+    pub fn keep(&mut self, id: &str, features: Option<Rc<Features>>) {
         self.entries.retain(|(kept, _)| kept != id);
         self.entries.insert(0, (id.to_owned(), features));
         self.entries.truncate(Self::KEPT);

@@ -34,20 +34,20 @@ struct Scene {
 
 fn scene() -> Scene {
     let (photo, background) = (common::open(GRAF), common::open("pairs/dsc_0410.jpg"));
-    let clip = Clip::new([photo.width(), photo.height()], 150);
+    let clip = Clip::new(&photo, &background, 150);
     let tracker = Tracker::new(TrackConfig::default()).unwrap();
     Scene { model: common::model(), photo, background, clip, tracker }
 }
 
 #[test]
 fn tracks_the_photo_through_a_turn_of_90_degrees_and_a_zoom_of_2x() {
-    let Scene { model, photo, background, clip, mut tracker } = scene();
-    let reference = pollster::block_on(model.extract_with(&photo, &tracker.frame_config(&model, 384))).unwrap();
+    let Scene { model, photo, clip, mut tracker, .. } = scene();
+    let reference = pollster::block_on(model.extract_with(&photo, &Tracker::frame_config(&model, 384))).unwrap();
     tracker.set_reference(Some("graf".into()), reference).unwrap();
     // Every 5th frame of a 30 fps clip: a session at 6 frames a second.
     let (mut within, mut processed) = (0, 0);
     for k in (0..150).step_by(5) {
-        let frame = clip.frame(&photo, &background, k);
+        let frame = clip.frame(k);
         assert_eq!(frame_number(frame.as_raw(), frame.width(), frame.height(), 3), k);
         let report = pollster::block_on(tracker.track(&model, &frame)).unwrap();
         let expected = if k == 0 { TrackState::Found } else { TrackState::Tracking };
@@ -67,28 +67,25 @@ fn tracks_the_photo_through_a_turn_of_90_degrees_and_a_zoom_of_2x() {
 #[test]
 fn loses_the_photo_when_it_leaves_and_finds_it_again() {
     let Scene { model, photo, background, clip, mut tracker } = scene();
-    let nothing = pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 0))).unwrap();
+    let nothing = pollster::block_on(tracker.track(&model, &clip.frame(0))).unwrap();
     assert_eq!(nothing.state, TrackState::NoReference);
     assert!(nothing.homography.is_none());
-    let reference = pollster::block_on(model.extract_with(&photo, &tracker.frame_config(&model, 384))).unwrap();
+    let reference = pollster::block_on(model.extract_with(&photo, &Tracker::frame_config(&model, 384))).unwrap();
     tracker.set_reference(None, reference).unwrap();
-    assert_eq!(
-        pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 10))).unwrap().state,
-        TrackState::Found
-    );
+    assert_eq!(pollster::block_on(tracker.track(&model, &clip.frame(10))).unwrap().state, TrackState::Found);
     let (empty, _) = ur2kid::image::warp::resize(&background, [640, 480]);
     let lost = pollster::block_on(tracker.track(&model, &empty)).unwrap();
     assert_eq!(lost.state, TrackState::Lost, "{lost:?}");
     assert!(lost.corners.is_none() && !lost.same_place);
-    let again = pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 40))).unwrap();
+    let again = pollster::block_on(tracker.track(&model, &clip.frame(40))).unwrap();
     assert_eq!(again.state, TrackState::Found);
     assert!(corner_error(&again, &clip, 40) <= 5.0, "{again:?}");
 }
 
 #[test]
 fn recognises_the_photo_in_a_collection_of_50() {
-    let Scene { model, photo, background, clip, mut tracker } = scene();
-    let config = tracker.frame_config(&model, 384);
+    let Scene { model, photo, clip, mut tracker, .. } = scene();
+    let config = Tracker::frame_config(&model, 384);
     let id = model.features_id(&config);
     let mut index = ur2kid::retrieval::Index::new();
     let mut paths: Vec<_> =
@@ -106,7 +103,7 @@ fn recognises_the_photo_in_a_collection_of_50() {
     assert!(tracker.wants_search(now));
     // The collection is searched by the global descriptor, which is not turned: a frame near
     // the clip's start (turned by 4°).
-    let frame = clip.frame(&photo, &background, 10);
+    let frame = clip.frame(10);
     let whole = pollster::block_on(model.extract_with(&frame, &tracker.find_config(&model))).unwrap();
     let shortlist = index.shortlist(&whole.sparse.global, 10, tracker.config().verify).unwrap();
     // The hits verified with their records (indexed at the session's size), graf with its own
@@ -115,8 +112,8 @@ fn recognises_the_photo_in_a_collection_of_50() {
         .into_candidates()
         .into_iter()
         .map(|(hit, record)| match hit.id == "graf" {
-            true => (hit.id, graf.clone()),
-            false => (hit.id, ur2kid::Features::from(record)),
+            true => (hit.id, std::rc::Rc::new(graf.clone())),
+            false => (hit.id, std::rc::Rc::new(ur2kid::Features::from(record))),
         })
         .collect();
     assert!(candidates.iter().any(|(id, _)| id == "graf"), "graf is among the hits verified");
@@ -125,11 +122,11 @@ fn recognises_the_photo_in_a_collection_of_50() {
     assert_eq!((report.state, report.reference.as_deref()), (TrackState::Found, Some("graf")), "{report:?}");
     assert!(corner_error(&report, &clip, 10) <= 5.0, "{report:?}");
     assert!(!tracker.wants_search(ur2kid::timing::now_ms()));
-    let next = pollster::block_on(tracker.track(&model, &clip.frame(&photo, &background, 15))).unwrap();
+    let next = pollster::block_on(tracker.track(&model, &clip.frame(15))).unwrap();
     assert_eq!(next.state, TrackState::Tracking);
     assert!(corner_error(&next, &clip, 15) <= 5.0, "{next:?}");
     // A search while tracking keeps tracking (the photo is not verified again over the whole frame).
-    let frame = clip.frame(&photo, &background, 20);
+    let frame = clip.frame(20);
     let whole = pollster::block_on(model.extract_with(&frame, &tracker.find_config(&model))).unwrap();
     let report = pollster::block_on(tracker.search(&model, &frame, &whole, Vec::new())).unwrap();
     assert_eq!(report.state, TrackState::Tracking, "{report:?}");

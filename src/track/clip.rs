@@ -19,12 +19,29 @@ pub struct Clip {
     pub frames: usize,
     /// The photo's size.
     pub photo: [u32; 2],
+    /// The photo shrunk to the largest size it takes in the clip (against aliasing), and the
+    /// map from the photo's pixels to its.
+    small: (RgbImage, Matrix3<f64>),
+    /// The background stretched to the frame.
+    background: RgbImage,
 }
 
 impl Clip {
-    /// A 640x480 clip of `frames` frames around a photo of `photo` pixels.
-    pub fn new(photo: [u32; 2], frames: usize) -> Self {
-        Clip { width: 640, height: 480, frames: frames.max(1), photo }
+    /// A 640x480 clip of `frames` frames around `photo`, over `background`.
+    pub fn new(photo: &RgbImage, background: &RgbImage, frames: usize) -> Self {
+        let size = [photo.width(), photo.height()];
+        let side = size[0].max(size[1]) as f64;
+        let small = |v: u32| ((v as f64 * 520.0 / side).round() as u32).max(1);
+        let (shrunk, resize) = crate::image::warp::resize(photo, [small(size[0]), small(size[1])]);
+        let (background, _) = crate::image::warp::resize(background, [640, 480]);
+        Clip {
+            width: 640,
+            height: 480,
+            frames: frames.max(1),
+            photo: size,
+            small: (shrunk, resize.matrix()),
+            background,
+        }
     }
 
     /// Frame `k`'s homography from the photo's pixels to the frame's.
@@ -47,16 +64,12 @@ impl Clip {
         place * turn * perspective * to_centre
     }
 
-    /// Frame `k`: the photo under its homography over `background` (stretched to the frame),
-    /// each pixel the mean of four samples, and the frame's number in its bottom rows.
-    pub fn frame(&self, photo: &RgbImage, background: &RgbImage, k: usize) -> RgbImage {
+    /// Frame `k`: the photo under its homography over the background, each pixel the mean of
+    /// four samples, and the frame's number in its bottom rows.
+    pub fn frame(&self, k: usize) -> RgbImage {
         let (w, h) = (self.width, self.height);
-        // The photo shrunk first to the largest size it takes in the clip, against aliasing.
-        let side = self.photo[0].max(self.photo[1]) as f64;
-        let small = |v: u32| ((v as f64 * 520.0 / side).round() as u32).max(1);
-        let (photo, resize) = crate::image::warp::resize(photo, [small(self.photo[0]), small(self.photo[1])]);
-        let (back, _) = crate::image::warp::resize(background, [w, h]);
-        let to_frame = self.homography(k) * resize.inverse().expect("a resize inverts").matrix();
+        let (photo, resize) = &self.small;
+        let to_frame = self.homography(k) * resize.try_inverse().expect("a resize inverts");
         let to_photo = to_frame.try_inverse().expect("the clip's homographies invert");
         let mut out = RgbImage::new(w, h);
         for (x, y, px) in out.enumerate_pixels_mut() {
@@ -68,8 +81,8 @@ impl Clip {
                     && p[0] <= photo.width() as f64 - 0.5
                     && p[1] <= photo.height() as f64 - 0.5;
                 let v = match inside {
-                    true => crate::image::warp::bilinear(&photo, p[0], p[1]),
-                    false => back.get_pixel(x, y).0.map(f64::from),
+                    true => crate::image::warp::bilinear(photo, p[0], p[1]),
+                    false => self.background.get_pixel(x, y).0.map(f64::from),
                 };
                 (0..3).for_each(|c| sum[c] += v[c] / 4.0);
             }

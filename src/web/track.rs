@@ -25,8 +25,11 @@ use crate::{Error, Result};
 #[wasm_bindgen]
 pub struct Tracker {
     matcher: Rc<Inner>,
-    state: Rc<RefCell<crate::track::Tracker>>,
-    /// The reference's id after the last frame (the state is out while a frame is matched).
+    /// Out while a frame is matched (one at a time: `busy`), so that no borrow spans an await.
+    state: Rc<RefCell<Option<crate::track::Tracker>>>,
+    /// The session's `size`, at which references given between frames are extracted.
+    size: u32,
+    /// The reference's id after the last frame.
     reference: Rc<RefCell<Option<String>>>,
     /// Set while a frame is being matched: a frame given meanwhile is dropped.
     busy: Rc<Cell<bool>>,
@@ -39,6 +42,7 @@ pub struct Tracker {
 type Pending = Option<(Option<String>, Features)>;
 
 /// The collection a session recognises photos in, and how it gets their records and photos.
+#[derive(Clone)]
 struct Collection {
     index: Rc<RefCell<retrieval::Index>>,
     remote: Option<Rc<Remote>>,
@@ -86,14 +90,16 @@ pub(super) async fn create(matcher: Rc<Inner>, options: JsValue) -> Result<Track
             }
         }
     }
+    let size = config.size;
     let mut state = crate::track::Tracker::new(config)?;
     if !(reference.is_undefined() || reference.is_null()) {
-        state.set_reference(id, reference_features(&matcher, &state, &reference).await?)?;
+        state.set_reference(id, reference_features(&matcher, size, &reference).await?)?;
     }
     Ok(Tracker {
         matcher,
+        size,
         reference: Rc::new(RefCell::new(state.reference_id().map(str::to_owned))),
-        state: Rc::new(RefCell::new(state)),
+        state: Rc::new(RefCell::new(Some(state))),
         busy: Rc::new(Cell::new(false)),
         pending: Rc::new(RefCell::new(None)),
         collection: Rc::new(RefCell::new(None)),
@@ -101,11 +107,11 @@ pub(super) async fn create(matcher: Rc<Inner>, options: JsValue) -> Result<Track
 }
 
 /// Features from `extract`, or extracted here from an image at the session's size.
-async fn reference_features(matcher: &Inner, state: &crate::track::Tracker, value: &JsValue) -> Result<Features> {
+async fn reference_features(matcher: &Inner, size: u32, value: &JsValue) -> Result<Features> {
     if is_features(value) {
         return features_from_js(value);
     }
-    let config = state.frame_config(&matcher.engine, state.config().size);
+    let config = crate::track::Tracker::frame_config(&matcher.engine, size);
     let img = decode(value, config.max_pixels).await?;
     matcher.engine.extract_with(&img, &config).await
 }
@@ -142,14 +148,10 @@ impl Tracker {
         #[wasm_bindgen(unchecked_param_type = "ImageInput | Features")] reference: JsValue,
         id: Option<String>,
     ) -> Promise {
-        let (matcher, state, pending) = (self.matcher.clone(), self.state.clone(), self.pending.clone());
+        let (matcher, size, pending) = (self.matcher.clone(), self.size, self.pending.clone());
         future_to_promise(async move {
-            // Copied out so that no borrow is held while the image is extracted.
-            let probe = crate::track::Tracker::new(state.borrow().config().clone()).map_err(js_error)?;
-            let features = reference_features(&matcher, &probe, &reference).await.map_err(js_error)?;
-            if features.sparse.width == 0 || features.sparse.height == 0 {
-                return Err(js_error(Error::InvalidArgument("track: the reference has no size".into())));
-            }
+            let features = reference_features(&matcher, size, &reference).await.map_err(js_error)?;
+            crate::track::Tracker::check_reference(&features).map_err(js_error)?;
             *pending.borrow_mut() = Some((id, features));
             Ok(JsValue::UNDEFINED)
         })
@@ -208,18 +210,15 @@ impl Tracker {
 
 async fn frame(
     matcher: &Inner,
-    state: &RefCell<crate::track::Tracker>,
+    state: &RefCell<Option<crate::track::Tracker>>,
     pending: &RefCell<Pending>,
     collection: &RefCell<Option<Collection>>,
     image: &JsValue,
 ) -> Result<FrameReport> {
-    let engine = &matcher.engine;
-    let img = decode(image, engine.config().max_pixels).await?;
-    // The session's state is taken out while the frame is matched: no borrow across awaits.
-    let config = state.borrow().config().clone();
-    let mut tracker = std::mem::replace(&mut *state.borrow_mut(), crate::track::Tracker::new(config)?);
+    let img = decode(image, matcher.engine.config().max_pixels).await?;
+    let mut tracker = state.borrow_mut().take().expect("one frame at a time (busy)");
     let result = frame_with(matcher, &mut tracker, pending, collection, &img).await;
-    *state.borrow_mut() = tracker;
+    *state.borrow_mut() = Some(tracker);
     result
 }
 
@@ -234,11 +233,11 @@ async fn frame_with(
     if let Some((id, features)) = pending.borrow_mut().take() {
         tracker.set_reference(id, features)?;
     }
-    let searched = collection
-        .borrow()
-        .as_ref()
-        .map(|c| (c.index.clone(), c.remote.clone(), c.records.clone(), c.photo.clone(), c.photos.clone()));
-    let Some((index, remote, records, photo, photos)) = searched else { return tracker.track(engine, img).await };
+    // Cloned out: `searchIn` may replace it while this frame waits.
+    let searched = collection.borrow().clone();
+    let Some(Collection { index, remote, records, photo, photos }) = searched else {
+        return tracker.track(engine, img).await;
+    };
     if !tracker.wants_search(crate::timing::now_ms()) {
         return tracker.track(engine, img).await;
     }
@@ -255,10 +254,10 @@ async fn frame_with(
     let mut candidates = Vec::new();
     for (hit, record) in shortlist.into_candidates() {
         let own = match &photo {
-            Some(photo) => photo_features(matcher, tracker, &photos, photo, &hit.id).await?,
+            Some(photo) => photo_features(matcher, tracker.config().size, &photos, photo, &hit.id).await?,
             None => None,
         };
-        candidates.push((hit.id, own.unwrap_or_else(|| Features::from(record))));
+        candidates.push((hit.id, own.unwrap_or_else(|| Rc::new(Features::from(record)))));
     }
     tracker.search(engine, img, &whole, candidates).await
 }
@@ -267,11 +266,11 @@ async fn frame_with(
 /// `None` when it gives none; kept in `photos` for the next frames.
 async fn photo_features(
     matcher: &Inner,
-    tracker: &crate::track::Tracker,
+    size: u32,
     photos: &RefCell<PhotoCache>,
     photo: &Function,
     id: &str,
-) -> Result<Option<Features>> {
+) -> Result<Option<Rc<Features>>> {
     if let Some(kept) = photos.borrow_mut().get(id) {
         return Ok(kept);
     }
@@ -280,7 +279,7 @@ async fn photo_features(
     let image = JsFuture::from(Promise::resolve(&answer)).await.map_err(fail)?;
     let features = match image.is_undefined() || image.is_null() {
         true => None,
-        false => Some(reference_features(matcher, tracker, &image).await?),
+        false => Some(Rc::new(reference_features(matcher, size, &image).await?)),
     };
     photos.borrow_mut().keep(id, features.clone());
     Ok(features)

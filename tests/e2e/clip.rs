@@ -19,12 +19,12 @@ fn main() {
     let photo = ur2kid::image::open(&photo_path).unwrap_or_else(|e| panic!("{}: {e}", photo_path.display()));
     let background = ur2kid::image::open(data.join("pairs/dsc_0410.jpg")).expect("background");
     std::fs::create_dir_all(&out).expect("out dir");
-    let clip = Clip::new([photo.width(), photo.height()], frames);
+    let clip = Clip::new(&photo, &background, frames);
     let mut y4m = std::io::BufWriter::new(std::fs::File::create(out.join("clip.y4m")).expect("clip.y4m"));
     writeln!(y4m, "YUV4MPEG2 W{} H{} F30:1 Ip A1:1 C420jpeg", clip.width, clip.height).unwrap();
     let mut truth = Vec::new();
     for k in 0..frames {
-        let frame = clip.frame(&photo, &background, k);
+        let frame = clip.frame(k);
         let (w, h) = (clip.width as usize, clip.height as usize);
         let px = |x: usize, y: usize| frame.get_pixel(x as u32, y as u32).0.map(f64::from);
         let mut planes = vec![0u8; w * h * 3 / 2];
